@@ -1,0 +1,23 @@
+//! The learner: guided policy search numerics and the learner process.
+//!
+//! Module map:
+//! - [`gmm`]: Gaussian mixture model (EM) and its normal-inverse-Wishart prior.
+//! - [`dynamics`]: linear-Gaussian dynamics fits with a GMM prior (Algorithm 1, line 3).
+//! - [`policy_fit`]: linearisation of the global policy around the samples (line 4).
+//! - [`cost_expansion`]: quadratic expansion of the per-step cost, averaged over samples.
+//! - [`lqg`]: LQG backward pass on the KL-augmented cost and forward pass for the marginals.
+//! - [`kl`]: KL divergence between two linear-Gaussian trajectory distributions.
+//! - [`c_step`]: the KL-constrained C-step (η dual search) and the ε step-multiplier rule.
+//! - [`pi2`]: PI² update of a linear-Gaussian controller (PIGPS C-step).
+//! - [`sstep`]: the S-step: supervised, precision-weighted training of the global MLP policy.
+//! - [`bench`]: benchmarks of the numerics, reported by `tt4-cluster bench learner`.
+pub mod bench;
+pub mod c_step;
+pub mod cost_expansion;
+pub mod dynamics;
+pub mod gmm;
+pub mod kl;
+pub mod lqg;
+pub mod pi2;
+pub mod policy_fit;
+pub mod sstep;

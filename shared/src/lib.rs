@@ -1,0 +1,28 @@
+//! Everything the cluster's processes share: the TT-4 robot model, its rapier simulator, the
+//! observation spaces and cost, the policies that workers and the gateway run, and the IPC types.
+//!
+//! Module map:
+//! - [`params`]: physical parameters of the robot and simulator (serde, TOML overrides, validation).
+//! - [`geometry`]: nodes, rods, cables, faces, closed-face adjacency and rolling belts.
+//! - [`sim`]: the rapier world of one TT-4: rods, cables, motors, terrain, blow-up detection.
+//! - [`state`]: the 96-d state vector and its layout; action dimension.
+//! - [`obs`]: observation spaces (accelerometers, gravity, rod vectors, motor positions, …).
+//! - [`cost`]: the per-control-step cost.
+//! - [`controller`]: the controller interface and the hand-engineered punctuated-rolling gait.
+//! - [`rollout`]: running a controller for T control steps and recording X, U, O and cost.
+//! - [`seed`]: rollout seeds derived from (run seed, iteration, condition, sample).
+//! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
+//! - [`mlp`]: the global neural-network policy: inference and safetensors checkpoints.
+//! - [`ipc`]: iceoryx2 service names and zero-copy message types.
+pub mod controller;
+pub mod cost;
+pub mod geometry;
+pub mod ipc;
+pub mod linear_gaussian;
+pub mod mlp;
+pub mod obs;
+pub mod params;
+pub mod rollout;
+pub mod seed;
+pub mod sim;
+pub mod state;
