@@ -1,1 +1,310 @@
-//! (in progress)
+//! Quadratic expansion of the per-step cost around the samples, averaged over samples
+//! (cbfinn/gps `Algorithm._eval_cost`, gps-math §1a).
+//!
+//! For each sample n and step t the cost is expanded at ŷ = [x; u] with gradient g and Hessian H,
+//! then re-expressed about the origin: C = H, c = g − Hŷ, c0 = l − gᵀŷ + ½ŷᵀHŷ. The model the LQG
+//! consumes is the mean over samples, so for a cost that is exactly quadratic (like
+//! [`StepCost`]) it reproduces l(x, u) everywhere.
+
+use faer::{Col, Mat};
+use tt4_shared::cost::StepCost;
+
+/// A borrowed batch of N sampled trajectories of T steps.
+///
+/// `x[(n·T + t)·dX + i]` is state component i of sample n at step t; `u` likewise with dU.
+#[derive(Clone, Copy, Debug)]
+pub struct Samples<'a> {
+    pub count: usize,
+    pub horizon: usize,
+    pub dim_x: usize,
+    pub dim_u: usize,
+    pub x: &'a [f64],
+    pub u: &'a [f64],
+}
+
+impl<'a> Samples<'a> {
+    /// Wraps flat state and action arrays; panics if their lengths do not match the dimensions.
+    pub fn new(
+        count: usize,
+        horizon: usize,
+        dim_x: usize,
+        dim_u: usize,
+        x: &'a [f64],
+        u: &'a [f64],
+    ) -> Self {
+        assert_eq!(x.len(), count * horizon * dim_x, "state array length");
+        assert_eq!(u.len(), count * horizon * dim_u, "action array length");
+        Self {
+            count,
+            horizon,
+            dim_x,
+            dim_u,
+            x,
+            u,
+        }
+    }
+
+    /// State of sample n at step t.
+    pub fn state(&self, n: usize, t: usize) -> &'a [f64] {
+        let o = (n * self.horizon + t) * self.dim_x;
+        &self.x[o..o + self.dim_x]
+    }
+
+    /// Action of sample n at step t.
+    pub fn action(&self, n: usize, t: usize) -> &'a [f64] {
+        let o = (n * self.horizon + t) * self.dim_u;
+        &self.u[o..o + self.dim_u]
+    }
+}
+
+/// A time-varying quadratic cost model
+/// l_t(x, u) ≈ l0_t + lx_tᵀx + lu_tᵀu + ½xᵀ lxx_t x + uᵀ lux_t x + ½uᵀ luu_t u,
+/// expressed about the origin (not about a nominal trajectory), for t in 0..T.
+///
+/// The LQG consumes any value of this type; it does not need to come from [`expand_cost`].
+#[derive(Clone, Debug)]
+pub struct QuadraticCost {
+    pub horizon: usize,
+    pub dim_x: usize,
+    pub dim_u: usize,
+    /// dX × dX, symmetric.
+    pub lxx: Vec<Mat<f64>>,
+    /// dU × dX.
+    pub lux: Vec<Mat<f64>>,
+    /// dU × dU, symmetric.
+    pub luu: Vec<Mat<f64>>,
+    pub lx: Vec<Col<f64>>,
+    pub lu: Vec<Col<f64>>,
+    pub l0: Vec<f64>,
+}
+
+impl QuadraticCost {
+    /// The zero cost.
+    pub fn zeros(horizon: usize, dim_x: usize, dim_u: usize) -> Self {
+        Self {
+            horizon,
+            dim_x,
+            dim_u,
+            lxx: vec![Mat::zeros(dim_x, dim_x); horizon],
+            lux: vec![Mat::zeros(dim_u, dim_x); horizon],
+            luu: vec![Mat::zeros(dim_u, dim_u); horizon],
+            lx: vec![Col::zeros(dim_x); horizon],
+            lu: vec![Col::zeros(dim_u); horizon],
+            l0: vec![0.0; horizon],
+        }
+    }
+
+    /// The model's value at (x, u) and step t.
+    pub fn value(&self, t: usize, x: &[f64], u: &[f64]) -> f64 {
+        let (nx, nu) = (self.dim_x, self.dim_u);
+        let mut v = self.l0[t];
+        for i in 0..nx {
+            v += self.lx[t][i] * x[i];
+            for j in 0..nx {
+                v += 0.5 * x[i] * self.lxx[t][(i, j)] * x[j];
+            }
+        }
+        for a in 0..nu {
+            v += self.lu[t][a] * u[a];
+            for j in 0..nx {
+                v += u[a] * self.lux[t][(a, j)] * x[j];
+            }
+            for b in 0..nu {
+                v += 0.5 * u[a] * self.luu[t][(a, b)] * u[b];
+            }
+        }
+        v
+    }
+}
+
+/// Derivatives of a step cost at one point; every field is overwritten by
+/// [`LocalCost::expand_at`].
+#[derive(Clone, Debug)]
+pub struct PointDerivatives {
+    pub lx: Col<f64>,
+    pub lu: Col<f64>,
+    pub lxx: Mat<f64>,
+    pub lux: Mat<f64>,
+    pub luu: Mat<f64>,
+}
+
+impl PointDerivatives {
+    pub fn zeros(dim_x: usize, dim_u: usize) -> Self {
+        Self {
+            lx: Col::zeros(dim_x),
+            lu: Col::zeros(dim_u),
+            lxx: Mat::zeros(dim_x, dim_x),
+            lux: Mat::zeros(dim_u, dim_x),
+            luu: Mat::zeros(dim_u, dim_u),
+        }
+    }
+}
+
+/// A per-step cost with exact first and second derivatives.
+pub trait LocalCost {
+    /// Returns l_t(x, u) and overwrites every entry of `d` with its derivatives at (x, u).
+    fn expand_at(&self, t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64;
+}
+
+impl LocalCost for StepCost {
+    /// The TT-4 cost is time-invariant, linear in x, with luu = 2 w_u I and lxx = lux = 0.
+    fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        let der = self.derivatives(x, u);
+        assert!(
+            d.lx.nrows() == der.lx.len() && d.lu.nrows() == der.lu.len(),
+            "StepCost dims"
+        );
+        for (i, v) in der.lx.iter().enumerate() {
+            d.lx[i] = *v;
+        }
+        for (j, v) in der.lu.iter().enumerate() {
+            d.lu[j] = *v;
+        }
+        d.lxx.fill(0.0);
+        d.lux.fill(0.0);
+        d.luu.fill(0.0);
+        for j in 0..d.luu.nrows() {
+            d.luu[(j, j)] = der.luu_diag;
+        }
+        self.value(x, u)
+    }
+}
+
+/// The sample-averaged quadratic model of `cost` (gps-math §1a), plus the true per-sample costs
+/// `costs[n·T + t]` (the `cs` array PI² and the Monte-Carlo step rule use).
+pub fn expand_cost<C: LocalCost + ?Sized>(
+    cost: &C,
+    samples: &Samples,
+) -> (QuadraticCost, Vec<f64>) {
+    let (nx, nu, horizon) = (samples.dim_x, samples.dim_u, samples.horizon);
+    let mut q = QuadraticCost::zeros(horizon, nx, nu);
+    let mut costs = vec![0.0; samples.count * horizon];
+    let mut d = PointDerivatives::zeros(nx, nu);
+    let w = 1.0 / samples.count as f64;
+    for t in 0..horizon {
+        for n in 0..samples.count {
+            let (x, u) = (samples.state(n, t), samples.action(n, t));
+            let l = cost.expand_at(t, x, u, &mut d);
+            costs[n * horizon + t] = l;
+            // hx = lxx x + luxᵀ u, hu = lux x + luu u: the two blocks of Hŷ.
+            let mut c0 = l;
+            for i in 0..nx {
+                let mut hx = 0.0;
+                for j in 0..nx {
+                    hx += d.lxx[(i, j)] * x[j];
+                }
+                for a in 0..nu {
+                    hx += d.lux[(a, i)] * u[a];
+                }
+                c0 += -d.lx[i] * x[i] + 0.5 * x[i] * hx;
+                q.lx[t][i] += w * (d.lx[i] - hx);
+            }
+            for a in 0..nu {
+                let mut hu = 0.0;
+                for j in 0..nx {
+                    hu += d.lux[(a, j)] * x[j];
+                }
+                for b in 0..nu {
+                    hu += d.luu[(a, b)] * u[b];
+                }
+                c0 += -d.lu[a] * u[a] + 0.5 * u[a] * hu;
+                q.lu[t][a] += w * (d.lu[a] - hu);
+            }
+            q.l0[t] += w * c0;
+            q.lxx[t] += w * &d.lxx;
+            q.lux[t] += w * &d.lux;
+            q.luu[t] += w * &d.luu;
+        }
+    }
+    (q, costs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tt4_shared::cost::CostParams;
+    use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+
+    /// A non-quadratic cost, to check the expansion formula itself: l = x0² x1 + u0 x0 + sin(u1).
+    struct Cubic;
+    impl LocalCost for Cubic {
+        fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+            d.lx[0] = 2.0 * x[0] * x[1] + u[0];
+            d.lx[1] = x[0] * x[0];
+            d.lu[0] = x[0];
+            d.lu[1] = u[1].cos();
+            d.lxx.fill(0.0);
+            d.lxx[(0, 0)] = 2.0 * x[1];
+            d.lxx[(0, 1)] = 2.0 * x[0];
+            d.lxx[(1, 0)] = 2.0 * x[0];
+            d.lux.fill(0.0);
+            d.lux[(0, 0)] = 1.0;
+            d.luu.fill(0.0);
+            d.luu[(1, 1)] = -u[1].sin();
+            x[0] * x[0] * x[1] + u[0] * x[0] + u[1].sin()
+        }
+    }
+
+    #[test]
+    fn single_sample_expansion_is_the_taylor_model_at_the_sample() {
+        let x = [0.7, -0.3];
+        let u = [0.2, 1.1];
+        let s = Samples::new(1, 1, 2, 2, &x, &u);
+        let (q, costs) = expand_cost(&Cubic, &s);
+        let exact = |x: &[f64], u: &[f64]| x[0] * x[0] * x[1] + u[0] * x[0] + u[1].sin();
+        assert!((q.value(0, &x, &u) - exact(&x, &u)).abs() < 1e-14);
+        assert!((costs[0] - exact(&x, &u)).abs() < 1e-14);
+        // Second-order accurate: the error of a step h shrinks like h³.
+        let err = |h: f64| {
+            let xp = [x[0] + h, x[1] - h];
+            let up = [u[0] + h, u[1] + h];
+            (q.value(0, &xp, &up) - exact(&xp, &up)).abs()
+        };
+        let ratio = err(1e-2) / err(5e-3);
+        assert!((6.0..10.0).contains(&ratio), "error ratio {ratio}");
+    }
+
+    #[test]
+    fn expansion_is_averaged_over_samples() {
+        let x = [0.7, -0.3, 0.1, 0.4];
+        let u = [0.2, 1.1, -0.5, 0.3];
+        let both = Samples::new(2, 1, 2, 2, &x, &u);
+        let (q, _) = expand_cost(&Cubic, &both);
+        let (q0, _) = expand_cost(&Cubic, &Samples::new(1, 1, 2, 2, &x[..2], &u[..2]));
+        let (q1, _) = expand_cost(&Cubic, &Samples::new(1, 1, 2, 2, &x[2..], &u[2..]));
+        let probe = ([0.3, 0.9], [-0.4, 0.25]);
+        let mean = 0.5 * (q0.value(0, &probe.0, &probe.1) + q1.value(0, &probe.0, &probe.1));
+        assert!((q.value(0, &probe.0, &probe.1) - mean).abs() < 1e-14);
+        assert!((q.lxx[0][(0, 0)] - (2.0 * -0.3 + 2.0 * 0.4) / 2.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn step_cost_model_is_exact_everywhere() {
+        let cost = StepCost {
+            params: CostParams {
+                velocity_weight: 1.5,
+                action_weight: 0.3,
+            },
+            heading: [0.0, 1.0, 0.0],
+            u_nominal: 0.55,
+        };
+        let (n, horizon) = (3, 2);
+        let x: Vec<f64> = (0..n * horizon * STATE_DIM)
+            .map(|i| (i as f64 * 0.13).cos())
+            .collect();
+        let u: Vec<f64> = (0..n * horizon * ACTION_DIM)
+            .map(|i| 0.5 + (i as f64 * 0.7).sin() * 0.1)
+            .collect();
+        let s = Samples::new(n, horizon, STATE_DIM, ACTION_DIM, &x, &u);
+        let (q, costs) = expand_cost(&cost, &s);
+        for t in 0..horizon {
+            let xp: Vec<f64> = (0..STATE_DIM).map(|i| (i as f64).sqrt() - 3.0).collect();
+            let up: Vec<f64> = (0..ACTION_DIM).map(|j| 0.4 + 0.01 * j as f64).collect();
+            assert!((q.value(t, &xp, &up) - cost.value(&xp, &up)).abs() < 1e-10);
+            for k in 0..n {
+                let want = cost.value(s.state(k, t), s.action(k, t));
+                assert!((costs[k * horizon + t] - want).abs() < 1e-14);
+            }
+        }
+    }
+}

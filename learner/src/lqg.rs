@@ -1,1 +1,626 @@
-//! (in progress)
+//! LQG on linear-Gaussian dynamics: the backward pass on the (optionally KL-augmented) quadratic
+//! cost, which gives the new linear-Gaussian controller, and the forward pass, which gives the
+//! state-action marginals (gps-math §2a–2c, §2e).
+//!
+//! The backward pass is the C-step's inner loop (T steps of ≈ 5 MFLOP at dX = 96, dU = 24), so
+//! [`backward_into`] runs on a reusable [`LqgWorkspace`] and writes into an existing controller:
+//! nothing is allocated inside the time loop, and faer runs sequentially (`Par::Seq`) because
+//! conditions are parallelised one level up.
+//!
+//! Decisions on reference quirks: the pass is deterministic in its inputs; on a Cholesky
+//! failure it returns [`LqgError::NotPositiveDefinite`] and the η-increase retry lives in the
+//! C-step (`c_step::backward_with_recovery`), so plain LQG (no KL term) can be called and tested
+//! on its own. The reference symmetrises Q_tt and V_xx by ½(A + Aᵀ); kept.
+
+use crate::cost_expansion::QuadraticCost;
+use crate::dynamics::LinearDynamics;
+use crate::kl::KlPenalty;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
+use faer::linalg::cholesky::llt::solve::solve_in_place;
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_inverse::invert_lower_triangular;
+use faer::prelude::ReborrowMut;
+use faer::{Accum, Col, Mat, MatMut, Par};
+use tt4_shared::linear_gaussian::LinearGaussian;
+
+/// Why a backward pass failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LqgError {
+    /// Q_uu (or its inverse) at step `t` is not positive definite: the KL weight η is too small
+    /// for the cost's curvature.
+    #[error("Q_uu is not positive definite at t = {t}")]
+    NotPositiveDefinite { t: usize },
+    #[error("inconsistent dimensions: {0}")]
+    Dimensions(String),
+}
+
+/// The KL augmentation of the cost: C̃ = (C + η·M)/(η + ω), c̃ = (c + η·v)/(η + ω), where (M, v)
+/// is the [`KlPenalty`] of the KL target and ω is the max-entropy weight (`max_ent_traj`).
+#[derive(Clone, Copy, Debug)]
+pub struct Augmentation<'a> {
+    pub penalty: &'a KlPenalty,
+    pub eta: f64,
+    pub max_ent: f64,
+}
+
+/// State-action marginals of a linear-Gaussian controller under linear-Gaussian dynamics:
+/// `mu[t]` (dX+dU) and `sigma[t]` ((dX+dU)²), z = [x; u].
+#[derive(Clone, Debug)]
+pub struct TrajectoryMarginals {
+    pub mu: Vec<Col<f64>>,
+    pub sigma: Vec<Mat<f64>>,
+}
+
+impl TrajectoryMarginals {
+    pub fn zeros(horizon: usize, dim_z: usize) -> Self {
+        Self {
+            mu: vec![Col::zeros(dim_z); horizon],
+            sigma: vec![Mat::zeros(dim_z, dim_z); horizon],
+        }
+    }
+}
+
+/// Scratch space of one backward pass (sized for one (dX, dU)).
+pub struct LqgWorkspace {
+    qtt: Mat<f64>,
+    qt: Col<f64>,
+    vxx: Mat<f64>,
+    vx: Col<f64>,
+    vf: Mat<f64>,
+    tmp: Col<f64>,
+    chol: Mat<f64>,
+    linv: Mat<f64>,
+    stack: MemBuffer,
+}
+
+impl LqgWorkspace {
+    pub fn new(dim_x: usize, dim_u: usize) -> Self {
+        let nz = dim_x + dim_u;
+        Self {
+            qtt: Mat::zeros(nz, nz),
+            qt: Col::zeros(nz),
+            vxx: Mat::zeros(dim_x, dim_x),
+            vx: Col::zeros(dim_x),
+            vf: Mat::zeros(dim_x, nz),
+            tmp: Col::zeros(dim_x),
+            chol: Mat::zeros(dim_u, dim_u),
+            linv: Mat::zeros(dim_u, dim_u),
+            stack: MemBuffer::new(cholesky_in_place_scratch::<f64>(
+                dim_u,
+                Par::Seq,
+                Default::default(),
+            )),
+        }
+    }
+}
+
+/// Floating-point operations of one backward pass by the dominant products (V F, Fᵀ(V F),
+/// Q_xu K), used to report GFLOP/s.
+pub fn backward_flops(horizon: usize, dim_x: usize, dim_u: usize) -> f64 {
+    let (n, m) = (dim_x as f64, dim_u as f64);
+    let z = n + m;
+    (horizon.saturating_sub(1) as f64) * (2.0 * n * n * z + 2.0 * z * n * z)
+        + horizon as f64 * 2.0 * n * m * n
+}
+
+/// Replaces `a` by ½(a + aᵀ).
+fn symmetrise(mut a: MatMut<'_, f64>) {
+    let n = a.nrows();
+    for j in 0..n {
+        for i in j + 1..n {
+            let s = 0.5 * (a[(i, j)] + a[(j, i)]);
+            a[(i, j)] = s;
+            a[(j, i)] = s;
+        }
+    }
+}
+
+/// Cholesky (lower) of `a` into `l`, zeroing the strict upper triangle; false if not SPD.
+fn cholesky_lower(a: faer::MatRef<'_, f64>, mut l: MatMut<'_, f64>, stack: &mut MemStack) -> bool {
+    l.copy_from(a);
+    if cholesky_in_place(
+        l.rb_mut(),
+        Default::default(),
+        Par::Seq,
+        stack,
+        Default::default(),
+    )
+    .is_err()
+    {
+        return false;
+    }
+    let n = l.nrows();
+    for j in 0..n {
+        for i in 0..j {
+            l[(i, j)] = 0.0;
+        }
+    }
+    true
+}
+
+fn check_dims(
+    dynamics: &LinearDynamics,
+    cost: &QuadraticCost,
+    out: &LinearGaussian,
+) -> Result<(), LqgError> {
+    let (nx, nu, horizon) = (cost.dim_x, cost.dim_u, cost.horizon);
+    let ok = dynamics.dim_x == nx
+        && dynamics.dim_u == nu
+        && dynamics.fm.len() >= horizon.saturating_sub(1)
+        && dynamics.fv.len() >= horizon.saturating_sub(1)
+        && out.horizon == horizon
+        && out.dim_x == nx
+        && out.dim_u == nu
+        && out.check_dimensions().is_ok();
+    if ok {
+        Ok(())
+    } else {
+        Err(LqgError::Dimensions(format!(
+            "cost (T={horizon}, dX={nx}, dU={nu}), dynamics (dX={}, dU={}, {} steps), controller (T={}, dX={}, dU={})",
+            dynamics.dim_x,
+            dynamics.dim_u,
+            dynamics.fm.len(),
+            out.horizon,
+            out.dim_x,
+            out.dim_u
+        )))
+    }
+}
+
+/// The LQG backward pass, writing the new controller into `out` (which must already have the
+/// right dimensions, e.g. a previous controller): for t = T−1..0, Q = C̃_t + F_tᵀ V_{t+1} F_t,
+/// K_t = −Q_uu⁻¹Q_ux, k_t = −Q_uu⁻¹Q_u, Σ_t = Q_uu⁻¹ (the max-entropy solution), V_t = Q_xx + Q_xu K_t.
+/// Without `augmentation` this is plain LQR on `cost`. On error `out` is partly overwritten.
+pub fn backward_into(
+    dynamics: &LinearDynamics,
+    cost: &QuadraticCost,
+    augmentation: Option<&Augmentation>,
+    out: &mut LinearGaussian,
+    ws: &mut LqgWorkspace,
+) -> Result<(), LqgError> {
+    check_dims(dynamics, cost, out)?;
+    let (nx, nu) = (cost.dim_x, cost.dim_u);
+    let (scale, eta_scale) = match augmentation {
+        Some(a) => (1.0 / (a.eta + a.max_ent), a.eta / (a.eta + a.max_ent)),
+        None => (1.0, 0.0),
+    };
+    let stack = MemStack::new(&mut ws.stack);
+    ws.vxx.fill(0.0);
+    ws.vx.fill(0.0);
+    for t in (0..cost.horizon).rev() {
+        let qtt = &mut ws.qtt;
+        let qt = &mut ws.qt;
+        qtt.as_mut()
+            .submatrix_mut(0, 0, nx, nx)
+            .copy_from(scale * &cost.lxx[t]);
+        qtt.as_mut()
+            .submatrix_mut(nx, 0, nu, nx)
+            .copy_from(scale * &cost.lux[t]);
+        qtt.as_mut()
+            .submatrix_mut(0, nx, nx, nu)
+            .copy_from(scale * cost.lux[t].transpose());
+        qtt.as_mut()
+            .submatrix_mut(nx, nx, nu, nu)
+            .copy_from(scale * &cost.luu[t]);
+        qt.as_mut()
+            .subrows_mut(0, nx)
+            .copy_from(scale * &cost.lx[t]);
+        qt.as_mut()
+            .subrows_mut(nx, nu)
+            .copy_from(scale * &cost.lu[t]);
+        if let Some(a) = augmentation {
+            *qtt += eta_scale * &a.penalty.m[t];
+            *qt += eta_scale * &a.penalty.v[t];
+        }
+        if t + 1 < cost.horizon {
+            let (f, fv) = (&dynamics.fm[t], &dynamics.fv[t]);
+            matmul(ws.vf.as_mut(), Accum::Replace, &ws.vxx, f, 1.0, Par::Seq);
+            matmul(
+                qtt.as_mut(),
+                Accum::Add,
+                f.transpose(),
+                &ws.vf,
+                1.0,
+                Par::Seq,
+            );
+            ws.tmp.copy_from(&ws.vx);
+            matmul(ws.tmp.as_mut(), Accum::Add, &ws.vxx, fv, 1.0, Par::Seq);
+            matmul(
+                qt.as_mut(),
+                Accum::Add,
+                f.transpose(),
+                &ws.tmp,
+                1.0,
+                Par::Seq,
+            );
+        }
+        symmetrise(qtt.as_mut());
+        let quu = qtt.as_ref().submatrix(nx, nx, nu, nu);
+        if !cholesky_lower(quu, ws.chol.as_mut(), stack) {
+            return Err(LqgError::NotPositiveDefinite { t });
+        }
+        out.inv_cov[t].copy_from(quu);
+        invert_lower_triangular(ws.linv.as_mut(), ws.chol.as_ref(), Par::Seq);
+        matmul(
+            out.cov[t].as_mut(),
+            Accum::Replace,
+            ws.linv.transpose(),
+            &ws.linv,
+            1.0,
+            Par::Seq,
+        );
+        symmetrise(out.cov[t].as_mut());
+        if !cholesky_lower(out.cov[t].as_ref(), out.chol_cov[t].as_mut(), stack) {
+            return Err(LqgError::NotPositiveDefinite { t });
+        }
+        let gain = &mut out.gain[t];
+        gain.copy_from(-qtt.as_ref().submatrix(nx, 0, nu, nx));
+        solve_in_place(ws.chol.as_ref(), gain.as_mut(), Par::Seq, stack);
+        let bias = &mut out.bias[t];
+        bias.copy_from(-qt.as_ref().subrows(nx, nu));
+        solve_in_place(
+            ws.chol.as_ref(),
+            bias.as_mut().as_mat_mut(),
+            Par::Seq,
+            stack,
+        );
+        let qxu = qtt.as_ref().submatrix(0, nx, nx, nu);
+        ws.vxx.copy_from(qtt.as_ref().submatrix(0, 0, nx, nx));
+        matmul(ws.vxx.as_mut(), Accum::Add, qxu, &*gain, 1.0, Par::Seq);
+        symmetrise(ws.vxx.as_mut());
+        ws.vx.copy_from(qt.as_ref().subrows(0, nx));
+        matmul(ws.vx.as_mut(), Accum::Add, qxu, &*bias, 1.0, Par::Seq);
+    }
+    Ok(())
+}
+
+/// [`backward_into`] on fresh storage.
+pub fn backward(
+    dynamics: &LinearDynamics,
+    cost: &QuadraticCost,
+    augmentation: Option<&Augmentation>,
+) -> Result<LinearGaussian, LqgError> {
+    let (horizon, nx, nu) = (cost.horizon, cost.dim_x, cost.dim_u);
+    let mut out = LinearGaussian::constant(horizon, nx, nu, &vec![0.0; nu], 1.0);
+    backward_into(
+        dynamics,
+        cost,
+        augmentation,
+        &mut out,
+        &mut LqgWorkspace::new(nx, nu),
+    )?;
+    Ok(out)
+}
+
+/// Forward pass into existing marginals: x_0 ~ N(x0_mean, x0_cov), u_t | x_t ~ lg, then
+/// x_{t+1} ~ N(F_t z_t + f_t, Σ_dyn,t). The state covariance is propagated in closed loop,
+/// S' = A S Aᵀ + F_u Σ_t F_uᵀ + Σ_dyn with A = F_x + F_u K_t, which equals F Σ_z Fᵀ + Σ_dyn
+/// with fewer flops.
+pub fn forward_into(lg: &LinearGaussian, dynamics: &LinearDynamics, out: &mut TrajectoryMarginals) {
+    let (nx, nu, horizon) = (lg.dim_x, lg.dim_u, lg.horizon);
+    assert!(
+        dynamics.dim_x == nx && dynamics.dim_u == nu,
+        "forward: dimensions"
+    );
+    assert!(
+        out.mu.len() == horizon && out.sigma.len() == horizon,
+        "forward: marginals horizon"
+    );
+    let mut a = Mat::<f64>::zeros(nx, nx);
+    let mut a_s = Mat::<f64>::zeros(nx, nx);
+    let mut fu_cov = Mat::<f64>::zeros(nx, nu);
+    let mut ks = Mat::<f64>::zeros(nu, nx);
+    let mut s_next = dynamics.x0_cov.clone();
+    let mut mu_next = dynamics.x0_mean.clone();
+    for t in 0..horizon {
+        let (k_, kb) = (&lg.gain[t], &lg.bias[t]);
+        let (mu, sigma) = (&mut out.mu[t], &mut out.sigma[t]);
+        sigma
+            .as_mut()
+            .submatrix_mut(0, 0, nx, nx)
+            .copy_from(&s_next);
+        mu.as_mut().subrows_mut(0, nx).copy_from(&mu_next);
+        matmul(ks.as_mut(), Accum::Replace, k_, &s_next, 1.0, Par::Seq);
+        sigma.as_mut().submatrix_mut(nx, 0, nu, nx).copy_from(&ks);
+        sigma
+            .as_mut()
+            .submatrix_mut(0, nx, nx, nu)
+            .copy_from(ks.transpose());
+        let mut suu = sigma.as_mut().submatrix_mut(nx, nx, nu, nu);
+        suu.copy_from(&lg.cov[t]);
+        matmul(suu.rb_mut(), Accum::Add, &ks, k_.transpose(), 1.0, Par::Seq);
+        symmetrise(suu);
+        let mut mu_u = mu.as_mut().subrows_mut(nx, nu);
+        mu_u.copy_from(kb);
+        matmul(mu_u.rb_mut(), Accum::Add, k_, &mu_next, 1.0, Par::Seq);
+        if t + 1 < horizon {
+            let f = &dynamics.fm[t];
+            let (fx, fu) = (
+                f.as_ref().submatrix(0, 0, nx, nx),
+                f.as_ref().submatrix(0, nx, nx, nu),
+            );
+            a.copy_from(fx);
+            matmul(a.as_mut(), Accum::Add, fu, k_, 1.0, Par::Seq);
+            matmul(a_s.as_mut(), Accum::Replace, &a, &s_next, 1.0, Par::Seq);
+            s_next.copy_from(&dynamics.dyn_covar[t]);
+            matmul(
+                s_next.as_mut(),
+                Accum::Add,
+                &a_s,
+                a.transpose(),
+                1.0,
+                Par::Seq,
+            );
+            matmul(
+                fu_cov.as_mut(),
+                Accum::Replace,
+                fu,
+                &lg.cov[t],
+                1.0,
+                Par::Seq,
+            );
+            matmul(
+                s_next.as_mut(),
+                Accum::Add,
+                &fu_cov,
+                fu.transpose(),
+                1.0,
+                Par::Seq,
+            );
+            symmetrise(s_next.as_mut());
+            mu_next.copy_from(&dynamics.fv[t]);
+            matmul(mu_next.as_mut(), Accum::Add, f, &*mu, 1.0, Par::Seq);
+        }
+    }
+}
+
+/// The forward pass on fresh storage.
+pub fn forward(lg: &LinearGaussian, dynamics: &LinearDynamics) -> TrajectoryMarginals {
+    let mut out = TrajectoryMarginals::zeros(lg.horizon, lg.dim_x + lg.dim_u);
+    forward_into(lg, dynamics, &mut out);
+    out
+}
+
+/// The Laplace (expected-cost) estimate E[l_t] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t per
+/// step, exact for a quadratic cost under Gaussian marginals (gps-math §2e).
+pub fn expected_cost_per_step(marginals: &TrajectoryMarginals, cost: &QuadraticCost) -> Vec<f64> {
+    let (nx, nu) = (cost.dim_x, cost.dim_u);
+    (0..cost.horizon)
+        .map(|t| {
+            let (mu, s) = (&marginals.mu[t], &marginals.sigma[t]);
+            let (lxx, lux, luu) = (&cost.lxx[t], &cost.lux[t], &cost.luu[t]);
+            let mut v = cost.l0[t];
+            for j in 0..nx {
+                v += cost.lx[t][j] * mu[j];
+                for i in 0..nx {
+                    v += 0.5 * lxx[(i, j)] * (s[(i, j)] + mu[i] * mu[j]);
+                }
+                for a in 0..nu {
+                    v += lux[(a, j)] * (s[(nx + a, j)] + mu[nx + a] * mu[j]);
+                }
+            }
+            for b in 0..nu {
+                v += cost.lu[t][b] * mu[nx + b];
+                for a in 0..nu {
+                    v += 0.5 * luu[(a, b)] * (s[(nx + a, nx + b)] + mu[nx + a] * mu[nx + b]);
+                }
+            }
+            v
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kl::tests::{randn, random_controller, random_dynamics, random_spd};
+    use faer::linalg::solvers::DenseSolveCore;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn lti(a: &Mat<f64>, b: &Mat<f64>, horizon: usize) -> LinearDynamics {
+        let (nx, nu) = (b.nrows(), b.ncols());
+        let mut f = Mat::zeros(nx, nx + nu);
+        f.as_mut().submatrix_mut(0, 0, nx, nx).copy_from(a);
+        f.as_mut().submatrix_mut(0, nx, nx, nu).copy_from(b);
+        LinearDynamics {
+            dim_x: nx,
+            dim_u: nu,
+            fm: vec![f; horizon],
+            fv: vec![Col::zeros(nx); horizon],
+            dyn_covar: vec![Mat::zeros(nx, nx); horizon],
+            x0_mean: Col::zeros(nx),
+            x0_cov: Mat::identity(nx, nx),
+        }
+    }
+
+    fn state_cost(q: &Mat<f64>, r: &Mat<f64>, horizon: usize) -> QuadraticCost {
+        let mut c = QuadraticCost::zeros(horizon, q.nrows(), r.nrows());
+        c.lxx = vec![q.clone(); horizon];
+        c.luu = vec![r.clone(); horizon];
+        c
+    }
+
+    #[test]
+    fn lqr_without_kl_matches_the_discrete_riccati_recursion() {
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let (nx, nu, horizon) = (4, 2, 30);
+        let a = &Mat::<f64>::identity(nx, nx) + randn(&mut rng, nx, nx, 0.3);
+        let b = randn(&mut rng, nx, nu, 1.0);
+        let (q, r) = (random_spd(&mut rng, nx, 0.5), random_spd(&mut rng, nu, 0.5));
+        let lg = backward(&lti(&a, &b, horizon), &state_cost(&q, &r, horizon), None).unwrap();
+        // Textbook recursion in Joseph form: P_{T−1} = Q, K_t = −(R + BᵀPB)⁻¹BᵀPA,
+        // P_t = Q + KᵀRK + (A + BK)ᵀP(A + BK).
+        let mut p = q.clone();
+        assert!(lg.gain[horizon - 1].norm_max() < 1e-15);
+        assert!((&lg.cov[horizon - 1] - r.partial_piv_lu().inverse()).norm_max() < 1e-12);
+        for t in (0..horizon - 1).rev() {
+            let s = &r + b.transpose() * &p * &b;
+            let s_inv = s.partial_piv_lu().inverse();
+            let k = -(&s_inv * b.transpose() * &p * &a);
+            let scale = 1.0 + k.norm_max();
+            assert!((&lg.gain[t] - &k).norm_max() < 1e-9 * scale, "K_{t}");
+            assert!((&lg.cov[t] - &s_inv).norm_max() < 1e-9, "Σ_{t}");
+            assert!(
+                (&lg.inv_cov[t] - &s).norm_max() < 1e-9 * s.norm_max(),
+                "Q_uu at {t}"
+            );
+            assert!(lg.bias[t].norm_max() < 1e-12, "no linear terms, so k_t = 0");
+            let acl = &a + &b * &k;
+            p = &q + k.transpose() * &r * &k + acl.transpose() * &p * &acl;
+        }
+    }
+
+    #[test]
+    fn long_horizon_gain_matches_the_scalar_dare_closed_form() {
+        let (a, b, q, r) = (1.1, 0.5, 1.0, 0.1);
+        let horizon = 200;
+        let lg = backward(
+            &lti(&Mat::full(1, 1, a), &Mat::full(1, 1, b), horizon),
+            &state_cost(&Mat::full(1, 1, q), &Mat::full(1, 1, r), horizon),
+            None,
+        )
+        .unwrap();
+        // p solves b²p² + (r − qb² − a²r)p − qr = 0.
+        let lin = r - q * b * b - a * a * r;
+        let p = (-lin + (lin * lin + 4.0 * b * b * q * r).sqrt()) / (2.0 * b * b);
+        let k = -a * b * p / (r + b * b * p);
+        assert!(
+            (lg.gain[0][(0, 0)] - k).abs() < 1e-9,
+            "{} vs {k}",
+            lg.gain[0][(0, 0)]
+        );
+        assert!((lg.cov[0][(0, 0)] - 1.0 / (r + b * b * p)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn controller_tends_to_the_kl_target_as_eta_grows() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (nx, nu, horizon) = (5, 2, 8);
+        let dynamics = random_dynamics(&mut rng, horizon, nx, nu);
+        let mut cost = state_cost(
+            &random_spd(&mut rng, nx, 0.5),
+            &random_spd(&mut rng, nu, 0.5),
+            horizon,
+        );
+        cost.lx = (0..horizon)
+            .map(|_| randn(&mut rng, nx, 1, 1.0).col(0).to_owned())
+            .collect();
+        let target = random_controller(&mut rng, horizon, nx, nu);
+        let penalty = KlPenalty::new(&target);
+        let gap = |eta: f64| {
+            let aug = Augmentation {
+                penalty: &penalty,
+                eta,
+                max_ent: 0.0,
+            };
+            let lg = backward(&dynamics, &cost, Some(&aug)).unwrap();
+            (0..horizon)
+                .map(|t| {
+                    (&lg.gain[t] - &target.gain[t]).norm_max()
+                        + (&lg.bias[t] - &target.bias[t]).norm_max()
+                        + (&lg.cov[t] - &target.cov[t]).norm_max()
+                })
+                .fold(0.0, f64::max)
+        };
+        let gaps: Vec<f64> = [1e-2, 1.0, 1e2, 1e4, 1e6, 1e8]
+            .iter()
+            .map(|&e| gap(e))
+            .collect();
+        assert!(gaps.windows(2).all(|w| w[1] < w[0]), "gaps {gaps:?}");
+        assert!(gaps[0] > 1e-2, "small η must differ from the target");
+        assert!(gaps[5] < 1e-6, "gaps {gaps:?}");
+    }
+
+    #[test]
+    fn forward_matches_joint_covariance_propagation() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let (nx, nu, horizon) = (4, 3, 6);
+        let dynamics = random_dynamics(&mut rng, horizon, nx, nu);
+        let lg = random_controller(&mut rng, horizon, nx, nu);
+        let marg = forward(&lg, &dynamics);
+        let mut mu_x = dynamics.x0_mean.clone();
+        let mut s = dynamics.x0_cov.clone();
+        for t in 0..horizon {
+            let k = &lg.gain[t];
+            let mut sz = Mat::<f64>::zeros(nx + nu, nx + nu);
+            sz.as_mut().submatrix_mut(0, 0, nx, nx).copy_from(&s);
+            sz.as_mut().submatrix_mut(nx, 0, nu, nx).copy_from(k * &s);
+            sz.as_mut()
+                .submatrix_mut(0, nx, nx, nu)
+                .copy_from(&s * k.transpose());
+            sz.as_mut()
+                .submatrix_mut(nx, nx, nu, nu)
+                .copy_from(k * &s * k.transpose() + &lg.cov[t]);
+            let mut mz = Col::<f64>::zeros(nx + nu);
+            mz.as_mut().subrows_mut(0, nx).copy_from(&mu_x);
+            mz.as_mut()
+                .subrows_mut(nx, nu)
+                .copy_from(k * &mu_x + &lg.bias[t]);
+            assert!((&marg.sigma[t] - &sz).norm_max() < 1e-10, "Σ_{t}");
+            assert!((&marg.mu[t] - &mz).norm_max() < 1e-10, "μ_{t}");
+            let f = &dynamics.fm[t];
+            s = f * &sz * f.transpose() + &dynamics.dyn_covar[t];
+            mu_x = f * &mz + &dynamics.fv[t];
+        }
+    }
+
+    #[test]
+    fn expected_cost_matches_the_joint_quadratic_form() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let (nx, nu, horizon) = (3, 2, 4);
+        let dynamics = random_dynamics(&mut rng, horizon, nx, nu);
+        let lg = random_controller(&mut rng, horizon, nx, nu);
+        let mut cost = state_cost(
+            &random_spd(&mut rng, nx, 0.1),
+            &random_spd(&mut rng, nu, 0.1),
+            horizon,
+        );
+        cost.lux = (0..horizon).map(|_| randn(&mut rng, nu, nx, 0.5)).collect();
+        cost.lx = (0..horizon)
+            .map(|_| randn(&mut rng, nx, 1, 1.0).col(0).to_owned())
+            .collect();
+        cost.lu = (0..horizon)
+            .map(|_| randn(&mut rng, nu, 1, 1.0).col(0).to_owned())
+            .collect();
+        cost.l0 = vec![0.7; horizon];
+        let marg = forward(&lg, &dynamics);
+        let got = expected_cost_per_step(&marg, &cost);
+        for t in 0..horizon {
+            let mut c = Mat::<f64>::zeros(nx + nu, nx + nu);
+            c.as_mut()
+                .submatrix_mut(0, 0, nx, nx)
+                .copy_from(&cost.lxx[t]);
+            c.as_mut()
+                .submatrix_mut(nx, 0, nu, nx)
+                .copy_from(&cost.lux[t]);
+            c.as_mut()
+                .submatrix_mut(0, nx, nx, nu)
+                .copy_from(cost.lux[t].transpose());
+            c.as_mut()
+                .submatrix_mut(nx, nx, nu, nu)
+                .copy_from(&cost.luu[t]);
+            let mut cv = Col::<f64>::zeros(nx + nu);
+            cv.as_mut().subrows_mut(0, nx).copy_from(&cost.lx[t]);
+            cv.as_mut().subrows_mut(nx, nu).copy_from(&cost.lu[t]);
+            let mu = &marg.mu[t];
+            let want = 0.7
+                + 0.5 * (&marg.sigma[t] * &c).diagonal().column_vector().sum()
+                + 0.5 * (mu.transpose() * &c * mu)
+                + mu.transpose() * &cv;
+            assert!((got[t] - want).abs() < 1e-10, "{} vs {want}", got[t]);
+        }
+    }
+
+    #[test]
+    fn indefinite_action_cost_without_kl_fails_at_the_last_step() {
+        let (nx, nu, horizon) = (2, 1, 3);
+        let cost = state_cost(&Mat::identity(nx, nx), &Mat::full(1, 1, -1.0), horizon);
+        let dynamics = lti(&Mat::identity(nx, nx), &Mat::full(nx, nu, 1.0), horizon);
+        assert_eq!(
+            backward(&dynamics, &cost, None).unwrap_err(),
+            LqgError::NotPositiveDefinite { t: horizon - 1 }
+        );
+    }
+}

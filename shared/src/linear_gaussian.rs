@@ -1,7 +1,21 @@
 //! Time-varying linear-Gaussian controllers u_t ~ N(K_t x_t + k_t, Σ_t): the local policies of
 //! guided policy search, one per condition (base face).
+//!
+//! Convention: `chol_cov[t]` is the **lower** Cholesky factor L_t with Σ_t = L_t L_tᵀ, so an action
+//! is u = K_t x + k_t + L_t ε with ε ~ N(0, I). (cbfinn/gps stores the upper factor R = Lᵀ and
+//! computes u = Rᵀε: the same action for the same ε.)
+//!
+//! Flat layout (what the IPC layer publishes as one `[f64]` slice): no header; for each t in
+//! 0..T, one block of `dU·dX + dU + dU·dU` values:
+//! `K_t` row-major (entry (i, j) at `i·dX + j`), then `k_t`, then `Σ_t` row-major.
+//! The Cholesky factor and inverse are not shipped: [`LinearGaussian::from_flat`] recomputes them,
+//! which costs T·dU³/3 flops (≈ 0.2 MFLOP for T = 50, dU = 24) and keeps one source of truth.
 
-use faer::{Col, Mat};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::cholesky_in_place;
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_inverse::invert_lower_triangular;
+use faer::{Accum, Col, Mat, Par};
 
 /// A time-varying linear-Gaussian controller over a horizon of `horizon` control steps.
 ///
@@ -17,4 +31,392 @@ pub struct LinearGaussian {
     pub cov: Vec<Mat<f64>>,
     pub chol_cov: Vec<Mat<f64>>,
     pub inv_cov: Vec<Mat<f64>>,
+}
+
+/// Why a linear-Gaussian controller could not be built or decoded.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum LinearGaussianError {
+    #[error("covariance at t = {t} is not positive definite")]
+    NotPositiveDefinite { t: usize },
+    #[error("flat controller has {got} values, expected {expected}")]
+    FlatLength { expected: usize, got: usize },
+    #[error("non-finite value in the controller at t = {t}")]
+    NonFinite { t: usize },
+    #[error("inconsistent dimensions: {0}")]
+    Dimensions(String),
+}
+
+/// Lower Cholesky factor and inverse of one SPD matrix, written into `chol` and `inv`.
+/// Only the lower triangle of `cov` is read; `chol`'s strict upper triangle is zeroed.
+fn factor_into(
+    cov: &Mat<f64>,
+    chol: &mut Mat<f64>,
+    inv: &mut Mat<f64>,
+    linv: &mut Mat<f64>,
+    stack: &mut MemStack,
+) -> bool {
+    let n = cov.nrows();
+    chol.copy_from(cov);
+    if cholesky_in_place(
+        chol.as_mut(),
+        Default::default(),
+        Par::Seq,
+        stack,
+        Default::default(),
+    )
+    .is_err()
+    {
+        return false;
+    }
+    for j in 0..n {
+        for i in 0..j {
+            chol[(i, j)] = 0.0;
+        }
+    }
+    invert_lower_triangular(linv.as_mut(), chol.as_ref(), Par::Seq);
+    // Σ⁻¹ = L⁻ᵀ L⁻¹, formed in full so consumers can read any entry.
+    matmul(
+        inv.as_mut(),
+        Accum::Replace,
+        linv.transpose(),
+        linv.as_ref(),
+        1.0,
+        Par::Seq,
+    );
+    for j in 0..n {
+        for i in 0..j {
+            let s = 0.5 * (inv[(i, j)] + inv[(j, i)]);
+            inv[(i, j)] = s;
+            inv[(j, i)] = s;
+        }
+    }
+    true
+}
+
+impl LinearGaussian {
+    /// A controller with K_t = 0, k_t = `k` and Σ_t = `variance`·I at every step
+    /// (`variance` in the action's squared unit, m² for motor rest lengths).
+    ///
+    /// Panics if `k.len() != dim_u` or `variance` is not positive and finite.
+    pub fn constant(horizon: usize, dim_x: usize, dim_u: usize, k: &[f64], variance: f64) -> Self {
+        assert_eq!(k.len(), dim_u, "bias length must equal dim_u");
+        assert!(
+            variance > 0.0 && variance.is_finite(),
+            "variance must be positive"
+        );
+        let std = variance.sqrt();
+        Self {
+            horizon,
+            dim_x,
+            dim_u,
+            gain: vec![Mat::zeros(dim_u, dim_x); horizon],
+            bias: vec![Col::from_fn(dim_u, |i| k[i]); horizon],
+            cov: vec![
+                Mat::from_fn(dim_u, dim_u, |i, j| if i == j { variance } else { 0.0 });
+                horizon
+            ],
+            chol_cov: vec![
+                Mat::from_fn(dim_u, dim_u, |i, j| if i == j { std } else { 0.0 });
+                horizon
+            ],
+            inv_cov: vec![
+                Mat::from_fn(dim_u, dim_u, |i, j| if i == j {
+                    1.0 / variance
+                } else {
+                    0.0
+                });
+                horizon
+            ],
+        }
+    }
+
+    /// Builds a controller from gains, biases and covariances, computing the factors.
+    pub fn from_parts(
+        gain: Vec<Mat<f64>>,
+        bias: Vec<Col<f64>>,
+        cov: Vec<Mat<f64>>,
+    ) -> Result<Self, LinearGaussianError> {
+        let horizon = gain.len();
+        let (dim_u, dim_x) = gain.first().map_or((0, 0), |g| (g.nrows(), g.ncols()));
+        let mut lg = Self {
+            horizon,
+            dim_x,
+            dim_u,
+            gain,
+            bias,
+            cov,
+            chol_cov: vec![Mat::zeros(dim_u, dim_u); horizon],
+            inv_cov: vec![Mat::zeros(dim_u, dim_u); horizon],
+        };
+        lg.check_dimensions()?;
+        lg.refresh_factors()?;
+        Ok(lg)
+    }
+
+    /// Checks that every vector has `horizon` entries of the declared shapes.
+    pub fn check_dimensions(&self) -> Result<(), LinearGaussianError> {
+        let (t_, x, u) = (self.horizon, self.dim_x, self.dim_u);
+        let lens = [
+            self.gain.len(),
+            self.bias.len(),
+            self.cov.len(),
+            self.chol_cov.len(),
+            self.inv_cov.len(),
+        ];
+        if lens.iter().any(|&l| l != t_) {
+            return Err(LinearGaussianError::Dimensions(format!(
+                "horizon {t_} but vector lengths {lens:?}"
+            )));
+        }
+        for t in 0..t_ {
+            let ok = self.gain[t].shape() == (u, x)
+                && self.bias[t].nrows() == u
+                && [&self.cov[t], &self.chol_cov[t], &self.inv_cov[t]]
+                    .iter()
+                    .all(|m| m.shape() == (u, u));
+            if !ok {
+                return Err(LinearGaussianError::Dimensions(format!(
+                    "step {t} does not match dX = {x}, dU = {u}"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Recomputes `chol_cov` and `inv_cov` from `cov` (its lower triangle is read).
+    pub fn refresh_factors(&mut self) -> Result<(), LinearGaussianError> {
+        let n = self.dim_u;
+        let mut buf = MemBuffer::new(
+            faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
+                n,
+                Par::Seq,
+                Default::default(),
+            ),
+        );
+        let stack = MemStack::new(&mut buf);
+        let mut linv = Mat::zeros(n, n);
+        for t in 0..self.horizon {
+            if !factor_into(
+                &self.cov[t],
+                &mut self.chol_cov[t],
+                &mut self.inv_cov[t],
+                &mut linv,
+                stack,
+            ) {
+                return Err(LinearGaussianError::NotPositiveDefinite { t });
+            }
+        }
+        Ok(())
+    }
+
+    /// log det Σ_t, from the Cholesky factor.
+    pub fn log_det_cov(&self, t: usize) -> f64 {
+        let l = &self.chol_cov[t];
+        2.0 * (0..self.dim_u).map(|i| l[(i, i)].ln()).sum::<f64>()
+    }
+
+    /// The action u = K_t x + k_t + L_t·noise at step t, written into `u_out` without allocating.
+    /// `noise` is a standard-normal dU-vector (zeros give the mean action).
+    pub fn act(&self, t: usize, x: &[f64], noise: &[f64], u_out: &mut [f64]) {
+        let (nx, nu) = (self.dim_x, self.dim_u);
+        assert!(x.len() == nx && noise.len() == nu && u_out.len() == nu);
+        let (gain, bias, chol) = (&self.gain[t], &self.bias[t], &self.chol_cov[t]);
+        for (i, ui) in u_out.iter_mut().enumerate() {
+            *ui = bias[i];
+        }
+        // Column-major storage: walk columns so the inner loop is contiguous.
+        for (j, &xj) in x.iter().enumerate() {
+            for (ui, kij) in u_out.iter_mut().zip(gain.col_as_slice(j)) {
+                *ui += kij * xj;
+            }
+        }
+        for (j, &ej) in noise.iter().enumerate() {
+            // L is lower triangular: column j only has entries in rows j..dU.
+            for (ui, lij) in u_out[j..].iter_mut().zip(&chol.col_as_slice(j)[j..]) {
+                *ui += lij * ej;
+            }
+        }
+    }
+
+    /// Number of f64 values of a controller in the flat layout (see the module doc).
+    pub fn flat_len(horizon: usize, dim_x: usize, dim_u: usize) -> usize {
+        horizon * (dim_u * dim_x + dim_u + dim_u * dim_u)
+    }
+
+    /// Writes the controller into `out` in the flat layout. Panics if `out` has the wrong length.
+    pub fn write_flat(&self, out: &mut [f64]) {
+        let (nx, nu) = (self.dim_x, self.dim_u);
+        assert_eq!(
+            out.len(),
+            Self::flat_len(self.horizon, nx, nu),
+            "flat buffer length"
+        );
+        let block = nu * nx + nu + nu * nu;
+        for (t, chunk) in out.chunks_exact_mut(block).enumerate() {
+            let (k_part, rest) = chunk.split_at_mut(nu * nx);
+            let (b_part, s_part) = rest.split_at_mut(nu);
+            for i in 0..nu {
+                for j in 0..nx {
+                    k_part[i * nx + j] = self.gain[t][(i, j)];
+                }
+                b_part[i] = self.bias[t][i];
+                for j in 0..nu {
+                    s_part[i * nu + j] = self.cov[t][(i, j)];
+                }
+            }
+        }
+    }
+
+    /// Decodes a controller from the flat layout and recomputes its factors.
+    pub fn from_flat(
+        horizon: usize,
+        dim_x: usize,
+        dim_u: usize,
+        flat: &[f64],
+    ) -> Result<Self, LinearGaussianError> {
+        let expected = Self::flat_len(horizon, dim_x, dim_u);
+        if flat.len() != expected {
+            return Err(LinearGaussianError::FlatLength {
+                expected,
+                got: flat.len(),
+            });
+        }
+        let (nx, nu) = (dim_x, dim_u);
+        let block = nu * nx + nu + nu * nu;
+        let mut gain = Vec::with_capacity(horizon);
+        let mut bias = Vec::with_capacity(horizon);
+        let mut cov = Vec::with_capacity(horizon);
+        for (t, chunk) in flat.chunks_exact(block).enumerate() {
+            if chunk.iter().any(|v| !v.is_finite()) {
+                return Err(LinearGaussianError::NonFinite { t });
+            }
+            let (k_part, rest) = chunk.split_at(nu * nx);
+            let (b_part, s_part) = rest.split_at(nu);
+            gain.push(Mat::from_fn(nu, nx, |i, j| k_part[i * nx + j]));
+            bias.push(Col::from_fn(nu, |i| b_part[i]));
+            // Symmetrise: a producer's rounding must not make the factorisation side-dependent.
+            cov.push(Mat::from_fn(nu, nu, |i, j| {
+                0.5 * (s_part[i * nu + j] + s_part[j * nu + i])
+            }));
+        }
+        let mut lg = Self {
+            horizon,
+            dim_x,
+            dim_u,
+            gain,
+            bias,
+            cov,
+            chol_cov: vec![Mat::zeros(nu, nu); horizon],
+            inv_cov: vec![Mat::zeros(nu, nu); horizon],
+        };
+        lg.refresh_factors()?;
+        Ok(lg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example() -> LinearGaussian {
+        let (t_, nx, nu) = (3, 4, 2);
+        let gain = (0..t_)
+            .map(|t| Mat::from_fn(nu, nx, |i, j| (t + 1) as f64 * 0.1 * (i as f64 - j as f64)))
+            .collect();
+        let bias = (0..t_)
+            .map(|t| Col::from_fn(nu, |i| t as f64 + 0.5 * i as f64))
+            .collect();
+        let cov = (0..t_)
+            .map(|t| Mat::from_fn(nu, nu, |i, j| if i == j { 2.0 + t as f64 } else { 0.5 }))
+            .collect();
+        LinearGaussian::from_parts(gain, bias, cov).unwrap()
+    }
+
+    #[test]
+    fn factors_reconstruct_covariance_and_inverse() {
+        let lg = example();
+        for t in 0..lg.horizon {
+            let l = &lg.chol_cov[t];
+            let llt = l * l.transpose();
+            let eye = &lg.cov[t] * &lg.inv_cov[t];
+            for i in 0..2 {
+                for j in 0..2 {
+                    assert!((llt[(i, j)] - lg.cov[t][(i, j)]).abs() < 1e-12);
+                    let id = if i == j { 1.0 } else { 0.0 };
+                    assert!((eye[(i, j)] - id).abs() < 1e-12);
+                }
+            }
+            assert_eq!(l[(0, 1)], 0.0, "factor must be lower triangular");
+            let det: f64 = lg.cov[t][(0, 0)] * lg.cov[t][(1, 1)] - 0.25;
+            assert!((lg.log_det_cov(t) - det.ln()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn act_is_gain_times_state_plus_bias_plus_factor_times_noise() {
+        let lg = example();
+        let x = [1.0, -2.0, 0.5, 3.0];
+        let noise = [0.3, -1.2];
+        let mut u = [0.0; 2];
+        lg.act(1, &x, &noise, &mut u);
+        for i in 0..2 {
+            let mut want = lg.bias[1][i];
+            for (j, xj) in x.iter().enumerate() {
+                want += lg.gain[1][(i, j)] * xj;
+            }
+            for (j, nj) in noise.iter().enumerate() {
+                want += lg.chol_cov[1][(i, j)] * nj;
+            }
+            assert!((u[i] - want).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn constant_controller_has_zero_gain_and_isotropic_covariance() {
+        let lg = LinearGaussian::constant(5, 3, 2, &[0.6, 0.7], 0.04);
+        let mut u = [0.0; 2];
+        lg.act(4, &[9.0, 9.0, 9.0], &[1.0, -1.0], &mut u);
+        assert!((u[0] - 0.8).abs() < 1e-12 && (u[1] - 0.5).abs() < 1e-12);
+        assert!((lg.inv_cov[2][(1, 1)] - 25.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn flat_round_trip_preserves_controller() {
+        let lg = example();
+        let mut flat = vec![0.0; LinearGaussian::flat_len(3, 4, 2)];
+        assert_eq!(flat.len(), 3 * (8 + 2 + 4));
+        lg.write_flat(&mut flat);
+        // Row-major K: entry (1, 0) of K_0 sits at index 1·dX + 0.
+        assert_eq!(flat[4], lg.gain[0][(1, 0)]);
+        let back = LinearGaussian::from_flat(3, 4, 2, &flat).unwrap();
+        for t in 0..3 {
+            assert_eq!(back.gain[t], lg.gain[t]);
+            assert_eq!(back.bias[t], lg.bias[t]);
+            assert_eq!(back.cov[t], lg.cov[t]);
+            assert!((&back.chol_cov[t] - &lg.chol_cov[t]).norm_max() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn from_flat_rejects_bad_input() {
+        let lg = example();
+        let mut flat = vec![0.0; LinearGaussian::flat_len(3, 4, 2)];
+        lg.write_flat(&mut flat);
+        assert!(matches!(
+            LinearGaussian::from_flat(3, 4, 2, &flat[1..]),
+            Err(LinearGaussianError::FlatLength { .. })
+        ));
+        let mut bad = flat.clone();
+        bad[14 + 10] = -5.0; // Σ_1[0][0] < 0
+        assert_eq!(
+            LinearGaussian::from_flat(3, 4, 2, &bad).unwrap_err(),
+            LinearGaussianError::NotPositiveDefinite { t: 1 }
+        );
+        let mut nan = flat;
+        nan[30] = f64::NAN;
+        assert_eq!(
+            LinearGaussian::from_flat(3, 4, 2, &nan).unwrap_err(),
+            LinearGaussianError::NonFinite { t: 2 }
+        );
+    }
 }
