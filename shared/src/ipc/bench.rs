@@ -125,7 +125,7 @@ fn iceoryx2_latencies(source: &Trajectory, samples: usize) -> Result<Vec<f64>, I
         let node = reader_domain.create_node("bench-learner")?;
         let subscriber = TrajectorySubscriber::new(&node, &reader_domain)?;
         let ack =
-            super::names::open_event(&node, ACK_SERVICE, reader_domain.ipc().to_workers_events())?
+            super::names::open_event(&node, ACK_SERVICE, reader_domain.ipc().workers_events())?
                 .notifier_builder()
                 .default_event_id(EVENT_DATA)
                 .create()
@@ -148,7 +148,7 @@ fn iceoryx2_latencies(source: &Trajectory, samples: usize) -> Result<Vec<f64>, I
     });
     let node = domain.create_node("bench-worker")?;
     let publisher = TrajectoryPublisher::new(&node, &domain, BENCH_HORIZON, BENCH_DIM_O)?;
-    let ack = super::names::open_event(&node, ACK_SERVICE, domain.ipc().to_workers_events())?
+    let ack = super::names::open_event(&node, ACK_SERVICE, domain.ipc().workers_events())?
         .listener_builder()
         .create()
         .map_err(iox("creating ack listener"))?;

@@ -199,24 +199,22 @@ impl<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> CopyReceiver<T> {
     }
 }
 
+type CopyFactory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<IpcService, T, ()>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<IpcService>;
+
 /// Opens the service `name` for `T` with the QoS of `to_workers` (commands) or not (status).
 fn open_copy_service<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
     node: &IpcNode,
     domain: &RunDomain,
     name: &str,
     to_workers: bool,
-) -> Result<
-    (
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<IpcService, T, ()>,
-        iceoryx2::service::port_factory::event::PortFactory<IpcService>,
-    ),
-    IpcError,
-> {
+) -> Result<(CopyFactory<T>, EventFactory), IpcError> {
     let ipc = domain.ipc();
     let (qos, events) = if to_workers {
-        (ipc.broadcast_qos(4, 2), ipc.to_workers_events())
+        (ipc.broadcast_qos(4, 2), ipc.workers_events())
     } else {
-        (ipc.status_qos(), ipc.to_learner_events())
+        (ipc.status_qos(), ipc.learner_events())
     };
     let service = qos
         .apply(

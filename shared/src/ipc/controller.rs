@@ -92,7 +92,7 @@ impl ControllerPublisher {
                 .map_err(iox("creating controller publisher"))?;
             publishers.push(publisher);
         }
-        let notifier = open_event(node, CONTROLLER_EVENT, domain.ipc().to_workers_events())?
+        let notifier = open_event(node, CONTROLLER_EVENT, domain.ipc().workers_events())?
             .notifier_builder()
             .default_event_id(EVENT_DATA)
             .create()
@@ -196,7 +196,7 @@ impl ControllerSubscriber {
                 .map_err(iox("creating controller subscriber"))?;
             subscribers.push(subscriber);
         }
-        let listener = open_event(node, CONTROLLER_EVENT, domain.ipc().to_workers_events())?
+        let listener = open_event(node, CONTROLLER_EVENT, domain.ipc().workers_events())?
             .listener_builder()
             .create()
             .map_err(iox("creating controller listener"))?;

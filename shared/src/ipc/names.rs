@@ -151,7 +151,7 @@ impl IpcConfig {
         }
     }
 
-    pub(crate) fn to_learner_events(&self) -> EventQos {
+    pub(crate) fn learner_events(&self) -> EventQos {
         EventQos {
             max_notifiers: 2 * self.max_workers,
             max_listeners: 4,
@@ -159,7 +159,7 @@ impl IpcConfig {
         }
     }
 
-    pub(crate) fn to_workers_events(&self) -> EventQos {
+    pub(crate) fn workers_events(&self) -> EventQos {
         EventQos {
             max_notifiers: 4,
             max_listeners: 2 * self.max_workers + 2,

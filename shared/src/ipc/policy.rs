@@ -80,7 +80,7 @@ impl PolicyPublisher {
             .max_loaned_samples(1)
             .create()
             .map_err(iox("creating policy publisher"))?;
-        let notifier = open_event(node, POLICY, domain.ipc().to_workers_events())?
+        let notifier = open_event(node, POLICY, domain.ipc().workers_events())?
             .notifier_builder()
             .default_event_id(EVENT_DATA)
             .create()
@@ -179,7 +179,7 @@ impl PolicySubscriber {
             .subscriber_builder()
             .create()
             .map_err(iox("creating policy subscriber"))?;
-        let listener = open_event(node, POLICY, domain.ipc().to_workers_events())?
+        let listener = open_event(node, POLICY, domain.ipc().workers_events())?
             .listener_builder()
             .create()
             .map_err(iox("creating policy listener"))?;

@@ -1,0 +1,215 @@
+//! The trajectory channel, worker → learner. A worker loans a sample, the rollout writes X
+//! (T × 96), U (T × 24), O (T × dO) and the per-step cost (T) straight into it, and `send()`
+//! hands the chunk to the learner, which reads the same memory in place: no serialisation and
+//! no intermediate buffer.
+//!
+//! Payload: one `[f64]` of [`TrajectoryLayout::len`] values holding four consecutive blocks,
+//! X, U, O (each row-major, one row per control step) and cost. Metadata lives in the
+//! [`TrajectoryHeader`] (iceoryx2 user header).
+//!
+//! Submodules: [`publisher`] (the worker's end) and [`subscriber`] (the learner's end).
+
+mod publisher;
+mod subscriber;
+
+pub use publisher::{TrajectoryLoan, TrajectoryPublisher, TrajectoryViewsMut};
+pub use subscriber::{TrajectorySample, TrajectorySubscriber};
+
+use crate::state::{ACTION_DIM, STATE_DIM};
+use iceoryx2::prelude::ZeroCopySend;
+use std::ops::Range;
+
+/// Smallest and largest observation dimension dO.
+pub const DIM_O_RANGE: std::ops::RangeInclusive<usize> = 3..=60;
+
+/// Why a trajectory is (in)valid; `u32` codes in [`TrajectoryHeader::reason`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ValidityReason {
+    /// The rollout is usable.
+    Ok = 0,
+    /// A state, action, observation or cost value is NaN or infinite.
+    NonFinite = 1,
+    /// rapier quarantined a body (it went non-finite and was rolled back).
+    Quarantine = 2,
+    /// A node moved faster than the blow-up threshold (m/s).
+    NodeTooFast = 3,
+    /// A cable was stretched beyond the strain limit.
+    CableOverstrained = 4,
+    /// The rollout was cut short (shutdown or a new command).
+    Aborted = 5,
+}
+
+impl ValidityReason {
+    /// The wire code.
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// Decodes a wire code; `None` for codes this build does not know.
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => Self::Ok,
+            1 => Self::NonFinite,
+            2 => Self::Quarantine,
+            3 => Self::NodeTooFast,
+            4 => Self::CableOverstrained,
+            5 => Self::Aborted,
+            _ => return None,
+        })
+    }
+}
+
+/// Metadata of one trajectory sample. `#[repr(C)]`, 64 bytes, no padding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tt4::ipc::TrajectoryHeader")]
+pub struct TrajectoryHeader {
+    /// Run this sample belongs to (set by the publisher from its domain).
+    pub run_id: u64,
+    /// Version of the global policy the worker had when it sampled.
+    pub policy_version: u64,
+    /// Wall-clock time (ns since the Unix epoch) of the loan (set by the publisher).
+    pub loaned_unix_ns: u64,
+    /// GPS iteration k.
+    pub iteration: u32,
+    /// Condition m (initial base face).
+    pub condition: u32,
+    /// Sample index within (iteration, condition).
+    pub sample: u32,
+    /// Id of the worker that produced it.
+    pub worker_id: u32,
+    /// Horizon T (control steps).
+    pub horizon: u32,
+    /// State dimension dX (set by the publisher: 96).
+    pub dim_x: u32,
+    /// Action dimension dU (set by the publisher: 24).
+    pub dim_u: u32,
+    /// Observation dimension dO (set by the publisher).
+    pub dim_o: u32,
+    /// 1 if the rollout is valid, 0 otherwise; kept in step with `reason` by `set_validity`.
+    pub valid: u32,
+    /// A [`ValidityReason`] code.
+    pub reason: u32,
+}
+
+impl Default for TrajectoryHeader {
+    /// All zero except: valid with reason [`ValidityReason::Ok`].
+    fn default() -> Self {
+        Self {
+            run_id: 0,
+            policy_version: 0,
+            loaned_unix_ns: 0,
+            iteration: 0,
+            condition: 0,
+            sample: 0,
+            worker_id: 0,
+            horizon: 0,
+            dim_x: 0,
+            dim_u: 0,
+            dim_o: 0,
+            valid: 1,
+            reason: ValidityReason::Ok.code(),
+        }
+    }
+}
+
+impl TrajectoryHeader {
+    /// Sets the valid flag and reason together.
+    pub fn set_validity(&mut self, reason: ValidityReason) {
+        self.valid = u32::from(reason == ValidityReason::Ok);
+        self.reason = reason.code();
+    }
+
+    /// True only when the flag is set and the reason is [`ValidityReason::Ok`].
+    pub fn is_valid(&self) -> bool {
+        self.valid == 1 && self.reason == ValidityReason::Ok.code()
+    }
+
+    /// The decoded reason (`None` for unknown codes, which callers must treat as invalid).
+    pub fn validity_reason(&self) -> Option<ValidityReason> {
+        ValidityReason::from_code(self.reason)
+    }
+}
+
+/// Where X, U, O and cost sit in a trajectory payload of horizon T and observation size dO.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrajectoryLayout {
+    /// T.
+    pub horizon: usize,
+    /// dO.
+    pub dim_o: usize,
+}
+
+impl TrajectoryLayout {
+    /// Values per control step: dX + dU + dO + 1.
+    pub const fn step_len(&self) -> usize {
+        STATE_DIM + ACTION_DIM + self.dim_o + 1
+    }
+
+    /// Payload length (f64 values).
+    pub const fn len(&self) -> usize {
+        self.horizon * self.step_len()
+    }
+
+    /// True for T = 0.
+    pub const fn is_empty(&self) -> bool {
+        self.horizon == 0
+    }
+
+    /// X, T × dX row-major.
+    pub const fn x(&self) -> Range<usize> {
+        0..self.horizon * STATE_DIM
+    }
+
+    /// U, T × dU row-major.
+    pub const fn u(&self) -> Range<usize> {
+        self.x().end..self.x().end + self.horizon * ACTION_DIM
+    }
+
+    /// O, T × dO row-major.
+    pub const fn o(&self) -> Range<usize> {
+        self.u().end..self.u().end + self.horizon * self.dim_o
+    }
+
+    /// Per-step cost, T.
+    pub const fn cost(&self) -> Range<usize> {
+        self.o().end..self.o().end + self.horizon
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layout_blocks_are_consecutive_and_cover_the_payload() {
+        let l = TrajectoryLayout {
+            horizon: 50,
+            dim_o: 6,
+        };
+        assert_eq!(l.len(), 50 * (96 + 24 + 6 + 1));
+        assert_eq!((l.x().start, l.x().end), (0, 50 * 96));
+        assert_eq!((l.u().start, l.u().len()), (50 * 96, 50 * 24));
+        assert_eq!((l.o().start, l.o().len()), (50 * 120, 50 * 6));
+        assert_eq!((l.cost().start, l.cost().end), (50 * 126, l.len()));
+    }
+
+    #[test]
+    fn validity_flag_and_reason_move_together() {
+        let mut h = TrajectoryHeader::default();
+        assert!(h.is_valid());
+        h.set_validity(ValidityReason::NodeTooFast);
+        assert_eq!((h.valid, h.reason), (0, 3));
+        assert!(!h.is_valid());
+        h.set_validity(ValidityReason::Ok);
+        assert!(h.is_valid());
+        h.reason = 99;
+        assert!(!h.is_valid());
+        assert_eq!(h.validity_reason(), None);
+        for code in 0..6 {
+            assert_eq!(ValidityReason::from_code(code).unwrap().code(), code);
+        }
+        assert_eq!(std::mem::size_of::<TrajectoryHeader>(), 64);
+    }
+}

@@ -1,0 +1,217 @@
+//! The worker's end of the trajectory channel: loan, write X, U, O and cost in place, send.
+
+use super::{DIM_O_RANGE, TrajectoryHeader, TrajectoryLayout, ValidityReason};
+use crate::ipc::names::{TRAJECTORY, open_event, service_name};
+use crate::ipc::{EVENT_DATA, IpcError, IpcNode, IpcService, RunDomain, iox, now_unix_ns};
+use crate::state::{ACTION_DIM, STATE_DIM};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
+use iceoryx2::sample_mut::SampleMut;
+use std::time::Duration;
+
+/// Mutable views of a loaned trajectory, borrowed together so a rollout can fill all four.
+#[derive(Debug)]
+pub struct TrajectoryViewsMut<'a> {
+    /// X, T × 96 row-major.
+    pub x: &'a mut [f64],
+    /// U, T × 24 row-major.
+    pub u: &'a mut [f64],
+    /// O, T × dO row-major.
+    pub o: &'a mut [f64],
+    /// Cost, T.
+    pub cost: &'a mut [f64],
+}
+
+/// A worker's sending end: publisher plus the notifier that wakes the learner.
+#[derive(Debug)]
+pub struct TrajectoryPublisher {
+    publisher: Publisher<IpcService, [f64], TrajectoryHeader>,
+    notifier: Notifier<IpcService>,
+    run_id: u64,
+    max_horizon: usize,
+    dim_o: usize,
+}
+
+impl TrajectoryPublisher {
+    /// A publisher for trajectories of up to `max_horizon` steps with observation size `dim_o`
+    /// (its shared memory is sized for exactly that).
+    pub fn new(
+        node: &IpcNode,
+        domain: &RunDomain,
+        max_horizon: usize,
+        dim_o: usize,
+    ) -> Result<Self, IpcError> {
+        if !DIM_O_RANGE.contains(&dim_o) {
+            return Err(IpcError::OutOfRange {
+                what: "observation dimension",
+                got: dim_o,
+                allowed: format!("{DIM_O_RANGE:?}"),
+            });
+        }
+        if max_horizon == 0 || max_horizon > u32::MAX as usize {
+            return Err(IpcError::OutOfRange {
+                what: "max horizon",
+                got: max_horizon,
+                allowed: "1..=u32::MAX".into(),
+            });
+        }
+        let ipc = domain.ipc();
+        let service = ipc
+            .trajectory_qos()
+            .apply(
+                node.service_builder(&service_name(TRAJECTORY)?)
+                    .publish_subscribe::<[f64]>()
+                    .user_header::<TrajectoryHeader>(),
+            )
+            .open_or_create()
+            .map_err(iox("opening trajectory service"))?;
+        let timeout = Duration::from_millis(ipc.send_timeout_ms);
+        let layout = TrajectoryLayout {
+            horizon: max_horizon,
+            dim_o,
+        };
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(layout.len())
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(2)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(move |info: &BackpressureInfo| bounded_retry(info, timeout))
+            .create()
+            .map_err(iox("creating trajectory publisher"))?;
+        let events = open_event(node, TRAJECTORY, ipc.learner_events())?;
+        let notifier = events
+            .notifier_builder()
+            .default_event_id(EVENT_DATA)
+            .create()
+            .map_err(iox("creating trajectory notifier"))?;
+        Ok(Self {
+            publisher,
+            notifier,
+            run_id: domain.run_id(),
+            max_horizon,
+            dim_o,
+        })
+    }
+
+    /// Loans a sample for `header.horizon` steps. The publisher fills in `run_id`, `dim_x`,
+    /// `dim_u`, `dim_o` and `loaned_unix_ns`; every payload value starts as NaN, so anything
+    /// the rollout forgets to write fails the learner's finiteness check.
+    pub fn loan(&self, mut header: TrajectoryHeader) -> Result<TrajectoryLoan<'_>, IpcError> {
+        let horizon = header.horizon as usize;
+        if horizon == 0 || horizon > self.max_horizon {
+            return Err(IpcError::OutOfRange {
+                what: "trajectory horizon",
+                got: horizon,
+                allowed: format!("1..={}", self.max_horizon),
+            });
+        }
+        let layout = TrajectoryLayout {
+            horizon,
+            dim_o: self.dim_o,
+        };
+        header.run_id = self.run_id;
+        header.dim_x = STATE_DIM as u32;
+        header.dim_u = ACTION_DIM as u32;
+        header.dim_o = self.dim_o as u32;
+        header.loaned_unix_ns = now_unix_ns();
+        let mut uninit = self
+            .publisher
+            .loan_slice_uninit(layout.len())
+            .map_err(iox("loaning trajectory sample"))?;
+        *uninit.user_header_mut() = header;
+        let sample = uninit.write_from_fn(|_| f64::NAN);
+        Ok(TrajectoryLoan {
+            sample,
+            notifier: &self.notifier,
+            layout,
+        })
+    }
+
+    /// The largest horizon this publisher can loan.
+    pub fn max_horizon(&self) -> usize {
+        self.max_horizon
+    }
+
+    /// The observation dimension dO.
+    pub fn dim_o(&self) -> usize {
+        self.dim_o
+    }
+}
+
+/// Retries a full learner queue with a 200 µs sleep (not a spin) until `timeout`, then fails.
+fn bounded_retry(info: &BackpressureInfo, timeout: Duration) -> BackpressureAction {
+    if info.elapsed_time < timeout {
+        std::thread::sleep(Duration::from_micros(200));
+        BackpressureAction::Retry
+    } else {
+        BackpressureAction::DiscardDataAndFail
+    }
+}
+
+/// A loaned trajectory in shared memory; dropping it without `send()` returns the chunk.
+#[derive(Debug)]
+pub struct TrajectoryLoan<'p> {
+    sample: SampleMut<IpcService, [f64], TrajectoryHeader>,
+    notifier: &'p Notifier<IpcService>,
+    layout: TrajectoryLayout,
+}
+
+impl TrajectoryLoan<'_> {
+    /// The header as it will be sent.
+    pub fn header(&self) -> &TrajectoryHeader {
+        self.sample.user_header()
+    }
+
+    /// Marks the rollout (in)valid, e.g. after a blow-up was detected.
+    pub fn set_validity(&mut self, reason: ValidityReason) {
+        self.sample.user_header_mut().set_validity(reason);
+    }
+
+    /// The payload layout.
+    pub fn layout(&self) -> TrajectoryLayout {
+        self.layout
+    }
+
+    /// X, T × 96 row-major.
+    pub fn x_mut(&mut self) -> &mut [f64] {
+        &mut self.sample.payload_mut()[self.layout.x()]
+    }
+
+    /// U, T × 24 row-major.
+    pub fn u_mut(&mut self) -> &mut [f64] {
+        &mut self.sample.payload_mut()[self.layout.u()]
+    }
+
+    /// O, T × dO row-major.
+    pub fn o_mut(&mut self) -> &mut [f64] {
+        &mut self.sample.payload_mut()[self.layout.o()]
+    }
+
+    /// Cost, T.
+    pub fn cost_mut(&mut self) -> &mut [f64] {
+        &mut self.sample.payload_mut()[self.layout.cost()]
+    }
+
+    /// All four views at once.
+    pub fn views_mut(&mut self) -> TrajectoryViewsMut<'_> {
+        let layout = self.layout;
+        let payload = self.sample.payload_mut();
+        let (x, rest) = payload.split_at_mut(layout.x().len());
+        let (u, rest) = rest.split_at_mut(layout.u().len());
+        let (o, cost) = rest.split_at_mut(layout.o().len());
+        TrajectoryViewsMut { x, u, o, cost }
+    }
+
+    /// Publishes the sample and wakes the learner; returns the number of receivers. Blocks
+    /// (sleeping) while the learner's queue is full, up to `send_timeout_ms`.
+    pub fn send(self) -> Result<usize, IpcError> {
+        let delivered = self.sample.send().map_err(iox("sending trajectory"))?;
+        self.notifier
+            .notify()
+            .map_err(iox("notifying trajectory"))?;
+        Ok(delivered)
+    }
+}
