@@ -1,1 +1,227 @@
-//! (in progress)
+//! Observation spaces: what the global policy sees, selectable by name.
+//!
+//! Accelerometers sit at rod centres and measure specific force f = a − g (so a robot at rest reads
+//! −g, i.e. +9.81 m/s² up), averaged over the last control step (a 10 Hz box filter). Each rod has two
+//! sensing axes: its own axis (b → a of [`crate::geometry::RODS_NODES`]), and the radial axis — the
+//! direction from the robot's centre to the rod's centre, made orthogonal to the rod. The radial axis
+//! stands for an IMU that cannot spin about the rod (on the TT-4 the cables hold the end caps; in the
+//! model the anchors are on the axis, so the capsule's own spin is a modelling artefact we ignore).
+//!
+//! | name | dim | content |
+//! |---|---|---|
+//! | `acc12` | 12 | both axes of every rod |
+//! | `acc6` | 6 | the rod axis of every rod (the hardware's six 1-D sensors) |
+//! | `acc3` | 3 | the rod axis of rods 0, 2, 4 (one per orthogonal pair: mutually non-parallel) |
+//! | `acc12-nograv`, `acc6-nograv`, `acc3-nograv` | 12, 6, 3 | the same with gravity removed (a, not a − g) |
+//! | `gravity` | 12 | −g on both axes of every rod (orientation only) |
+//! | `rods` | 18 | rod vectors a − b (m) in the world frame |
+//! | `motors` | 24 | motor rest lengths (m) |
+//!
+//! Spaces combine with `+`, e.g. `rods+motors` (42-d), in the order written.
+
+use crate::geometry::{self, RODS_NODES};
+use crate::params::ParamError;
+use crate::sim::Simulator;
+use crate::state::{CABLES, RODS};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+/// One elementary observation block.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObsBlock {
+    Acc12 { gravity: bool },
+    Acc6 { gravity: bool },
+    Acc3 { gravity: bool },
+    Gravity,
+    Rods,
+    Motors,
+}
+
+const ACC3_RODS: [usize; 3] = [0, 2, 4];
+
+impl ObsBlock {
+    fn parse(name: &str) -> Option<Self> {
+        Some(match name {
+            "acc12" => Self::Acc12 { gravity: true },
+            "acc6" => Self::Acc6 { gravity: true },
+            "acc3" => Self::Acc3 { gravity: true },
+            "acc12-nograv" => Self::Acc12 { gravity: false },
+            "acc6-nograv" => Self::Acc6 { gravity: false },
+            "acc3-nograv" => Self::Acc3 { gravity: false },
+            "gravity" => Self::Gravity,
+            "rods" => Self::Rods,
+            "motors" => Self::Motors,
+            _ => return None,
+        })
+    }
+
+    /// Dimension of the block.
+    pub fn dim(self) -> usize {
+        match self {
+            Self::Acc12 { .. } | Self::Gravity => 2 * RODS,
+            Self::Acc6 { .. } => RODS,
+            Self::Acc3 { .. } => 3,
+            Self::Rods => 3 * RODS,
+            Self::Motors => CABLES,
+        }
+    }
+}
+
+/// The names accepted by [`ObservationSpace::parse`] (each may be combined with `+`).
+pub const OBS_NAMES: [&str; 9] = [
+    "acc12",
+    "acc6",
+    "acc3",
+    "acc12-nograv",
+    "acc6-nograv",
+    "acc3-nograv",
+    "gravity",
+    "rods",
+    "motors",
+];
+
+/// A named observation space, possibly a combination of blocks.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ObservationSpace {
+    name: String,
+    blocks: Vec<ObsBlock>,
+    dim: usize,
+}
+
+impl ObservationSpace {
+    /// Parses a name such as `acc3` or `rods+motors`.
+    pub fn parse(name: &str) -> Result<Self, ParamError> {
+        let mut blocks = Vec::new();
+        for part in name.split('+') {
+            let block = ObsBlock::parse(part.trim()).ok_or_else(|| {
+                ParamError::new(
+                    "observation space",
+                    name,
+                    &format!(
+                        "unknown part {part:?}; known: {} (combine with +)",
+                        OBS_NAMES.join(", ")
+                    ),
+                )
+            })?;
+            blocks.push(block);
+        }
+        let dim = blocks.iter().map(|b| b.dim()).sum();
+        Ok(Self {
+            name: name.to_string(),
+            blocks,
+            dim,
+        })
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    pub fn blocks(&self) -> &[ObsBlock] {
+        &self.blocks
+    }
+
+    /// Writes the observation of the simulator's current state into `out` (length [`Self::dim`]).
+    pub fn observe(&self, sim: &Simulator, out: &mut [f64]) {
+        assert_eq!(out.len(), self.dim, "observation buffer of {}", self.name);
+        let frames = rod_frames(sim);
+        let g = [0.0, 0.0, -sim.config().sim.gravity_m_per_s2];
+        let acc = sim.rod_accelerations();
+        let specific = |r: usize, gravity: bool| -> [f64; 3] {
+            if gravity {
+                geometry::sub(acc[r], g)
+            } else {
+                acc[r]
+            }
+        };
+        let mut i = 0;
+        for &block in &self.blocks {
+            match block {
+                ObsBlock::Acc12 { gravity } => {
+                    for (r, frame) in frames.iter().enumerate() {
+                        let f = specific(r, gravity);
+                        out[i] = geometry::dot(f, frame.axis);
+                        out[i + 1] = geometry::dot(f, frame.radial);
+                        i += 2;
+                    }
+                }
+                ObsBlock::Acc6 { gravity } => {
+                    for (r, frame) in frames.iter().enumerate() {
+                        out[i] = geometry::dot(specific(r, gravity), frame.axis);
+                        i += 1;
+                    }
+                }
+                ObsBlock::Acc3 { gravity } => {
+                    for r in ACC3_RODS {
+                        out[i] = geometry::dot(specific(r, gravity), frames[r].axis);
+                        i += 1;
+                    }
+                }
+                ObsBlock::Gravity => {
+                    let up = g.map(|v| -v);
+                    for frame in &frames {
+                        out[i] = geometry::dot(up, frame.axis);
+                        out[i + 1] = geometry::dot(up, frame.radial);
+                        i += 2;
+                    }
+                }
+                ObsBlock::Rods => {
+                    let nodes = sim.nodes();
+                    for &(a, b) in &RODS_NODES {
+                        out[i..i + 3].copy_from_slice(&geometry::sub(nodes[a], nodes[b]));
+                        i += 3;
+                    }
+                }
+                ObsBlock::Motors => {
+                    out[i..i + CABLES].copy_from_slice(sim.rest_lengths());
+                    i += CABLES;
+                }
+            }
+        }
+    }
+
+    /// Adds independent Gaussian sensor noise of standard deviation `std` to every entry.
+    pub fn add_noise(out: &mut [f64], std: f64, rng: &mut impl Rng) {
+        if std > 0.0 {
+            for v in out {
+                *v += std * rng.sample::<f64, _>(StandardNormal);
+            }
+        }
+    }
+}
+
+impl std::str::FromStr for ObservationSpace {
+    type Err = ParamError;
+    fn from_str(s: &str) -> Result<Self, ParamError> {
+        Self::parse(s)
+    }
+}
+
+/// The two sensing axes of a rod (unit vectors, world frame).
+#[derive(Clone, Copy, Debug)]
+pub struct RodFrame {
+    pub axis: [f64; 3],
+    pub radial: [f64; 3],
+}
+
+/// Sensing axes of all rods.
+pub fn rod_frames(sim: &Simulator) -> [RodFrame; RODS] {
+    let nodes = sim.nodes();
+    let com = sim.com();
+    let mut frames = [RodFrame {
+        axis: [0.0; 3],
+        radial: [0.0; 3],
+    }; RODS];
+    for (frame, &(a, b)) in frames.iter_mut().zip(RODS_NODES.iter()) {
+        let axis = geometry::normalize(geometry::sub(nodes[a], nodes[b]));
+        let centre = [0, 1, 2].map(|k| (nodes[a][k] + nodes[b][k]) / 2.0 - com[k]);
+        let along = geometry::dot(centre, axis);
+        let radial = geometry::normalize([0, 1, 2].map(|k| centre[k] - along * axis[k]));
+        *frame = RodFrame { axis, radial };
+    }
+    frames
+}

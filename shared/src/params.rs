@@ -1,1 +1,398 @@
-//! (in progress)
+//! Physical parameters of the TT-4 and of the simulator, with the "TT-4 nominal" defaults of
+//! `../shared/research/tensegrity.md` §7 and the "Jianlan" set as a named alternative. Everything can
+//! be overridden from TOML (`[robot]`, `[sim]`, `[sim.terrain]`); [`SimConfig::validate`] rejects
+//! impossible values with a message naming the field and the value.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Robot parameters (SI units).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotParams {
+    /// Rod length node to node (m).
+    pub rod_length_m: f64,
+    /// Rod collision radius (m).
+    pub rod_radius_m: f64,
+    /// Mass of one rod (kg).
+    pub rod_mass_kg: f64,
+    /// Cable stiffness k (N/m).
+    pub cable_stiffness_n_per_m: f64,
+    /// Cable damping c (N s/m), clipped so that |c l̇| ≤ |k (l − l0)| (NTRT).
+    pub cable_damping_ns_per_m: f64,
+    /// Pretension at the Jessen build geometry (N): l0_nominal = l_build − T0 / k.
+    pub pretension_n: f64,
+    /// Motor speed limit on the rest length (m/s).
+    pub motor_speed_m_per_s: f64,
+    /// Maximum cable tension the motor will pull against (N).
+    pub max_tension_n: f64,
+    /// Lower end of the rest-length window (m).
+    pub rest_length_min_m: f64,
+    /// Upper end of the rest-length window (m).
+    pub rest_length_max_m: f64,
+}
+
+impl RobotParams {
+    /// The default "TT-4 nominal" set: seed-paper rod length, B. Cera's TT-4 cable and motor values.
+    pub fn tt4_nominal() -> Self {
+        Self {
+            rod_length_m: 1.033,
+            rod_radius_m: 0.0127,
+            rod_mass_kg: 0.45,
+            cable_stiffness_n_per_m: 515.0,
+            cable_damping_ns_per_m: 20.0,
+            pretension_n: 17.5,
+            motor_speed_m_per_s: 0.15,
+            max_tension_n: 1000.0,
+            rest_length_min_m: 0.01,
+            rest_length_max_m: 0.70,
+        }
+    }
+
+    /// E. Zhu's "TT4 parameters for Jianlan" (NTRT commit bbe80a5a).
+    pub fn jianlan() -> Self {
+        Self {
+            rod_length_m: 1.04,
+            rod_radius_m: 0.014,
+            rod_mass_kg: 0.529,
+            cable_stiffness_n_per_m: 258.25,
+            cable_damping_ns_per_m: 10.0,
+            pretension_n: 10.0,
+            motor_speed_m_per_s: 0.05,
+            max_tension_n: 4000.0,
+            rest_length_min_m: 0.01,
+            rest_length_max_m: 0.70,
+        }
+    }
+
+    /// A named parameter set: `tt4-nominal` or `jianlan`.
+    pub fn preset(name: &str) -> Result<Self, ParamError> {
+        match name {
+            "tt4-nominal" => Ok(Self::tt4_nominal()),
+            "jianlan" => Ok(Self::jianlan()),
+            other => Err(ParamError::new(
+                "robot.preset",
+                other,
+                "known presets: tt4-nominal, jianlan",
+            )),
+        }
+    }
+
+    /// Cable length at the Jessen build geometry (m).
+    pub fn build_cable_length_m(&self) -> f64 {
+        crate::geometry::jessen_cable_length(self.rod_length_m)
+    }
+
+    /// Nominal rest length l0 = l_build − T0/k (m).
+    pub fn nominal_rest_length_m(&self) -> f64 {
+        self.build_cable_length_m() - self.pretension_n / self.cable_stiffness_n_per_m
+    }
+}
+
+impl Default for RobotParams {
+    fn default() -> Self {
+        Self::tt4_nominal()
+    }
+}
+
+/// Terrain kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TerrainKind {
+    /// A flat plane at z = 0.
+    Flat,
+    /// Discontinuous ground: seeded random blocks (steps) on a square grid.
+    Rough,
+}
+
+impl std::str::FromStr for TerrainKind {
+    type Err = ParamError;
+    fn from_str(s: &str) -> Result<Self, ParamError> {
+        match s {
+            "flat" => Ok(Self::Flat),
+            "rough" => Ok(Self::Rough),
+            other => Err(ParamError::new(
+                "terrain",
+                other,
+                "known terrains: flat, rough",
+            )),
+        }
+    }
+}
+
+/// Terrain parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerrainParams {
+    pub kind: TerrainKind,
+    /// Maximum block height on rough ground (m); heights are uniform in [0, this].
+    pub block_height_m: f64,
+    /// Side of one square block (m).
+    pub block_size_m: f64,
+    /// Side of the square of blocks, centred on the start (m).
+    pub extent_m: f64,
+    /// Seed of the block heights.
+    pub seed: u64,
+}
+
+impl Default for TerrainParams {
+    fn default() -> Self {
+        Self {
+            kind: TerrainKind::Flat,
+            block_height_m: 0.05,
+            block_size_m: 0.5,
+            extent_m: 30.0,
+            seed: 0,
+        }
+    }
+}
+
+/// Simulator parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimParams {
+    /// Physics step (s). Explicit cable forces need ≤ 1 ms for the TT-4 values.
+    pub dt_s: f64,
+    /// Control period (s): one control step is `control_period_s / dt_s` physics steps.
+    pub control_period_s: f64,
+    /// Gravity magnitude (m/s²), along −z.
+    pub gravity_m_per_s2: f64,
+    /// Rod–ground (and rod–rod) friction coefficient.
+    pub friction: f64,
+    /// rapier solver substeps per physics step.
+    pub solver_iterations: usize,
+    /// Time the start state settles after the drop (s).
+    pub settle_s: f64,
+    /// Blow-up threshold on any node speed (m/s).
+    pub max_node_speed_m_per_s: f64,
+    /// Blow-up threshold on a cable's geometric strain (l − l_build) / l_build.
+    pub max_cable_strain: f64,
+    pub terrain: TerrainParams,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            dt_s: 0.001,
+            control_period_s: 0.1,
+            gravity_m_per_s2: 9.81,
+            friction: 1.0,
+            solver_iterations: 4,
+            settle_s: 2.0,
+            max_node_speed_m_per_s: 50.0,
+            max_cable_strain: 0.5,
+            terrain: TerrainParams::default(),
+        }
+    }
+}
+
+impl SimParams {
+    /// Physics steps per control step.
+    pub fn substeps(&self) -> usize {
+        (self.control_period_s / self.dt_s).round() as usize
+    }
+}
+
+/// Robot and simulator parameters together: what a [`crate::sim::Simulator`] is built from.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    pub robot: RobotParams,
+    pub sim: SimParams,
+}
+
+/// A parameter that is out of range or unknown, naming the field and the value.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{field} = {value}: {why}")]
+pub struct ParamError {
+    pub field: String,
+    pub value: String,
+    pub why: String,
+}
+
+impl ParamError {
+    pub fn new(field: &str, value: impl std::fmt::Display, why: &str) -> Self {
+        Self {
+            field: field.into(),
+            value: value.to_string(),
+            why: why.into(),
+        }
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ParamError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, "must be a finite number > 0"))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, "must be a finite number ≥ 0"))
+    }
+}
+
+impl SimConfig {
+    /// Checks every parameter; the first impossible one is reported.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let r = &self.robot;
+        positive("robot.rod_length_m", r.rod_length_m)?;
+        positive("robot.rod_radius_m", r.rod_radius_m)?;
+        if r.rod_radius_m >= r.rod_length_m / 4.0 {
+            return Err(ParamError::new(
+                "robot.rod_radius_m",
+                r.rod_radius_m,
+                "must be below a quarter of the rod length",
+            ));
+        }
+        positive("robot.rod_mass_kg", r.rod_mass_kg)?;
+        positive("robot.cable_stiffness_n_per_m", r.cable_stiffness_n_per_m)?;
+        non_negative("robot.cable_damping_ns_per_m", r.cable_damping_ns_per_m)?;
+        non_negative("robot.pretension_n", r.pretension_n)?;
+        positive("robot.motor_speed_m_per_s", r.motor_speed_m_per_s)?;
+        positive("robot.max_tension_n", r.max_tension_n)?;
+        positive("robot.rest_length_min_m", r.rest_length_min_m)?;
+        positive("robot.rest_length_max_m", r.rest_length_max_m)?;
+        if r.rest_length_min_m >= r.rest_length_max_m {
+            return Err(ParamError::new(
+                "robot.rest_length_min_m",
+                format!("{} (max {})", r.rest_length_min_m, r.rest_length_max_m),
+                "the rest-length window is inverted: min must be below max",
+            ));
+        }
+        let l0 = r.nominal_rest_length_m();
+        if !(r.rest_length_min_m..=r.rest_length_max_m).contains(&l0) {
+            return Err(ParamError::new(
+                "robot.pretension_n",
+                r.pretension_n,
+                &format!(
+                    "gives a nominal rest length of {l0:.4} m outside the window [{}, {}] m",
+                    r.rest_length_min_m, r.rest_length_max_m
+                ),
+            ));
+        }
+        let s = &self.sim;
+        positive("sim.dt_s", s.dt_s)?;
+        if s.dt_s > 0.01 {
+            return Err(ParamError::new(
+                "sim.dt_s",
+                s.dt_s,
+                "explicit cable forces are unstable above 10 ms (use ≤ 1 ms)",
+            ));
+        }
+        positive("sim.control_period_s", s.control_period_s)?;
+        let ratio = s.control_period_s / s.dt_s;
+        if ratio < 1.0 || (ratio - ratio.round()).abs() > 1e-6 {
+            return Err(ParamError::new(
+                "sim.control_period_s",
+                s.control_period_s,
+                "must be a whole multiple of sim.dt_s",
+            ));
+        }
+        non_negative("sim.gravity_m_per_s2", s.gravity_m_per_s2)?;
+        non_negative("sim.friction", s.friction)?;
+        if s.solver_iterations == 0 {
+            return Err(ParamError::new("sim.solver_iterations", 0, "must be ≥ 1"));
+        }
+        non_negative("sim.settle_s", s.settle_s)?;
+        positive("sim.max_node_speed_m_per_s", s.max_node_speed_m_per_s)?;
+        positive("sim.max_cable_strain", s.max_cable_strain)?;
+        let t = &s.terrain;
+        non_negative("sim.terrain.block_height_m", t.block_height_m)?;
+        positive("sim.terrain.block_size_m", t.block_size_m)?;
+        positive("sim.terrain.extent_m", t.extent_m)?;
+        if t.kind == TerrainKind::Rough && t.extent_m / t.block_size_m > 400.0 {
+            return Err(ParamError::new(
+                "sim.terrain.block_size_m",
+                t.block_size_m,
+                "too small for the extent: at most 400 blocks per side",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Parses TOML text; unknown fields and impossible values are errors.
+    pub fn from_toml_str(text: &str) -> Result<Self, String> {
+        let cfg: SimConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        cfg.validate().map_err(|e| e.to_string())?;
+        Ok(cfg)
+    }
+
+    /// Loads and validates a TOML file; the error names the file.
+    pub fn from_toml_file(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+        Self::from_toml_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_match_the_research_note() {
+        let c = SimConfig::default();
+        c.validate().unwrap();
+        assert!((c.robot.nominal_rest_length_m() - 0.5986).abs() < 1e-3);
+        assert_eq!(c.sim.substeps(), 100);
+        let j = SimConfig {
+            robot: RobotParams::jianlan(),
+            ..Default::default()
+        };
+        j.validate().unwrap();
+        assert!((j.robot.nominal_rest_length_m() - 0.5982).abs() < 1e-3);
+    }
+
+    #[test]
+    fn impossible_values_are_rejected_by_name() {
+        let e = SimConfig::from_toml_str("[robot]\ncable_stiffness_n_per_m = -5.0\n").unwrap_err();
+        assert!(
+            e.contains("robot.cable_stiffness_n_per_m") && e.contains("-5"),
+            "{e}"
+        );
+        let e =
+            SimConfig::from_toml_str("[robot]\nrest_length_min_m = 0.7\nrest_length_max_m = 0.5\n")
+                .unwrap_err();
+        assert!(
+            e.contains("rest_length_min_m") && e.contains("inverted"),
+            "{e}"
+        );
+        let e = SimConfig::from_toml_str("[sim]\ndt_s = 0.0\n").unwrap_err();
+        assert!(e.contains("sim.dt_s"), "{e}");
+        let e = SimConfig::from_toml_str("[sim]\ndt_s = -0.001\n").unwrap_err();
+        assert!(e.contains("sim.dt_s"), "{e}");
+        let e = SimConfig::from_toml_str("[robot]\nstiffness = 3.0\n").unwrap_err();
+        assert!(e.contains("stiffness"), "{e}");
+        let e = SimConfig::from_toml_str("[sim.terrain]\nkind = \"lava\"\n").unwrap_err();
+        assert!(e.contains("lava"), "{e}");
+        assert!(
+            "lava"
+                .parse::<TerrainKind>()
+                .unwrap_err()
+                .to_string()
+                .contains("lava")
+        );
+        assert!(
+            RobotParams::preset("tt5")
+                .unwrap_err()
+                .to_string()
+                .contains("tt5")
+        );
+    }
+
+    #[test]
+    fn toml_overrides_single_fields() {
+        let c = SimConfig::from_toml_str(
+            "[robot]\nrod_mass_kg = 0.5\n[sim.terrain]\nkind = \"rough\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.robot.rod_mass_kg, 0.5);
+        assert_eq!(c.robot.cable_stiffness_n_per_m, 515.0);
+        assert_eq!(c.sim.terrain.kind, TerrainKind::Rough);
+    }
+}

@@ -1,1 +1,153 @@
-//! (in progress)
+//! Running a controller on a simulator for T control steps, recording X (T × 96), U (T × 24),
+//! O (T × dO) and the cost (T) straight into caller-provided buffers (for the cluster: a loaned
+//! shared-memory sample).
+//!
+//! Convention: row t holds x_t (the state before step t), o_t, the applied action u_t (the targets
+//! after clamping to the rest-length window) and cost_t = l(x_t, u_t).
+
+use crate::controller::Controller;
+use crate::cost::StepCost;
+use crate::geometry;
+use crate::obs::ObservationSpace;
+use crate::sim::start::HEADING;
+use crate::sim::{Invalid, Simulator};
+use crate::state::{ACTION_DIM, STATE_DIM};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+/// Where a rollout writes its trajectory; every slice is row-major with `steps` rows.
+pub struct TrajectoryBuffers<'a> {
+    pub x: &'a mut [f64],
+    pub u: &'a mut [f64],
+    pub o: &'a mut [f64],
+    pub cost: &'a mut [f64],
+}
+
+/// An owned trajectory (tests, evaluation and the in-process paths).
+#[derive(Clone, Debug, Default)]
+pub struct Trajectory {
+    pub x: Vec<f64>,
+    pub u: Vec<f64>,
+    pub o: Vec<f64>,
+    pub cost: Vec<f64>,
+}
+
+impl Trajectory {
+    pub fn zeros(steps: usize, dim_o: usize) -> Self {
+        Self {
+            x: vec![0.0; steps * STATE_DIM],
+            u: vec![0.0; steps * ACTION_DIM],
+            o: vec![0.0; steps * dim_o],
+            cost: vec![0.0; steps],
+        }
+    }
+
+    pub fn buffers(&mut self) -> TrajectoryBuffers<'_> {
+        TrajectoryBuffers {
+            x: &mut self.x,
+            u: &mut self.u,
+            o: &mut self.o,
+            cost: &mut self.cost,
+        }
+    }
+}
+
+/// What a rollout did.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RolloutSummary {
+    /// Control steps completed.
+    pub steps: usize,
+    /// CoM displacement along the heading (m).
+    pub distance_m: f64,
+    /// Closed faces stood on, in order, without repeats in a row (the start face first).
+    pub faces: Vec<usize>,
+    /// Final CoM (m, world).
+    pub final_com: [f64; 3],
+    /// Why the rollout blew up, if it did (later rows are zero).
+    pub invalid: Option<Invalid>,
+}
+
+impl RolloutSummary {
+    /// Number of closed-face transitions.
+    pub fn transitions(&self) -> usize {
+        self.faces.len().saturating_sub(1)
+    }
+}
+
+/// Options of one rollout.
+#[derive(Clone, Copy, Debug)]
+pub struct RolloutOptions {
+    pub steps: usize,
+    /// Standard deviation of additive Gaussian sensor noise on the observation.
+    pub obs_noise_std: f64,
+}
+
+/// Runs `controller` on `sim` for `opts.steps` control steps.
+pub fn run(
+    sim: &mut Simulator,
+    controller: &mut dyn Controller,
+    obs: &ObservationSpace,
+    cost: &StepCost,
+    opts: RolloutOptions,
+    rng: &mut impl Rng,
+    mut out: Option<TrajectoryBuffers<'_>>,
+) -> RolloutSummary {
+    let dim_o = obs.dim();
+    let mut x = [0.0; STATE_DIM];
+    let mut u = [0.0; ACTION_DIM];
+    let mut noise = [0.0; ACTION_DIM];
+    let mut o = vec![0.0; dim_o];
+    let start = sim.com();
+    let mut faces = vec![sim.ground_face()];
+    let (lo, hi) = (
+        sim.config().robot.rest_length_min_m,
+        sim.config().robot.rest_length_max_m,
+    );
+    controller.reset();
+    let mut steps = 0;
+    let mut invalid = sim.invalid();
+    if let Some(b) = out.as_mut() {
+        assert_eq!(b.x.len(), opts.steps * STATE_DIM, "x buffer");
+        assert_eq!(b.u.len(), opts.steps * ACTION_DIM, "u buffer");
+        assert_eq!(b.o.len(), opts.steps * dim_o, "o buffer");
+        assert_eq!(b.cost.len(), opts.steps, "cost buffer");
+        b.x.fill(0.0);
+        b.u.fill(0.0);
+        b.o.fill(0.0);
+        b.cost.fill(0.0);
+    }
+    while steps < opts.steps && invalid.is_none() {
+        let t = steps;
+        sim.write_state(&mut x);
+        obs.observe(sim, &mut o);
+        ObservationSpace::add_noise(&mut o, opts.obs_noise_std, rng);
+        for n in noise.iter_mut() {
+            *n = rng.sample(StandardNormal);
+        }
+        controller.act(t, &x, &o, &noise, &mut u);
+        for v in u.iter_mut() {
+            *v = if v.is_finite() { v.clamp(lo, hi) } else { lo };
+        }
+        let c = cost.value(&x, &u);
+        if let Some(b) = out.as_mut() {
+            b.x[t * STATE_DIM..(t + 1) * STATE_DIM].copy_from_slice(&x);
+            b.u[t * ACTION_DIM..(t + 1) * ACTION_DIM].copy_from_slice(&u);
+            b.o[t * dim_o..(t + 1) * dim_o].copy_from_slice(&o);
+            b.cost[t] = c;
+        }
+        invalid = sim.step_control(&u);
+        steps += 1;
+        let face = sim.ground_face();
+        if geometry::is_closed(face) && faces.last() != Some(&face) {
+            faces.push(face);
+        }
+    }
+    let end = sim.com();
+    RolloutSummary {
+        steps,
+        distance_m: geometry::dot(geometry::sub(end, start), HEADING),
+        faces,
+        final_com: end,
+        invalid,
+    }
+}

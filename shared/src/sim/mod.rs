@@ -1,0 +1,474 @@
+//! The rapier world of one TT-4: six capsule rods, 24 explicit cables with motors, and the ground.
+//!
+//! [`Simulator`] hides the rapier plumbing (sets, pipeline, broad and narrow phase) behind the
+//! robot's own terms: motor targets in, node positions, velocities, rest lengths and rod
+//! accelerations out. Cable forces are recomputed from the rods' poses and applied before every
+//! physics step (user forces persist in rapier, so each rod's force is reset first). Blow-ups —
+//! non-finite values, rapier's NaN quarantine, a node faster than the speed limit, a cable
+//! overstretched — mark the simulator invalid with the reason; they never pass silently.
+//!
+//! Submodules: [`cable`] (cable law and motor), [`terrain`] (flat and rough ground), [`start`]
+//! (settled start states on a base face).
+
+pub mod cable;
+pub mod start;
+pub mod terrain;
+
+use crate::geometry::{self, CABLES_NODES, RODS_NODES};
+use crate::params::{ParamError, SimConfig};
+use crate::state::{CABLES, NODES, POS_OFFSET, REST_OFFSET, RODS, STATE_DIM, VEL_OFFSET};
+use cable::CableLaw;
+use rapier3d::prelude::*;
+
+/// Why a rollout was marked invalid. The discriminants are stable: they travel over IPC.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[repr(u32)]
+pub enum Invalid {
+    /// A position, velocity or force became NaN or infinite.
+    NonFinite = 1,
+    /// rapier quarantined a body (it went non-finite inside the solver).
+    Quarantine = 2,
+    /// A node moved faster than `sim.max_node_speed_m_per_s`.
+    NodeTooFast = 3,
+    /// A cable was stretched beyond `sim.max_cable_strain` of its build length.
+    CableOverstrained = 4,
+}
+
+impl Invalid {
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::NonFinite),
+            2 => Some(Self::Quarantine),
+            3 => Some(Self::NodeTooFast),
+            4 => Some(Self::CableOverstrained),
+            _ => None,
+        }
+    }
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::NonFinite => "non-finite state",
+            Self::Quarantine => "rapier quarantined a body",
+            Self::NodeTooFast => "node faster than the speed limit",
+            Self::CableOverstrained => "cable overstretched",
+        }
+    }
+}
+
+/// The rapier state of one world. Everything but the pipeline (pure workspace) is cloneable, which
+/// makes settled start states cheap, exact snapshots.
+#[derive(Clone)]
+struct RapierState {
+    params: IntegrationParameters,
+    gravity: Vector,
+    islands: IslandManager,
+    broad_phase: DefaultBroadPhase,
+    narrow_phase: NarrowPhase,
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    soft_bodies: SoftBodySet,
+}
+
+/// One simulated TT-4.
+pub struct Simulator {
+    config: SimConfig,
+    law: CableLaw,
+    world: RapierState,
+    pipeline: PhysicsPipeline,
+    ccd: CCDSolver,
+    rods: [RigidBodyHandle; RODS],
+    /// Motor rest lengths l0 (m) and their targets (m).
+    rest: [f64; CABLES],
+    target: [f64; CABLES],
+    /// Node positions (m) and velocities (m/s), world frame, refreshed after every physics step.
+    nodes: [[f64; 3]; NODES],
+    node_vel: [[f64; 3]; NODES],
+    /// Rod-centre velocities at the start of the current control step, and the mean rod-centre
+    /// acceleration over the last completed control step (m/s²).
+    rod_vel_at_control_start: [[f64; 3]; RODS],
+    rod_accel: [[f64; 3]; RODS],
+    tension: [f64; CABLES],
+    time_s: f64,
+    invalid: Option<Invalid>,
+    build_cable_length: f64,
+}
+
+impl Clone for Simulator {
+    fn clone(&self) -> Self {
+        Self {
+            config: self.config.clone(),
+            law: self.law,
+            world: self.world.clone(),
+            pipeline: PhysicsPipeline::new(),
+            ccd: CCDSolver::new(),
+            rods: self.rods,
+            rest: self.rest,
+            target: self.target,
+            nodes: self.nodes,
+            node_vel: self.node_vel,
+            rod_vel_at_control_start: self.rod_vel_at_control_start,
+            rod_accel: self.rod_accel,
+            tension: self.tension,
+            time_s: self.time_s,
+            invalid: self.invalid,
+            build_cable_length: self.build_cable_length,
+        }
+    }
+}
+
+impl Simulator {
+    /// Builds the robot at the Jessen equilibrium with node positions `nodes_world` (m, world frame),
+    /// every rest length at nominal, at rest.
+    pub fn with_nodes(
+        config: &SimConfig,
+        nodes_world: &[[f64; 3]; NODES],
+    ) -> Result<Self, ParamError> {
+        config.validate()?;
+        let robot = &config.robot;
+        let mut params = IntegrationParameters {
+            dt: config.sim.dt_s as f32,
+            num_solver_iterations: config.sim.solver_iterations,
+            // Rolling capsules move a few mm per 1 ms step, far below their radius: no CCD needed.
+            max_ccd_substeps: 0,
+            ..Default::default()
+        };
+        params.length_unit = 1.0;
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        terrain::insert_ground(&mut colliders, &config.sim.terrain, config.sim.friction);
+        let half = (robot.rod_length_m / 2.0 - robot.rod_radius_m) as f32;
+        let mut rods = [RigidBodyHandle::invalid(); RODS];
+        for (r, &(a, b)) in RODS_NODES.iter().enumerate() {
+            let pa = nodes_world[a];
+            let pb = nodes_world[b];
+            let centre = [
+                (pa[0] + pb[0]) / 2.0,
+                (pa[1] + pb[1]) / 2.0,
+                (pa[2] + pb[2]) / 2.0,
+            ];
+            let axis = geometry::normalize(geometry::sub(pa, pb));
+            let rot = Rotation::from_rotation_arc(
+                Vector::Z,
+                Vector::new(axis[0] as f32, axis[1] as f32, axis[2] as f32),
+            );
+            let body = RigidBodyBuilder::dynamic()
+                .pose(Pose::from_parts(
+                    Vector::new(centre[0] as f32, centre[1] as f32, centre[2] as f32),
+                    rot,
+                ))
+                .can_sleep(false)
+                .build();
+            let h = bodies.insert(body);
+            let collider = ColliderBuilder::capsule_z(half, robot.rod_radius_m as f32)
+                .mass(robot.rod_mass_kg as f32)
+                .friction(config.sim.friction as f32)
+                .friction_combine_rule(CoefficientCombineRule::Average)
+                .restitution(0.0)
+                .restitution_combine_rule(CoefficientCombineRule::Min);
+            colliders.insert_with_parent(collider, h, &mut bodies);
+            rods[r] = h;
+        }
+        let l0 = robot.nominal_rest_length_m();
+        let g = config.sim.gravity_m_per_s2 as f32;
+        let mut sim = Self {
+            config: config.clone(),
+            law: CableLaw::new(robot, config.sim.dt_s),
+            world: RapierState {
+                params,
+                gravity: Vector::new(0.0, 0.0, -g),
+                islands: IslandManager::new(),
+                broad_phase: DefaultBroadPhase::default(),
+                narrow_phase: NarrowPhase::new(),
+                bodies,
+                colliders,
+                impulse_joints: ImpulseJointSet::new(),
+                multibody_joints: MultibodyJointSet::new(),
+                soft_bodies: SoftBodySet::new(),
+            },
+            pipeline: PhysicsPipeline::new(),
+            ccd: CCDSolver::new(),
+            rods,
+            rest: [l0; CABLES],
+            target: [l0; CABLES],
+            nodes: [[0.0; 3]; NODES],
+            node_vel: [[0.0; 3]; NODES],
+            rod_vel_at_control_start: [[0.0; 3]; RODS],
+            rod_accel: [[0.0; 3]; RODS],
+            tension: [0.0; CABLES],
+            time_s: 0.0,
+            invalid: None,
+            build_cable_length: robot.build_cable_length_m(),
+        };
+        sim.refresh_kinematics();
+        Ok(sim)
+    }
+
+    /// The configuration this simulator was built from.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// Sets the 24 motor targets (rest lengths, m); the motors move toward them at their speed
+    /// limit on every physics step. Targets are clamped to the rest-length window.
+    pub fn set_targets(&mut self, targets: &[f64]) {
+        let (lo, hi) = (self.law.min_rest, self.law.max_rest);
+        for (t, &u) in self.target.iter_mut().zip(targets) {
+            *t = if u.is_finite() { u.clamp(lo, hi) } else { *t };
+        }
+    }
+
+    /// Sets the rest lengths themselves (m), bypassing the motors (start states, tests).
+    pub fn set_rest_lengths(&mut self, rest: &[f64]) {
+        self.rest.copy_from_slice(rest);
+        self.target.copy_from_slice(rest);
+    }
+
+    /// One physics step of `sim.dt_s`.
+    pub fn step_physics(&mut self) {
+        let mut force = [[0.0f64; 3]; RODS];
+        let mut torque = [[0.0f64; 3]; RODS];
+        let centres = self.rod_centres();
+        for (c, &(a, b)) in CABLES_NODES.iter().enumerate() {
+            let d = geometry::sub(self.nodes[b], self.nodes[a]);
+            let l = geometry::norm(d);
+            self.rest[c] = self.law.advance_motor(self.rest[c], self.target[c], l);
+            let u = d.map(|v| v / l);
+            let l_dot = geometry::dot(geometry::sub(self.node_vel[b], self.node_vel[a]), u);
+            let t = self.law.tension(l, l_dot, self.rest[c]);
+            self.tension[c] = t;
+            // Node a is pulled toward b and b toward a.
+            for (node, sign) in [(a, 1.0), (b, -1.0)] {
+                let r = node_rod(node);
+                let f = u.map(|v| sign * t * v);
+                let arm = geometry::sub(self.nodes[node], centres[r]);
+                let tq = geometry::cross(arm, f);
+                for k in 0..3 {
+                    force[r][k] += f[k];
+                    torque[r][k] += tq[k];
+                }
+            }
+        }
+        for (r, &h) in self.rods.iter().enumerate() {
+            let body = &mut self.world.bodies[h];
+            body.reset_forces(false);
+            body.reset_torques(false);
+            body.add_force(to_vec(force[r]), false);
+            body.add_torque(to_vec(torque[r]), false);
+        }
+        let w = &mut self.world;
+        self.pipeline.step(
+            w.gravity,
+            &w.params,
+            &mut w.islands,
+            &mut w.broad_phase,
+            &mut w.narrow_phase,
+            &mut w.bodies,
+            &mut w.colliders,
+            &mut w.impulse_joints,
+            &mut w.multibody_joints,
+            &mut w.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+        self.time_s += self.config.sim.dt_s;
+        if self.invalid.is_none() && !self.pipeline.quarantine().is_empty() {
+            self.invalid = Some(Invalid::Quarantine);
+        }
+        self.refresh_kinematics();
+    }
+
+    /// One control step: sets the targets, then runs `control_period_s / dt_s` physics steps and
+    /// updates the accelerometer estimates. Returns the invalid reason, if the state blew up.
+    pub fn step_control(&mut self, targets: &[f64]) -> Option<Invalid> {
+        self.set_targets(targets);
+        self.rod_vel_at_control_start = self.rod_velocities();
+        for _ in 0..self.config.sim.substeps() {
+            self.step_physics();
+            if self.invalid.is_some() {
+                break;
+            }
+        }
+        let v = self.rod_velocities();
+        let period = self.config.sim.control_period_s;
+        for r in 0..RODS {
+            for k in 0..3 {
+                self.rod_accel[r][k] = (v[r][k] - self.rod_vel_at_control_start[r][k]) / period;
+            }
+        }
+        self.invalid
+    }
+
+    /// Reads rod poses and velocities out of rapier and checks for blow-ups.
+    fn refresh_kinematics(&mut self) {
+        let half = self.config.robot.rod_length_m / 2.0;
+        let max_speed = self.config.sim.max_node_speed_m_per_s;
+        for (r, &(a, b)) in RODS_NODES.iter().enumerate() {
+            let body = &self.world.bodies[self.rods[r]];
+            let c = from_vec(body.translation());
+            let axis = from_vec(*body.rotation() * Vector::Z);
+            let v = from_vec(body.linvel());
+            let w = from_vec(body.angvel());
+            for (node, s) in [(a, half), (b, -half)] {
+                let arm = axis.map(|x| x * s);
+                self.nodes[node] = [c[0] + arm[0], c[1] + arm[1], c[2] + arm[2]];
+                let wr = geometry::cross(w, arm);
+                self.node_vel[node] = [v[0] + wr[0], v[1] + wr[1], v[2] + wr[2]];
+            }
+        }
+        if self.invalid.is_some() {
+            return;
+        }
+        let finite = self
+            .nodes
+            .iter()
+            .chain(self.node_vel.iter())
+            .all(|p| p.iter().all(|v| v.is_finite()));
+        if !finite {
+            self.invalid = Some(Invalid::NonFinite);
+        } else if self.node_vel.iter().any(|v| geometry::norm(*v) > max_speed) {
+            self.invalid = Some(Invalid::NodeTooFast);
+        } else {
+            let limit = self.build_cable_length * (1.0 + self.config.sim.max_cable_strain);
+            let over = CABLES_NODES
+                .iter()
+                .any(|&(a, b)| geometry::norm(geometry::sub(self.nodes[a], self.nodes[b])) > limit);
+            if over {
+                self.invalid = Some(Invalid::CableOverstrained);
+            }
+        }
+    }
+
+    fn rod_centres(&self) -> [[f64; 3]; RODS] {
+        let mut c = [[0.0; 3]; RODS];
+        for (r, &(a, b)) in RODS_NODES.iter().enumerate() {
+            for k in 0..3 {
+                c[r][k] = (self.nodes[a][k] + self.nodes[b][k]) / 2.0;
+            }
+        }
+        c
+    }
+
+    fn rod_velocities(&self) -> [[f64; 3]; RODS] {
+        let mut v = [[0.0; 3]; RODS];
+        for (r, &(a, b)) in RODS_NODES.iter().enumerate() {
+            for k in 0..3 {
+                v[r][k] = (self.node_vel[a][k] + self.node_vel[b][k]) / 2.0;
+            }
+        }
+        v
+    }
+
+    /// Writes the 96-d state (layout in [`crate::state`]).
+    pub fn write_state(&self, x: &mut [f64]) {
+        debug_assert_eq!(x.len(), STATE_DIM);
+        let com = self.com();
+        for i in 0..NODES {
+            for k in 0..3 {
+                x[POS_OFFSET + 3 * i + k] = self.nodes[i][k] - com[k];
+                x[VEL_OFFSET + 3 * i + k] = self.node_vel[i][k];
+            }
+        }
+        x[REST_OFFSET..REST_OFFSET + CABLES].copy_from_slice(&self.rest);
+    }
+
+    /// Centre of mass (m): the mean of the rod centres, i.e. of the nodes.
+    pub fn com(&self) -> [f64; 3] {
+        geometry::centroid(&self.nodes)
+    }
+
+    /// CoM velocity (m/s).
+    pub fn com_velocity(&self) -> [f64; 3] {
+        geometry::centroid(&self.node_vel)
+    }
+
+    /// Node positions (m, world frame).
+    pub fn nodes(&self) -> &[[f64; 3]; NODES] {
+        &self.nodes
+    }
+
+    /// Node velocities (m/s, world frame).
+    pub fn node_velocities(&self) -> &[[f64; 3]; NODES] {
+        &self.node_vel
+    }
+
+    /// Motor rest lengths l0 (m).
+    pub fn rest_lengths(&self) -> &[f64; CABLES] {
+        &self.rest
+    }
+
+    /// Cable tensions (N) of the last physics step.
+    pub fn tensions(&self) -> &[f64; CABLES] {
+        &self.tension
+    }
+
+    /// Mean rod-centre acceleration over the last control step (m/s², world frame).
+    pub fn rod_accelerations(&self) -> &[[f64; 3]; RODS] {
+        &self.rod_accel
+    }
+
+    /// Forgets the acceleration history (start states are at rest).
+    pub fn clear_accelerations(&mut self) {
+        self.rod_accel = [[0.0; 3]; RODS];
+    }
+
+    /// Simulated time since the build (s).
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// The face the robot stands on (the one whose outward normal points most downward).
+    pub fn ground_face(&self) -> usize {
+        geometry::ground_face(&self.nodes, [0.0, 0.0, -1.0])
+    }
+
+    /// Why the state blew up, if it did.
+    pub fn invalid(&self) -> Option<Invalid> {
+        self.invalid
+    }
+
+    /// Total mechanical energy (J): rod kinetic energy (translation and rotation), gravitational
+    /// potential and elastic energy of the taut cables.
+    pub fn energy(&self) -> f64 {
+        let g = self.config.sim.gravity_m_per_s2;
+        let mut e = 0.0;
+        for &h in &self.rods {
+            let b = &self.world.bodies[h];
+            e += b.kinetic_energy() as f64;
+            e += b.mass() as f64 * g * b.translation().z as f64;
+        }
+        for (c, &(a, bn)) in CABLES_NODES.iter().enumerate() {
+            let l = geometry::norm(geometry::sub(self.nodes[a], self.nodes[bn]));
+            let stretch = (l - self.rest[c]).max(0.0);
+            e += 0.5 * self.law.stiffness * stretch * stretch;
+        }
+        e
+    }
+
+    /// Resets the clock to zero (a settled start state begins at t = 0).
+    pub(crate) fn reset_clock(&mut self) {
+        self.time_s = 0.0;
+    }
+}
+
+/// The rod a node belongs to.
+#[inline]
+pub fn node_rod(node: usize) -> usize {
+    // RODS_NODES: (0,1) (3,2) (4,5) (7,6) (8,11) (9,10)
+    const MAP: [usize; NODES] = [0, 0, 1, 1, 2, 2, 3, 3, 4, 5, 5, 4];
+    MAP[node]
+}
+
+#[inline]
+fn to_vec(v: [f64; 3]) -> Vector {
+    Vector::new(v[0] as f32, v[1] as f32, v[2] as f32)
+}
+
+#[inline]
+fn from_vec(v: Vector) -> [f64; 3] {
+    [v.x as f64, v.y as f64, v.z as f64]
+}
