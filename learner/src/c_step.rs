@@ -23,8 +23,7 @@ use crate::cost_expansion::QuadraticCost;
 use crate::dynamics::LinearDynamics;
 use crate::kl::{KlPenalty, trajectory_kl};
 use crate::lqg::{
-    Augmentation, LqgError, LqgWorkspace, TrajectoryMarginals, backward_into,
-    expected_cost_per_step, forward, forward_into,
+    Augmentation, LqgError, LqgWorkspace, TrajectoryMarginals, backward_into, forward, forward_into,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -240,7 +239,7 @@ pub fn c_step(
             break;
         }
     }
-    let expected_cost = expected_cost_per_step(&marginals, cost).iter().sum();
+    let expected_cost = cost.expected_per_step(&marginals).iter().sum();
     Ok(CStepResult {
         controller,
         eta: eta_used,
@@ -279,7 +278,7 @@ pub fn laplace_cost(
     dynamics: &LinearDynamics,
     cost: &QuadraticCost,
 ) -> f64 {
-    expected_cost_per_step(&forward(controller, dynamics), cost)
+    cost.expected_per_step(&forward(controller, dynamics))
         .iter()
         .sum()
 }

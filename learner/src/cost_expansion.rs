@@ -6,6 +6,7 @@
 //! consumes is the mean over samples, so for a cost that is exactly quadratic (like
 //! [`StepCost`]) it reproduces l(x, u) everywhere.
 
+use crate::lqg::TrajectoryMarginals;
 use faer::{Col, Mat};
 use tt4_shared::cost::StepCost;
 
@@ -117,6 +118,39 @@ impl QuadraticCost {
     }
 }
 
+impl QuadraticCost {
+    /// The Laplace (expected-cost) estimate E[l_t] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t
+    /// per step under state-action marginals, exact for this quadratic model (gps-math §2e).
+    pub fn expected_per_step(&self, marginals: &TrajectoryMarginals) -> Vec<f64> {
+        let (nx, nu) = (self.dim_x, self.dim_u);
+        (0..self.horizon)
+            .map(|t| {
+                let (mu, s) = (&marginals.mu[t], &marginals.sigma[t]);
+                let (lxx, lux, luu) = (&self.lxx[t], &self.lux[t], &self.luu[t]);
+                // E[z_i z_j] = Σ_ij + μ_i μ_j, block by block (lux enters twice, as lux and luxᵀ).
+                let second = |i: usize, j: usize| s[(i, j)] + mu[i] * mu[j];
+                let mut v = self.l0[t];
+                for j in 0..nx {
+                    v += self.lx[t][j] * mu[j];
+                    for i in 0..nx {
+                        v += 0.5 * lxx[(i, j)] * second(i, j);
+                    }
+                    for a in 0..nu {
+                        v += lux[(a, j)] * second(nx + a, j);
+                    }
+                }
+                for b in 0..nu {
+                    v += self.lu[t][b] * mu[nx + b];
+                    for a in 0..nu {
+                        v += 0.5 * luu[(a, b)] * second(nx + a, nx + b);
+                    }
+                }
+                v
+            })
+            .collect()
+    }
+}
+
 /// Derivatives of a step cost at one point; every field is overwritten by
 /// [`LocalCost::expand_at`].
 #[derive(Clone, Debug)]
@@ -222,6 +256,10 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kl::tests::{randn, random_controller, random_dynamics, random_spd};
+    use crate::lqg::forward;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
     use tt4_shared::cost::CostParams;
     use tt4_shared::state::{ACTION_DIM, STATE_DIM};
 
@@ -305,6 +343,55 @@ mod tests {
                 let want = cost.value(s.state(k, t), s.action(k, t));
                 assert!((costs[k * horizon + t] - want).abs() < 1e-14);
             }
+        }
+    }
+
+    #[test]
+    fn expected_cost_matches_the_joint_quadratic_form() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let (nx, nu, horizon) = (3, 2, 4);
+        let dynamics = random_dynamics(&mut rng, horizon, nx, nu);
+        let lg = random_controller(&mut rng, horizon, nx, nu);
+        let mut cost = QuadraticCost::zeros(horizon, nx, nu);
+        cost.lxx = (0..horizon)
+            .map(|_| random_spd(&mut rng, nx, 0.1))
+            .collect();
+        cost.luu = (0..horizon)
+            .map(|_| random_spd(&mut rng, nu, 0.1))
+            .collect();
+        cost.lux = (0..horizon).map(|_| randn(&mut rng, nu, nx, 0.5)).collect();
+        cost.lx = (0..horizon)
+            .map(|_| randn(&mut rng, nx, 1, 1.0).col(0).to_owned())
+            .collect();
+        cost.lu = (0..horizon)
+            .map(|_| randn(&mut rng, nu, 1, 1.0).col(0).to_owned())
+            .collect();
+        cost.l0 = vec![0.7; horizon];
+        let marg = forward(&lg, &dynamics);
+        let got = cost.expected_per_step(&marg);
+        for t in 0..horizon {
+            let mut c = Mat::<f64>::zeros(nx + nu, nx + nu);
+            c.as_mut()
+                .submatrix_mut(0, 0, nx, nx)
+                .copy_from(&cost.lxx[t]);
+            c.as_mut()
+                .submatrix_mut(nx, 0, nu, nx)
+                .copy_from(&cost.lux[t]);
+            c.as_mut()
+                .submatrix_mut(0, nx, nx, nu)
+                .copy_from(cost.lux[t].transpose());
+            c.as_mut()
+                .submatrix_mut(nx, nx, nu, nu)
+                .copy_from(&cost.luu[t]);
+            let mut cv = Col::<f64>::zeros(nx + nu);
+            cv.as_mut().subrows_mut(0, nx).copy_from(&cost.lx[t]);
+            cv.as_mut().subrows_mut(nx, nu).copy_from(&cost.lu[t]);
+            let mu = &marg.mu[t];
+            let want = 0.7
+                + 0.5 * (&marg.sigma[t] * &c).diagonal().column_vector().sum()
+                + 0.5 * (mu.transpose() * &c * mu)
+                + mu.transpose() * &cv;
+            assert!((got[t] - want).abs() < 1e-10, "{} vs {want}", got[t]);
         }
     }
 }

@@ -1,6 +1,6 @@
 //! LQG on linear-Gaussian dynamics: the backward pass on the (optionally KL-augmented) quadratic
 //! cost, which gives the new linear-Gaussian controller, and the forward pass, which gives the
-//! state-action marginals (gps-math §2a–2c, §2e).
+//! state-action marginals (gps-math §2a–2c).
 //!
 //! The backward pass is the C-step's inner loop (T steps of ≈ 5 MFLOP at dX = 96, dU = 24), so
 //! [`backward_into`] runs on a reusable [`LqgWorkspace`] and writes into an existing controller:
@@ -20,8 +20,8 @@ use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_s
 use faer::linalg::cholesky::llt::solve::solve_in_place;
 use faer::linalg::matmul::matmul;
 use faer::linalg::triangular_inverse::invert_lower_triangular;
-use faer::prelude::ReborrowMut;
-use faer::{Accum, Col, Mat, MatMut, Par};
+use faer::prelude::{Reborrow, ReborrowMut};
+use faer::{Accum, Col, Mat, MatMut, MatRef, Par, unzip, zip};
 use tt4_shared::linear_gaussian::LinearGaussian;
 
 /// Why a backward pass failed.
@@ -100,15 +100,29 @@ impl LqgWorkspace {
 pub fn backward_flops(horizon: usize, dim_x: usize, dim_u: usize) -> f64 {
     let (n, m) = (dim_x as f64, dim_u as f64);
     let z = n + m;
-    (horizon.saturating_sub(1) as f64) * (2.0 * n * n * z + 2.0 * z * n * z)
-        + horizon as f64 * 2.0 * n * m * n
+    let coupled = horizon.saturating_sub(1) as f64;
+    coupled * (2.0 * n * n * z + 2.0 * z * n * z) + horizon as f64 * 2.0 * n * m * n
+}
+
+/// dst = a·b (or dst += a·b), sequential.
+fn mm(dst: MatMut<'_, f64>, acc: Accum, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    matmul(dst, acc, a, b, 1.0, Par::Seq);
+}
+
+/// dst = s·src, without the temporary that `s * &src` would allocate.
+fn scale_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>, s: f64) {
+    zip!(dst, src).for_each(|unzip!(d, x)| *d = s * *x);
+}
+
+/// dst += s·src.
+fn add_scaled(dst: MatMut<'_, f64>, src: MatRef<'_, f64>, s: f64) {
+    zip!(dst, src).for_each(|unzip!(d, x)| *d += s * *x);
 }
 
 /// Replaces `a` by ½(a + aᵀ).
-fn symmetrise(mut a: MatMut<'_, f64>) {
-    let n = a.nrows();
-    for j in 0..n {
-        for i in j + 1..n {
+pub(crate) fn symmetrise(mut a: MatMut<'_, f64>) {
+    for j in 0..a.nrows() {
+        for i in j + 1..a.nrows() {
             let s = 0.5 * (a[(i, j)] + a[(j, i)]);
             a[(i, j)] = s;
             a[(j, i)] = s;
@@ -117,12 +131,13 @@ fn symmetrise(mut a: MatMut<'_, f64>) {
 }
 
 /// Cholesky (lower) of `a` into `l`, zeroing the strict upper triangle; false if not SPD.
-fn cholesky_lower(a: faer::MatRef<'_, f64>, mut l: MatMut<'_, f64>, stack: &mut MemStack) -> bool {
+fn cholesky_lower(a: MatRef<'_, f64>, mut l: MatMut<'_, f64>, stack: &mut MemStack) -> bool {
     l.copy_from(a);
+    let par = Par::Seq;
     if cholesky_in_place(
         l.rb_mut(),
         Default::default(),
-        Par::Seq,
+        par,
         stack,
         Default::default(),
     )
@@ -130,8 +145,7 @@ fn cholesky_lower(a: faer::MatRef<'_, f64>, mut l: MatMut<'_, f64>, stack: &mut 
     {
         return false;
     }
-    let n = l.nrows();
-    for j in 0..n {
+    for j in 0..l.ncols() {
         for i in 0..j {
             l[(i, j)] = 0.0;
         }
@@ -139,39 +153,29 @@ fn cholesky_lower(a: faer::MatRef<'_, f64>, mut l: MatMut<'_, f64>, stack: &mut 
     true
 }
 
-fn check_dims(
-    dynamics: &LinearDynamics,
-    cost: &QuadraticCost,
-    out: &LinearGaussian,
-) -> Result<(), LqgError> {
-    let (nx, nu, horizon) = (cost.dim_x, cost.dim_u, cost.horizon);
-    let ok = dynamics.dim_x == nx
-        && dynamics.dim_u == nu
-        && dynamics.fm.len() >= horizon.saturating_sub(1)
-        && dynamics.fv.len() >= horizon.saturating_sub(1)
-        && out.horizon == horizon
-        && out.dim_x == nx
-        && out.dim_u == nu
+fn check_dims(d: &LinearDynamics, c: &QuadraticCost, out: &LinearGaussian) -> Result<(), LqgError> {
+    let coupled = c.horizon.saturating_sub(1);
+    let ok = (d.dim_x, d.dim_u) == (c.dim_x, c.dim_u)
+        && d.fm.len() >= coupled
+        && d.fv.len() >= coupled
+        && (out.horizon, out.dim_x, out.dim_u) == (c.horizon, c.dim_x, c.dim_u)
         && out.check_dimensions().is_ok();
-    if ok {
-        Ok(())
-    } else {
-        Err(LqgError::Dimensions(format!(
-            "cost (T={horizon}, dX={nx}, dU={nu}), dynamics (dX={}, dU={}, {} steps), controller (T={}, dX={}, dU={})",
-            dynamics.dim_x,
-            dynamics.dim_u,
-            dynamics.fm.len(),
-            out.horizon,
-            out.dim_x,
-            out.dim_u
-        )))
-    }
+    ok.then_some(()).ok_or_else(|| {
+        LqgError::Dimensions(format!(
+            "cost (T, dX, dU) = {:?}, dynamics (dX, dU) = {:?} with {} steps, controller {:?}",
+            (c.horizon, c.dim_x, c.dim_u),
+            (d.dim_x, d.dim_u),
+            d.fm.len(),
+            (out.horizon, out.dim_x, out.dim_u)
+        ))
+    })
 }
 
 /// The LQG backward pass, writing the new controller into `out` (which must already have the
 /// right dimensions, e.g. a previous controller): for t = T−1..0, Q = C̃_t + F_tᵀ V_{t+1} F_t,
-/// K_t = −Q_uu⁻¹Q_ux, k_t = −Q_uu⁻¹Q_u, Σ_t = Q_uu⁻¹ (the max-entropy solution), V_t = Q_xx + Q_xu K_t.
-/// Without `augmentation` this is plain LQR on `cost`. On error `out` is partly overwritten.
+/// K_t = −Q_uu⁻¹Q_ux, k_t = −Q_uu⁻¹Q_u, Σ_t = Q_uu⁻¹ (the max-entropy solution),
+/// V_t = Q_xx + Q_xu K_t. Without `augmentation` this is plain LQR on `cost`.
+/// On error `out` is partly overwritten.
 pub fn backward_into(
     dynamics: &LinearDynamics,
     cost: &QuadraticCost,
@@ -189,88 +193,81 @@ pub fn backward_into(
     ws.vxx.fill(0.0);
     ws.vx.fill(0.0);
     for t in (0..cost.horizon).rev() {
-        let qtt = &mut ws.qtt;
-        let qt = &mut ws.qt;
-        qtt.as_mut()
-            .submatrix_mut(0, 0, nx, nx)
-            .copy_from(scale * &cost.lxx[t]);
-        qtt.as_mut()
-            .submatrix_mut(nx, 0, nu, nx)
-            .copy_from(scale * &cost.lux[t]);
-        qtt.as_mut()
-            .submatrix_mut(0, nx, nx, nu)
-            .copy_from(scale * cost.lux[t].transpose());
-        qtt.as_mut()
-            .submatrix_mut(nx, nx, nu, nu)
-            .copy_from(scale * &cost.luu[t]);
-        qt.as_mut()
-            .subrows_mut(0, nx)
-            .copy_from(scale * &cost.lx[t]);
-        qt.as_mut()
-            .subrows_mut(nx, nu)
-            .copy_from(scale * &cost.lu[t]);
+        let (mut q, mut qv) = (ws.qtt.as_mut(), ws.qt.as_mut().as_mat_mut());
+        scale_into(
+            q.rb_mut().submatrix_mut(0, 0, nx, nx),
+            cost.lxx[t].as_ref(),
+            scale,
+        );
+        scale_into(
+            q.rb_mut().submatrix_mut(nx, 0, nu, nx),
+            cost.lux[t].as_ref(),
+            scale,
+        );
+        scale_into(
+            q.rb_mut().submatrix_mut(0, nx, nx, nu),
+            cost.lux[t].transpose(),
+            scale,
+        );
+        scale_into(
+            q.rb_mut().submatrix_mut(nx, nx, nu, nu),
+            cost.luu[t].as_ref(),
+            scale,
+        );
+        scale_into(qv.rb_mut().subrows_mut(0, nx), cost.lx[t].as_mat(), scale);
+        scale_into(qv.rb_mut().subrows_mut(nx, nu), cost.lu[t].as_mat(), scale);
         if let Some(a) = augmentation {
-            *qtt += eta_scale * &a.penalty.m[t];
-            *qt += eta_scale * &a.penalty.v[t];
+            add_scaled(q.rb_mut(), a.penalty.m[t].as_ref(), eta_scale);
+            add_scaled(qv.rb_mut(), a.penalty.v[t].as_mat(), eta_scale);
         }
         if t + 1 < cost.horizon {
-            let (f, fv) = (&dynamics.fm[t], &dynamics.fv[t]);
-            matmul(ws.vf.as_mut(), Accum::Replace, &ws.vxx, f, 1.0, Par::Seq);
-            matmul(
-                qtt.as_mut(),
-                Accum::Add,
-                f.transpose(),
-                &ws.vf,
-                1.0,
-                Par::Seq,
-            );
+            let (f, fv) = (dynamics.fm[t].as_ref(), dynamics.fv[t].as_mat());
+            mm(ws.vf.as_mut(), Accum::Replace, ws.vxx.as_ref(), f);
+            mm(q.rb_mut(), Accum::Add, f.transpose(), ws.vf.as_ref());
             ws.tmp.copy_from(&ws.vx);
-            matmul(ws.tmp.as_mut(), Accum::Add, &ws.vxx, fv, 1.0, Par::Seq);
-            matmul(
-                qt.as_mut(),
+            mm(
+                ws.tmp.as_mut().as_mat_mut(),
                 Accum::Add,
-                f.transpose(),
-                &ws.tmp,
-                1.0,
-                Par::Seq,
+                ws.vxx.as_ref(),
+                fv,
             );
+            mm(qv.rb_mut(), Accum::Add, f.transpose(), ws.tmp.as_mat());
         }
-        symmetrise(qtt.as_mut());
-        let quu = qtt.as_ref().submatrix(nx, nx, nu, nu);
+        symmetrise(q.rb_mut());
+        let (q, qv) = (q.rb(), qv.rb());
+        let quu = q.submatrix(nx, nx, nu, nu);
         if !cholesky_lower(quu, ws.chol.as_mut(), stack) {
             return Err(LqgError::NotPositiveDefinite { t });
         }
         out.inv_cov[t].copy_from(quu);
         invert_lower_triangular(ws.linv.as_mut(), ws.chol.as_ref(), Par::Seq);
-        matmul(
-            out.cov[t].as_mut(),
+        let cov = &mut out.cov[t];
+        mm(
+            cov.as_mut(),
             Accum::Replace,
             ws.linv.transpose(),
-            &ws.linv,
-            1.0,
-            Par::Seq,
+            ws.linv.as_ref(),
         );
-        symmetrise(out.cov[t].as_mut());
-        if !cholesky_lower(out.cov[t].as_ref(), out.chol_cov[t].as_mut(), stack) {
+        symmetrise(cov.as_mut());
+        if !cholesky_lower(cov.as_ref(), out.chol_cov[t].as_mut(), stack) {
             return Err(LqgError::NotPositiveDefinite { t });
         }
-        let gain = &mut out.gain[t];
-        gain.copy_from(-qtt.as_ref().submatrix(nx, 0, nu, nx));
+        let (gain, bias) = (&mut out.gain[t], &mut out.bias[t]);
+        scale_into(gain.as_mut(), q.submatrix(nx, 0, nu, nx), -1.0);
         solve_in_place(ws.chol.as_ref(), gain.as_mut(), Par::Seq, stack);
-        let bias = &mut out.bias[t];
-        bias.copy_from(-qt.as_ref().subrows(nx, nu));
+        scale_into(bias.as_mut().as_mat_mut(), qv.subrows(nx, nu), -1.0);
         solve_in_place(
             ws.chol.as_ref(),
             bias.as_mut().as_mat_mut(),
             Par::Seq,
             stack,
         );
-        let qxu = qtt.as_ref().submatrix(0, nx, nx, nu);
-        ws.vxx.copy_from(qtt.as_ref().submatrix(0, 0, nx, nx));
-        matmul(ws.vxx.as_mut(), Accum::Add, qxu, &*gain, 1.0, Par::Seq);
+        let qxu = q.submatrix(0, nx, nx, nu);
+        ws.vxx.copy_from(q.submatrix(0, 0, nx, nx));
+        mm(ws.vxx.as_mut(), Accum::Add, qxu, gain.as_ref());
         symmetrise(ws.vxx.as_mut());
-        ws.vx.copy_from(qt.as_ref().subrows(0, nx));
-        matmul(ws.vx.as_mut(), Accum::Add, qxu, &*bias, 1.0, Par::Seq);
+        ws.vx.as_mut().as_mat_mut().copy_from(qv.subrows(0, nx));
+        mm(ws.vx.as_mut().as_mat_mut(), Accum::Add, qxu, bias.as_mat());
     }
     Ok(())
 }
@@ -283,13 +280,8 @@ pub fn backward(
 ) -> Result<LinearGaussian, LqgError> {
     let (horizon, nx, nu) = (cost.horizon, cost.dim_x, cost.dim_u);
     let mut out = LinearGaussian::constant(horizon, nx, nu, &vec![0.0; nu], 1.0);
-    backward_into(
-        dynamics,
-        cost,
-        augmentation,
-        &mut out,
-        &mut LqgWorkspace::new(nx, nu),
-    )?;
+    let mut ws = LqgWorkspace::new(nx, nu);
+    backward_into(dynamics, cost, augmentation, &mut out, &mut ws)?;
     Ok(out)
 }
 
@@ -300,77 +292,51 @@ pub fn backward(
 pub fn forward_into(lg: &LinearGaussian, dynamics: &LinearDynamics, out: &mut TrajectoryMarginals) {
     let (nx, nu, horizon) = (lg.dim_x, lg.dim_u, lg.horizon);
     assert!(
-        dynamics.dim_x == nx && dynamics.dim_u == nu,
+        (dynamics.dim_x, dynamics.dim_u) == (nx, nu),
         "forward: dimensions"
     );
     assert!(
         out.mu.len() == horizon && out.sigma.len() == horizon,
-        "forward: marginals horizon"
+        "forward: horizon"
     );
-    let mut a = Mat::<f64>::zeros(nx, nx);
-    let mut a_s = Mat::<f64>::zeros(nx, nx);
-    let mut fu_cov = Mat::<f64>::zeros(nx, nu);
-    let mut ks = Mat::<f64>::zeros(nu, nx);
+    let (mut a, mut a_s) = (Mat::<f64>::zeros(nx, nx), Mat::<f64>::zeros(nx, nx));
+    let (mut fu_cov, mut ks) = (Mat::<f64>::zeros(nx, nu), Mat::<f64>::zeros(nu, nx));
     let mut s_next = dynamics.x0_cov.clone();
     let mut mu_next = dynamics.x0_mean.clone();
     for t in 0..horizon {
-        let (k_, kb) = (&lg.gain[t], &lg.bias[t]);
-        let (mu, sigma) = (&mut out.mu[t], &mut out.sigma[t]);
+        let (k_, kb) = (lg.gain[t].as_ref(), lg.bias[t].as_mat());
+        let (mut mu, mut sigma) = (out.mu[t].as_mut().as_mat_mut(), out.sigma[t].as_mut());
         sigma
-            .as_mut()
+            .rb_mut()
             .submatrix_mut(0, 0, nx, nx)
             .copy_from(&s_next);
-        mu.as_mut().subrows_mut(0, nx).copy_from(&mu_next);
-        matmul(ks.as_mut(), Accum::Replace, k_, &s_next, 1.0, Par::Seq);
-        sigma.as_mut().submatrix_mut(nx, 0, nu, nx).copy_from(&ks);
+        mu.rb_mut().subrows_mut(0, nx).copy_from(mu_next.as_mat());
+        mm(ks.as_mut(), Accum::Replace, k_, s_next.as_ref());
+        sigma.rb_mut().submatrix_mut(nx, 0, nu, nx).copy_from(&ks);
         sigma
-            .as_mut()
+            .rb_mut()
             .submatrix_mut(0, nx, nx, nu)
             .copy_from(ks.transpose());
-        let mut suu = sigma.as_mut().submatrix_mut(nx, nx, nu, nu);
+        let mut suu = sigma.rb_mut().submatrix_mut(nx, nx, nu, nu);
         suu.copy_from(&lg.cov[t]);
-        matmul(suu.rb_mut(), Accum::Add, &ks, k_.transpose(), 1.0, Par::Seq);
+        mm(suu.rb_mut(), Accum::Add, ks.as_ref(), k_.transpose());
         symmetrise(suu);
-        let mut mu_u = mu.as_mut().subrows_mut(nx, nu);
+        let mut mu_u = mu.rb_mut().subrows_mut(nx, nu);
         mu_u.copy_from(kb);
-        matmul(mu_u.rb_mut(), Accum::Add, k_, &mu_next, 1.0, Par::Seq);
+        mm(mu_u, Accum::Add, k_, mu_next.as_mat());
         if t + 1 < horizon {
-            let f = &dynamics.fm[t];
-            let (fx, fu) = (
-                f.as_ref().submatrix(0, 0, nx, nx),
-                f.as_ref().submatrix(0, nx, nx, nu),
-            );
+            let f = dynamics.fm[t].as_ref();
+            let (fx, fu) = (f.submatrix(0, 0, nx, nx), f.submatrix(0, nx, nx, nu));
             a.copy_from(fx);
-            matmul(a.as_mut(), Accum::Add, fu, k_, 1.0, Par::Seq);
-            matmul(a_s.as_mut(), Accum::Replace, &a, &s_next, 1.0, Par::Seq);
+            mm(a.as_mut(), Accum::Add, fu, k_);
+            mm(a_s.as_mut(), Accum::Replace, a.as_ref(), s_next.as_ref());
             s_next.copy_from(&dynamics.dyn_covar[t]);
-            matmul(
-                s_next.as_mut(),
-                Accum::Add,
-                &a_s,
-                a.transpose(),
-                1.0,
-                Par::Seq,
-            );
-            matmul(
-                fu_cov.as_mut(),
-                Accum::Replace,
-                fu,
-                &lg.cov[t],
-                1.0,
-                Par::Seq,
-            );
-            matmul(
-                s_next.as_mut(),
-                Accum::Add,
-                &fu_cov,
-                fu.transpose(),
-                1.0,
-                Par::Seq,
-            );
+            mm(s_next.as_mut(), Accum::Add, a_s.as_ref(), a.transpose());
+            mm(fu_cov.as_mut(), Accum::Replace, fu, lg.cov[t].as_ref());
+            mm(s_next.as_mut(), Accum::Add, fu_cov.as_ref(), fu.transpose());
             symmetrise(s_next.as_mut());
             mu_next.copy_from(&dynamics.fv[t]);
-            matmul(mu_next.as_mut(), Accum::Add, f, &*mu, 1.0, Par::Seq);
+            mm(mu_next.as_mut().as_mat_mut(), Accum::Add, f, mu.rb());
         }
     }
 }
@@ -380,35 +346,6 @@ pub fn forward(lg: &LinearGaussian, dynamics: &LinearDynamics) -> TrajectoryMarg
     let mut out = TrajectoryMarginals::zeros(lg.horizon, lg.dim_x + lg.dim_u);
     forward_into(lg, dynamics, &mut out);
     out
-}
-
-/// The Laplace (expected-cost) estimate E[l_t] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t per
-/// step, exact for a quadratic cost under Gaussian marginals (gps-math §2e).
-pub fn expected_cost_per_step(marginals: &TrajectoryMarginals, cost: &QuadraticCost) -> Vec<f64> {
-    let (nx, nu) = (cost.dim_x, cost.dim_u);
-    (0..cost.horizon)
-        .map(|t| {
-            let (mu, s) = (&marginals.mu[t], &marginals.sigma[t]);
-            let (lxx, lux, luu) = (&cost.lxx[t], &cost.lux[t], &cost.luu[t]);
-            let mut v = cost.l0[t];
-            for j in 0..nx {
-                v += cost.lx[t][j] * mu[j];
-                for i in 0..nx {
-                    v += 0.5 * lxx[(i, j)] * (s[(i, j)] + mu[i] * mu[j]);
-                }
-                for a in 0..nu {
-                    v += lux[(a, j)] * (s[(nx + a, j)] + mu[nx + a] * mu[j]);
-                }
-            }
-            for b in 0..nu {
-                v += cost.lu[t][b] * mu[nx + b];
-                for a in 0..nu {
-                    v += 0.5 * luu[(a, b)] * (s[(nx + a, nx + b)] + mu[nx + a] * mu[nx + b]);
-                }
-            }
-            v
-        })
-        .collect()
 }
 
 #[cfg(test)]
@@ -563,53 +500,6 @@ mod tests {
             let f = &dynamics.fm[t];
             s = f * &sz * f.transpose() + &dynamics.dyn_covar[t];
             mu_x = f * &mz + &dynamics.fv[t];
-        }
-    }
-
-    #[test]
-    fn expected_cost_matches_the_joint_quadratic_form() {
-        let mut rng = ChaCha8Rng::seed_from_u64(13);
-        let (nx, nu, horizon) = (3, 2, 4);
-        let dynamics = random_dynamics(&mut rng, horizon, nx, nu);
-        let lg = random_controller(&mut rng, horizon, nx, nu);
-        let mut cost = state_cost(
-            &random_spd(&mut rng, nx, 0.1),
-            &random_spd(&mut rng, nu, 0.1),
-            horizon,
-        );
-        cost.lux = (0..horizon).map(|_| randn(&mut rng, nu, nx, 0.5)).collect();
-        cost.lx = (0..horizon)
-            .map(|_| randn(&mut rng, nx, 1, 1.0).col(0).to_owned())
-            .collect();
-        cost.lu = (0..horizon)
-            .map(|_| randn(&mut rng, nu, 1, 1.0).col(0).to_owned())
-            .collect();
-        cost.l0 = vec![0.7; horizon];
-        let marg = forward(&lg, &dynamics);
-        let got = expected_cost_per_step(&marg, &cost);
-        for t in 0..horizon {
-            let mut c = Mat::<f64>::zeros(nx + nu, nx + nu);
-            c.as_mut()
-                .submatrix_mut(0, 0, nx, nx)
-                .copy_from(&cost.lxx[t]);
-            c.as_mut()
-                .submatrix_mut(nx, 0, nu, nx)
-                .copy_from(&cost.lux[t]);
-            c.as_mut()
-                .submatrix_mut(0, nx, nx, nu)
-                .copy_from(cost.lux[t].transpose());
-            c.as_mut()
-                .submatrix_mut(nx, nx, nu, nu)
-                .copy_from(&cost.luu[t]);
-            let mut cv = Col::<f64>::zeros(nx + nu);
-            cv.as_mut().subrows_mut(0, nx).copy_from(&cost.lx[t]);
-            cv.as_mut().subrows_mut(nx, nu).copy_from(&cost.lu[t]);
-            let mu = &marg.mu[t];
-            let want = 0.7
-                + 0.5 * (&marg.sigma[t] * &c).diagonal().column_vector().sum()
-                + 0.5 * (mu.transpose() * &c * mu)
-                + mu.transpose() * &cv;
-            assert!((got[t] - want).abs() < 1e-10, "{} vs {want}", got[t]);
         }
     }
 
