@@ -159,7 +159,10 @@ pub struct SimParams {
     pub gravity_m_per_s2: f64,
     /// Rod–ground (and rod–rod) friction coefficient.
     pub friction: f64,
-    /// rapier solver substeps per physics step.
+    /// rapier solver substeps per physics step. 1 by default: rapier holds user forces constant
+    /// over its substeps while positions move, which for n > 1 substeps makes an explicit spring
+    /// gain energy (per step by ≈ (1 − (n+1)/(2n)) (ω dt)², measured: 12 J → 190 J in 2 s
+    /// undamped at n = 4), whereas n = 1 is symplectic Euler and conserves it.
     pub solver_iterations: usize,
     /// Time the start state settles after the drop (s).
     pub settle_s: f64,
@@ -177,7 +180,7 @@ impl Default for SimParams {
             control_period_s: 0.1,
             gravity_m_per_s2: 9.81,
             friction: 1.0,
-            solver_iterations: 4,
+            solver_iterations: 1,
             settle_s: 2.0,
             max_node_speed_m_per_s: 50.0,
             max_cable_strain: 0.5,
