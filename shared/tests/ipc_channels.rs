@@ -12,7 +12,29 @@ use tt4_shared::state::{ACTION_DIM, STATE_DIM};
 const SHORT: Duration = Duration::from_millis(50);
 const LONG: Duration = Duration::from_secs(5);
 
-fn small_domain(tag: &str) -> RunDomain {
+/// A test domain that removes its iceoryx2 node counter once the test's nodes are dropped
+/// (declare it before the nodes so it is dropped after them).
+struct TestDomain(RunDomain);
+
+impl std::ops::Deref for TestDomain {
+    type Target = RunDomain;
+    fn deref(&self) -> &RunDomain {
+        &self.0
+    }
+}
+
+impl Drop for TestDomain {
+    fn drop(&mut self) {
+        // SAFETY: the domain is private to this test and its nodes are gone.
+        unsafe { self.0.remove_node_counter() };
+    }
+}
+
+fn small_domain(tag: &str) -> TestDomain {
+    TestDomain(small_config(RunDomain::isolated(tag)))
+}
+
+fn small_config(domain: RunDomain) -> RunDomain {
     let ipc = IpcConfig {
         max_workers: 2,
         conditions: 3,
@@ -20,7 +42,7 @@ fn small_domain(tag: &str) -> RunDomain {
         send_timeout_ms: 100,
         ..IpcConfig::default()
     };
-    RunDomain::isolated(tag).with_ipc_config(ipc).unwrap()
+    domain.with_ipc_config(ipc).unwrap()
 }
 
 fn header(horizon: u32, sample: u32) -> TrajectoryHeader {
@@ -43,9 +65,7 @@ fn trajectory_round_trip_keeps_every_field() {
         .unwrap()
         .subsec_nanos();
     let run_id = u64::from(std::process::id()) << 32 | u64::from(nanos);
-    let domain = RunDomain::from_run_id(run_id)
-        .with_ipc_config(*small_domain("rt").ipc())
-        .unwrap();
+    let domain = TestDomain(small_config(RunDomain::from_run_id(run_id)));
     let learner = domain.create_node("learner").unwrap();
     let worker = domain.create_node("worker-1").unwrap();
     let sub = TrajectorySubscriber::new(&learner, &domain).unwrap();

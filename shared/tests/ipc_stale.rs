@@ -102,4 +102,17 @@ fn dead_node_resources_are_cleaned() {
     let node = domain.create_node("learner").unwrap();
     let sub = TrajectorySubscriber::new(&node, &domain).unwrap();
     assert_eq!(sub.publishers(), 0);
+    // SAFETY: this domain is private to the test.
+    assert!(
+        !unsafe { domain.remove_node_counter() },
+        "refused while a node is alive"
+    );
+    drop((sub, node));
+    assert!(unsafe { domain.remove_node_counter() });
+    let shm = std::fs::read_dir("/dev/shm").unwrap().flatten();
+    let left: Vec<_> = shm
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(domain.prefix()))
+        .collect();
+    assert_eq!(left, Vec::<String>::new());
 }

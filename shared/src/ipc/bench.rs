@@ -50,8 +50,12 @@ pub struct IpcBenchReport {
 pub fn run(samples: usize) -> Result<IpcBenchReport, IpcError> {
     let samples = samples.max(1);
     let source = Trajectory::synthetic();
+    let domain = RunDomain::isolated("benchipc");
+    let iceoryx2 = iceoryx2_latencies(&domain, &source, samples);
+    // SAFETY: the domain is private to this call and both of its nodes are gone.
+    unsafe { domain.remove_node_counter() };
     Ok(IpcBenchReport {
-        iceoryx2: stats(iceoryx2_latencies(&source, samples)?),
+        iceoryx2: stats(iceoryx2?),
         socket: stats(socket_latencies(&source, samples)?),
     })
 }
@@ -116,8 +120,11 @@ fn checksum(parts: [&[f64]; 4]) -> f64 {
     parts.iter().flat_map(|p| p.iter()).sum()
 }
 
-fn iceoryx2_latencies(source: &Trajectory, samples: usize) -> Result<Vec<f64>, IpcError> {
-    let domain = RunDomain::isolated("benchipc");
+fn iceoryx2_latencies(
+    domain: &RunDomain,
+    source: &Trajectory,
+    samples: usize,
+) -> Result<Vec<f64>, IpcError> {
     let total = WARMUP + samples;
     let (ready_tx, ready_rx) = mpsc::channel();
     let reader_domain = domain.clone();

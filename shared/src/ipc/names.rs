@@ -336,6 +336,30 @@ impl RunDomain {
     }
 }
 
+impl RunDomain {
+    /// Removes the 16-byte node counter iceoryx2 leaves per prefix in shared memory after the
+    /// last node is gone (finished tests and benchmarks). Removes nothing and returns false
+    /// while any node of the domain, alive or dead, is listed.
+    ///
+    /// # Safety
+    ///
+    /// No process may create a node in this domain concurrently (true for [`Self::isolated`]
+    /// domains once their users have finished).
+    pub unsafe fn remove_node_counter(&self) -> bool {
+        let mut nodes = 0;
+        let listed = Node::<IpcService>::list(&self.config, |_| {
+            nodes += 1;
+            CallbackProgression::Continue
+        });
+        if listed.is_err() || nodes > 0 {
+            return false;
+        }
+        // SAFETY: no node exists and the caller rules out concurrent creation.
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<IpcService>(&self.config) }
+            .unwrap_or(false)
+    }
+}
+
 /// Removes the stale resources (shared memory, node files, port registrations) of every dead
 /// node in the domain of `config` and returns how many nodes were cleaned. Nodes another
 /// process is cleaning, or that cannot be accessed, are skipped; if the node list cannot be
