@@ -1,1 +1,54 @@
-fn main() {}
+//! `tt4-cluster`: the command line and supervisor of the TT-4 guided-policy-search cluster.
+//!
+//! Modules: [`eval`] (controller evaluation from the six belt bases), [`cli`] (one module per
+//! subcommand).
+
+mod cli;
+mod eval;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "tt4-cluster", version, about = "Guided policy search for the TT-4 six-bar tensegrity robot")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate one controller from one base face and report the distance travelled.
+    Sim(cli::sim::SimArgs),
+    /// Evaluate a controller from each of the six belt bases.
+    Eval(cli::sim::EvalArgs),
+    /// Rebuild the punctuated-rolling lookup table by search in the simulator.
+    HandTable(cli::sim::HandTableArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(cli::bench::BenchCommand),
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(a) => cli::sim::sim(a),
+        Command::Eval(a) => cli::sim::eval(a),
+        Command::HandTable(a) => cli::sim::hand_table(a),
+        Command::Bench(b) => cli::bench::run(b),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,9 +1,11 @@
 //! The controller interface that rollouts, workers and the gateway drive at the control rate, and
 //! the deterministic baseline controllers.
 //!
-//! Submodules: [`hand`] (the hand-engineered punctuated-rolling gait and its lookup table).
+//! Submodules: [`hand`] (the hand-engineered punctuated-rolling gait and its lookup table),
+//! [`policy`] (the global MLP policy and local linear-Gaussian controllers as controllers).
 
 pub mod hand;
+pub mod policy;
 
 /// A controller: motor targets from the state, the observation and a noise draw.
 pub trait Controller {

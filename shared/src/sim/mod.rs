@@ -8,8 +8,9 @@
 //! overstretched — mark the simulator invalid with the reason; they never pass silently.
 //!
 //! Submodules: [`cable`] (cable law and motor), [`terrain`] (flat and rough ground), [`start`]
-//! (settled start states on a base face).
+//! (settled start states on a base face), [`bench`] (steps/s against bare rapier).
 
+pub mod bench;
 pub mod cable;
 pub mod start;
 pub mod terrain;
@@ -259,6 +260,17 @@ impl Simulator {
             body.add_force(to_vec(force[r]), false);
             body.add_torque(to_vec(torque[r]), false);
         }
+        self.step_rapier_only();
+        self.time_s += self.config.sim.dt_s;
+        if self.invalid.is_none() && !self.pipeline.quarantine().is_empty() {
+            self.invalid = Some(Invalid::Quarantine);
+        }
+        self.refresh_kinematics();
+    }
+
+    /// One rapier step with whatever forces are set, and nothing else: the bare-rapier baseline of
+    /// [`bench`]. Rollouts use [`Simulator::step_physics`].
+    pub fn step_rapier_only(&mut self) {
         let w = &mut self.world;
         self.pipeline.step(
             w.gravity,
@@ -275,11 +287,6 @@ impl Simulator {
             &(),
             &(),
         );
-        self.time_s += self.config.sim.dt_s;
-        if self.invalid.is_none() && !self.pipeline.quarantine().is_empty() {
-            self.invalid = Some(Invalid::Quarantine);
-        }
-        self.refresh_kinematics();
     }
 
     /// One control step: sets the targets, then runs `control_period_s / dt_s` physics steps and
@@ -447,6 +454,15 @@ impl Simulator {
             e += 0.5 * self.law.stiffness * stretch * stretch;
         }
         e
+    }
+
+    /// Clears the cable forces left on the rods (the bare-rapier baseline of [`bench`]).
+    pub(crate) fn clear_user_forces(&mut self) {
+        for &h in &self.rods {
+            let b = &mut self.world.bodies[h];
+            b.reset_forces(false);
+            b.reset_torques(false);
+        }
     }
 
     /// Resets the clock to zero (a settled start state begins at t = 0).

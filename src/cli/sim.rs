@@ -1,0 +1,136 @@
+//! `sim`, `eval` and `hand-table`.
+
+use crate::eval::{self, ControllerSpec};
+use anyhow::{Result, bail};
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct SimArgs {
+    /// Controller: hand or lqr.
+    #[arg(long, default_value = "hand")]
+    controller: String,
+    /// A saved policy (safetensors) instead of --controller.
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// Closed base face to start on (0, 2, 5, 7, 8, 10, 13, 15).
+    #[arg(long, default_value_t = 0)]
+    base: usize,
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// flat or rough.
+    #[arg(long)]
+    terrain: Option<String>,
+    /// Seed of the rough terrain and of the rollout.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Parameter overrides ([robot], [sim], [sim.terrain]).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    #[arg(long, default_value = "hand")]
+    controller: String,
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    #[arg(long)]
+    terrain: Option<String>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct HandTableArgs {
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+fn spec(controller: &str, policy: Option<PathBuf>) -> Result<ControllerSpec> {
+    match policy {
+        Some(p) => Ok(ControllerSpec::Policy(p)),
+        None => ControllerSpec::parse(controller),
+    }
+}
+
+fn check_seconds(seconds: f64) -> Result<()> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        bail!("--seconds = {seconds}: must be a number > 0");
+    }
+    Ok(())
+}
+
+pub fn sim(a: SimArgs) -> Result<()> {
+    check_seconds(a.seconds)?;
+    let spec = spec(&a.controller, a.policy)?;
+    let config = super::sim_config(a.config.as_deref(), a.terrain.as_deref(), Some(a.seed))?;
+    let r = eval::run_from_base(&spec, &config, a.base, a.seconds, a.seed)?;
+    if a.json {
+        super::print_json(&serde_json::json!({
+            "controller": spec.label(),
+            "base": a.base,
+            "seconds": a.seconds,
+            "distance_m": r.distance_m,
+            "transitions": r.transitions(),
+            "faces": r.faces,
+            "final_com": r.final_com,
+            "invalid": r.invalid.map(|i| i.describe()),
+        }))
+    } else {
+        println!(
+            "{} from base {} for {} s: {:.3} m along the heading, {} face transitions",
+            spec.label(),
+            a.base,
+            a.seconds,
+            r.distance_m,
+            r.transitions()
+        );
+        println!("faces visited: {:?}", r.faces);
+        println!(
+            "final CoM: ({:.3}, {:.3}, {:.3}) m",
+            r.final_com[0], r.final_com[1], r.final_com[2]
+        );
+        if let Some(i) = r.invalid {
+            println!("rollout invalid after {} steps: {}", r.steps, i.describe());
+        }
+        Ok(())
+    }
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    check_seconds(a.seconds)?;
+    let spec = spec(&a.controller, a.policy)?;
+    let config = super::sim_config(a.config.as_deref(), a.terrain.as_deref(), Some(a.seed))?;
+    let report = eval::evaluate(&spec, &config, a.seconds, a.seed)?;
+    if a.json {
+        super::print_json(&report)
+    } else {
+        print!("{}", report.table());
+        Ok(())
+    }
+}
+
+pub fn hand_table(a: HandTableArgs) -> Result<()> {
+    let config = super::sim_config(a.config.as_deref(), None, None)?;
+    let found = tt4_shared::controller::hand::search_table(&config)?;
+    if a.json {
+        return super::print_json(&found);
+    }
+    println!("from | cable | lands on | in research table");
+    for s in &found {
+        let known = tt4_shared::controller::hand::LOOKUP.contains(&(s.from, s.landed, s.cable));
+        println!("{:>4} | {:>5} | {:>8} | {}", s.from, s.cable, s.landed, if known { "yes" } else { "NO" });
+    }
+    Ok(())
+}

@@ -1,0 +1,211 @@
+//! Evaluation of controllers: fixed-length rollouts from each of the six belt bases (the paper's
+//! Fig. 4), in parallel over bases, and the JSON/table report shared by `eval`, `sim` and `up`.
+
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::PathBuf;
+use tt4_shared::controller::Controller;
+use tt4_shared::controller::hand::HandEngineered;
+use tt4_shared::controller::policy::PolicyController;
+use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::mlp::checkpoint::CheckpointExpectation;
+use tt4_shared::state::ACTION_DIM;
+use tt4_shared::cost::{CostParams, StepCost};
+use tt4_shared::geometry::BELT;
+use tt4_shared::obs::ObservationSpace;
+use tt4_shared::params::SimConfig;
+use tt4_shared::rollout::{self, RolloutOptions, RolloutSummary};
+use tt4_shared::seed::rollout_rng;
+use tt4_shared::sim::Simulator;
+use tt4_shared::sim::start::HEADING;
+
+/// Which controller to run.
+#[derive(Clone, Debug)]
+pub enum ControllerSpec {
+    Hand,
+    Lqr,
+    Policy(PathBuf),
+}
+
+impl ControllerSpec {
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "hand" => Ok(Self::Hand),
+            "lqr" => Ok(Self::Lqr),
+            other => bail!("unknown controller {other:?}; known: hand, lqr (or --policy FILE)"),
+        }
+    }
+
+    pub fn label(&self) -> String {
+        match self {
+            Self::Hand => "hand".into(),
+            Self::Lqr => "lqr".into(),
+            Self::Policy(p) => format!("policy:{}", p.display()),
+        }
+    }
+
+    /// A controller for `base` and the observation space it reads.
+    pub fn build(
+        &self,
+        config: &SimConfig,
+        base: usize,
+    ) -> Result<(Box<dyn Controller + Send>, ObservationSpace)> {
+        match self {
+            Self::Hand => Ok((
+                Box::new(HandEngineered::new(config)),
+                ObservationSpace::parse("acc6")?,
+            )),
+            Self::Lqr => {
+                let _ = base;
+                bail!("the LQR baseline is being built")
+            }
+            Self::Policy(path) => {
+                let policy = load_policy(path)?;
+                let obs = ObservationSpace::parse(policy.obs_space())
+                    .with_context(|| format!("{}: observation space", path.display()))?;
+                Ok((Box::new(PolicyController::new(policy)), obs))
+            }
+        }
+    }
+}
+
+/// Loads any saved policy whose action dimension is the TT-4's; its metadata says which observation
+/// space it reads.
+pub fn load_policy(path: &std::path::Path) -> Result<MlpPolicy> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+        .with_context(|| format!("{}: not a safetensors file", path.display()))?;
+    let field = |name: &str| -> Result<String> {
+        meta.metadata()
+            .as_ref()
+            .and_then(|m| m.get(name).cloned())
+            .with_context(|| format!("{}: metadata field `{name}` is missing", path.display()))
+    };
+    let obs_space = field("obs_space")?;
+    let obs_dim = ObservationSpace::parse(&obs_space)
+        .with_context(|| format!("{}: metadata field `obs_space`", path.display()))?
+        .dim();
+    let expected = CheckpointExpectation {
+        obs_space,
+        obs_dim,
+        action_dim: ACTION_DIM,
+    };
+    Ok(MlpPolicy::load(path, &expected)?)
+}
+
+/// The cost of the paper: CoM velocity along the heading.
+pub fn heading_cost(config: &SimConfig) -> StepCost {
+    StepCost {
+        params: CostParams::default(),
+        heading: HEADING,
+        u_nominal: config.robot.nominal_rest_length_m(),
+    }
+}
+
+/// One rollout of `seconds` from `base`.
+pub fn run_from_base(
+    spec: &ControllerSpec,
+    config: &SimConfig,
+    base: usize,
+    seconds: f64,
+    seed: u64,
+) -> Result<RolloutSummary> {
+    let (mut controller, obs) = spec.build(config, base)?;
+    let mut sim = Simulator::settled_on(config, base)?;
+    let steps = (seconds / config.sim.control_period_s).round() as usize;
+    let mut rng = rollout_rng(seed, u64::MAX, base as u64, 0);
+    let opts = RolloutOptions {
+        steps,
+        obs_noise_std: 0.0,
+    };
+    Ok(rollout::run(
+        &mut sim,
+        controller.as_mut(),
+        &obs,
+        &heading_cost(config),
+        opts,
+        &mut rng,
+        None,
+    ))
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BaseResult {
+    pub base: usize,
+    pub distance_m: f64,
+    pub transitions: usize,
+    pub faces: Vec<usize>,
+    pub invalid: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    pub controller: String,
+    pub seconds: f64,
+    pub terrain: String,
+    pub bases: Vec<BaseResult>,
+    pub mean_distance_m: f64,
+    pub std_distance_m: f64,
+}
+
+/// Runs `spec` from each belt base for `seconds`.
+pub fn evaluate(
+    spec: &ControllerSpec,
+    config: &SimConfig,
+    seconds: f64,
+    seed: u64,
+) -> Result<EvalReport> {
+    let bases: Vec<BaseResult> = BELT
+        .par_iter()
+        .map(|&base| {
+            let r = run_from_base(spec, config, base, seconds, seed)?;
+            Ok(BaseResult {
+                base,
+                distance_m: r.distance_m,
+                transitions: r.transitions(),
+                faces: r.faces,
+                invalid: r.invalid.map(|i| i.describe().to_string()),
+            })
+        })
+        .collect::<Result<_>>()?;
+    let n = bases.len() as f64;
+    let mean = bases.iter().map(|b| b.distance_m).sum::<f64>() / n;
+    let var = bases
+        .iter()
+        .map(|b| (b.distance_m - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    Ok(EvalReport {
+        controller: spec.label(),
+        seconds,
+        terrain: format!("{:?}", config.sim.terrain.kind).to_lowercase(),
+        bases,
+        mean_distance_m: mean,
+        std_distance_m: var.sqrt(),
+    })
+}
+
+impl EvalReport {
+    /// A human-readable table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "controller {} · {} s · {} ground\n base | distance (m) | transitions | note\n",
+            self.controller, self.seconds, self.terrain
+        );
+        for b in &self.bases {
+            s += &format!(
+                " {:>4} | {:>12.3} | {:>11} | {}\n",
+                b.base,
+                b.distance_m,
+                b.transitions,
+                b.invalid.as_deref().unwrap_or("")
+            );
+        }
+        s += &format!(
+            " mean | {:>12.3} ± {:.3} (std over bases)\n",
+            self.mean_distance_m, self.std_distance_m
+        );
+        s
+    }
+}
