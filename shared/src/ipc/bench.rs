@@ -154,7 +154,7 @@ fn iceoryx2_latencies(
         Ok(latencies)
     });
     let node = domain.create_node("bench-worker")?;
-    let publisher = TrajectoryPublisher::new(&node, &domain, BENCH_HORIZON, BENCH_DIM_O)?;
+    let publisher = TrajectoryPublisher::new(&node, domain, BENCH_HORIZON, BENCH_DIM_O)?;
     let ack = super::names::open_event(&node, ACK_SERVICE, domain.ipc().workers_events())?
         .listener_builder()
         .create()
