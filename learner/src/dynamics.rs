@@ -1,6 +1,33 @@
-//! Linear-Gaussian dynamics x_{t+1} ~ N(F_t [x_t; u_t] + f_t, Σ_t), fitted per condition.
+//! Linear-Gaussian dynamics x_{t+1} ~ N(F_t [x_t; u_t] + f_t, Σ_t), fitted per condition from its
+//! samples with a normal-inverse-Wishart prior from a GMM over [x_t, u_t, x_{t+1}] of the recent
+//! samples of all conditions (Algorithm 1, line 3), plus the initial-state distribution.
+//!
+//! Follows `dynamics_lr_prior.py`, `dynamics_prior_gmm.py` and `gauss_fit_joint_prior` of
+//! cbfinn/gps (gps-math.md §3a–b, §1 step 2). Quirk decisions:
+//! - **One prior for all conditions**: the reference keeps one GMM per condition; the brief asks
+//!   for one over all conditions. `max_samples` therefore counts trajectories *per condition*, and
+//!   we keep `max_samples` of them (the reference keeps `max_samples − 1`, an off-by-one).
+//! - **Regularisation**: the reference assigns the scalar to the whole (dX+dU)² block, a rank-one
+//!   all-ones matrix; we add `regularisation · I` to the [x; u] block, the ridge it was meant to be.
+//! - **Conditioning mean**: kept. f_t is conditioned on the empirical mean, not the NIW posterior
+//!   mean (they differ by m/(N+m)·(μ̂ − μ0)).
+//! - **Initial state**: the reference adds Φ = dX·strength·diag(var of stored x_0) undivided, which
+//!   inflates x0_cov about dX-fold. We use the NIW posterior
+//!   (N·S + Φ + N·m/(N+m)·(μ̂ − μ0)(μ̂ − μ0)ᵀ)/(N + n0) with S = diag(max(var(x_0), 1e-6)),
+//!   the same floor on the stored variance, and x_0's of this condition only.
+//! - **Batched inference**: the GMM inference for all T − 1 steps is one E-step over all points.
 
-use faer::{Col, Mat};
+use crate::gmm::{
+    EM_MAX_ITERATIONS, EmReport, Gmm, GmmError, NiwPrior, cholesky_lower_in_place, symmetrise,
+};
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
+use faer::{Accum, Col, ColMut, Mat, MatRef, Par};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// Fitted time-varying linear-Gaussian dynamics of one condition.
 ///
@@ -16,4 +43,615 @@ pub struct LinearDynamics {
     pub dyn_covar: Vec<Mat<f64>>,
     pub x0_mean: Col<f64>,
     pub x0_cov: Mat<f64>,
+}
+
+/// Floor on the per-dimension initial-state variance (the reference's `initial_state_var`).
+pub const INITIAL_STATE_VAR: f64 = 1e-6;
+
+/// Settings of the dynamics prior (defaults: cbfinn/gps `DYN_PRIOR_GMM`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DynamicsPriorConfig {
+    /// Most recent trajectories kept per condition.
+    pub max_samples: usize,
+    pub max_clusters: usize,
+    /// K = clamp(rows / this, 2, max_clusters).
+    pub min_samples_per_cluster: usize,
+    /// Pseudo-observations the prior is worth (scales m, n0 and Φ).
+    pub strength: f64,
+}
+
+impl Default for DynamicsPriorConfig {
+    fn default() -> Self {
+        Self {
+            max_samples: 20,
+            max_clusters: 50,
+            min_samples_per_cluster: 20,
+            strength: 1.0,
+        }
+    }
+}
+
+/// One trajectory of a condition: states x (T × dX) and actions u (T × dU).
+#[derive(Clone, Copy, Debug)]
+pub struct SampleRef<'a> {
+    pub condition: usize,
+    pub x: MatRef<'a, f64>,
+    pub u: MatRef<'a, f64>,
+}
+
+/// The samples of one condition, for [`fit_dynamics_conditions`].
+#[derive(Clone, Copy, Debug)]
+pub struct ConditionSamples<'a> {
+    pub x: &'a [MatRef<'a, f64>],
+    pub u: &'a [MatRef<'a, f64>],
+}
+
+/// Failures of the dynamics prior and fit.
+#[derive(Debug, thiserror::Error)]
+pub enum DynamicsError {
+    #[error("a fit needs at least 2 samples, got {0}")]
+    TooFewSamples(usize),
+    #[error("inconsistent sample shapes: {0}")]
+    Shape(String),
+    #[error(
+        "joint covariance at t = {t} is not positive definite (needs a prior or regularisation)"
+    )]
+    NotPositiveDefinite { t: usize },
+    #[error(transparent)]
+    Gmm(#[from] GmmError),
+}
+
+/// GMM prior over [x_t, u_t, x_{t+1}] of the recent samples of all conditions.
+#[derive(Clone, Debug)]
+pub struct DynamicsPrior {
+    pub config: DynamicsPriorConfig,
+    gmm: Gmm,
+    dims: Option<(usize, usize)>,
+    /// Stored (x, u) trajectories, oldest first, per condition.
+    stored: Vec<VecDeque<(Mat<f64>, Mat<f64>)>>,
+}
+
+impl DynamicsPrior {
+    pub fn new(config: DynamicsPriorConfig, seed: u64) -> Self {
+        Self {
+            config,
+            gmm: Gmm::new(2, seed),
+            dims: None,
+            stored: Vec::new(),
+        }
+    }
+
+    pub fn is_fitted(&self) -> bool {
+        self.gmm.is_fitted()
+    }
+
+    pub fn gmm(&self) -> &Gmm {
+        &self.gmm
+    }
+
+    /// Trajectories currently stored for `condition`.
+    pub fn num_stored(&self, condition: usize) -> usize {
+        self.stored.get(condition).map_or(0, VecDeque::len)
+    }
+
+    /// Stores `samples`, drops the oldest beyond `max_samples` per condition and refits the GMM
+    /// (warm start unless the cluster count changes). Clusters are fitted in parallel.
+    pub fn update(&mut self, samples: &[SampleRef<'_>]) -> Result<EmReport, DynamicsError> {
+        for s in samples {
+            let (dx, du) = *self.dims.get_or_insert((s.x.ncols(), s.u.ncols()));
+            if s.x.ncols() != dx
+                || s.u.ncols() != du
+                || s.x.nrows() != s.u.nrows()
+                || s.x.nrows() < 2
+            {
+                return Err(DynamicsError::Shape(format!(
+                    "sample x {}×{}, u {}×{}; prior has dX = {dx}, dU = {du}, T ≥ 2",
+                    s.x.nrows(),
+                    s.x.ncols(),
+                    s.u.nrows(),
+                    s.u.ncols()
+                )));
+            }
+            if self.stored.len() <= s.condition {
+                self.stored.resize_with(s.condition + 1, VecDeque::new);
+            }
+            let kept = &mut self.stored[s.condition];
+            kept.push_back((s.x.to_owned(), s.u.to_owned()));
+            while kept.len() > self.config.max_samples.max(1) {
+                kept.pop_front();
+            }
+        }
+        let (dx, du) = self.dims.ok_or(DynamicsError::TooFewSamples(0))?;
+        let trajectories = || self.stored.iter().flatten();
+        let rows: usize = trajectories().map(|(x, _)| x.nrows() - 1).sum();
+        let mut data = Mat::<f64>::zeros(rows, 2 * dx + du);
+        let mut r = 0;
+        for (x, u) in trajectories() {
+            for t in 0..x.nrows() - 1 {
+                write_transition(
+                    x.as_ref(),
+                    u.as_ref(),
+                    t,
+                    data.as_mut().row_mut(r).transpose_mut(),
+                );
+                r += 1;
+            }
+        }
+        let k = (rows / self.config.min_samples_per_cluster.max(1))
+            .clamp(2, self.config.max_clusters.max(2));
+        self.gmm.set_num_clusters(k);
+        Ok(self.gmm.update(data.as_ref(), EM_MAX_ITERATIONS)?)
+    }
+
+    /// The NIW prior for the points `pts` (rows [x_t, u_t, x_{t+1}]), scaled by `strength`.
+    pub fn eval(&self, pts: MatRef<'_, f64>) -> Result<NiwPrior, DynamicsError> {
+        let mut prior = self.gmm.inference(pts)?;
+        scale_prior(&mut prior, self.config.strength);
+        Ok(prior)
+    }
+
+    /// The NIW prior on x_0 of `condition` from its stored trajectories: μ0 = their mean x_0,
+    /// Φ = n0·diag(max(var, 1e-6)), m = n0 = dX·strength. None if nothing is stored.
+    pub fn initial_state(&self, condition: usize) -> Option<NiwPrior> {
+        let kept = self.stored.get(condition).filter(|k| !k.is_empty())?;
+        let x0: Vec<_> = kept.iter().map(|(x, _)| x.as_ref()).collect();
+        let (mu0, var) = initial_moments(&x0);
+        let n0 = var.nrows() as f64 * self.config.strength;
+        let phi = Mat::from_fn(var.nrows(), var.nrows(), |i, j| {
+            if i == j { n0 * var[i] } else { 0.0 }
+        });
+        Some(NiwPrior {
+            mu0,
+            phi,
+            m: n0,
+            n0,
+        })
+    }
+}
+
+/// Applies the prior strength as the reference does: m, n0 and Φ times `strength`.
+pub fn scale_prior(prior: &mut NiwPrior, strength: f64) {
+    prior.m *= strength;
+    prior.n0 *= strength;
+    prior.phi *= faer::Scale(prior.m);
+}
+
+/// Writes [x_t, u_t, x_{t+1}] into `out`.
+fn write_transition(x: MatRef<'_, f64>, u: MatRef<'_, f64>, t: usize, mut out: ColMut<'_, f64>) {
+    let (dx, du) = (x.ncols(), u.ncols());
+    for j in 0..dx {
+        out[j] = x[(t, j)];
+        out[dx + du + j] = x[(t + 1, j)];
+    }
+    for j in 0..du {
+        out[dx + j] = u[(t, j)];
+    }
+}
+
+/// Mean and per-dimension variance (ddof 0, floored at 1e-6) of the first rows of `x`.
+fn initial_moments(x: &[MatRef<'_, f64>]) -> (Col<f64>, Col<f64>) {
+    let (n, dx) = (x.len() as f64, x[0].ncols());
+    let mean = Col::from_fn(dx, |j| x.iter().map(|xi| xi[(0, j)]).sum::<f64>() / n);
+    let var = Col::from_fn(dx, |j| {
+        let v = x
+            .iter()
+            .map(|xi| (xi[(0, j)] - mean[j]).powi(2))
+            .sum::<f64>()
+            / n;
+        v.max(INITIAL_STATE_VAR)
+    });
+    (mean, var)
+}
+
+/// Smallest squared Cholesky pivot, relative to the largest, that [`ConditionalFit`] accepts.
+pub const MIN_RELATIVE_PIVOT: f64 = 1e-13;
+
+/// The conditioning block of a joint Gaussian fit is not (numerically) positive definite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NotPositiveDefinite;
+
+/// Gaussian fit of N points of dimension D = dA + dB (equal weights) with an optional NIW prior,
+/// conditioned on the first dA coordinates: b ~ N(gain·a + bias, cov) (gps `gauss_fit_joint_prior`).
+/// Holds its buffers so that a loop over time steps does not allocate.
+pub struct ConditionalFit {
+    /// dB × dA.
+    pub gain: Mat<f64>,
+    pub bias: Col<f64>,
+    /// dB × dB.
+    pub cov: Mat<f64>,
+    mean: Col<f64>,
+    centred: Mat<f64>,
+    dev: Col<f64>,
+    sigma: Mat<f64>,
+    chol: Mat<f64>,
+    g: Mat<f64>,
+}
+
+impl ConditionalFit {
+    pub fn new(n: usize, d: usize, d_a: usize) -> Self {
+        let d_b = d - d_a;
+        Self {
+            gain: Mat::zeros(d_b, d_a),
+            bias: Col::zeros(d_b),
+            cov: Mat::zeros(d_b, d_b),
+            mean: Col::zeros(d),
+            centred: Mat::zeros(n, d),
+            dev: Col::zeros(d),
+            sigma: Mat::zeros(d, d),
+            chol: Mat::zeros(d_a, d_a),
+            g: Mat::zeros(d_a, d_b),
+        }
+    }
+
+    /// Fits `pts` (N × D). Σ = (N·S + Φ + N·m/(N+m)·(μ̂ − μ0)(μ̂ − μ0)ᵀ)/(N + n0), S the biased
+    /// empirical covariance, then `ridge_a · I` on the a-block, which must be positive definite.
+    pub fn fit(
+        &mut self,
+        pts: MatRef<'_, f64>,
+        prior: Option<&NiwPrior>,
+        ridge_a: f64,
+    ) -> Result<(), NotPositiveDefinite> {
+        let (n, d, d_a) = (pts.nrows() as f64, pts.ncols(), self.chol.nrows());
+        let d_b = d - d_a;
+        for j in 0..d {
+            self.mean[j] = pts.col(j).sum() / n;
+            for i in 0..pts.nrows() {
+                self.centred[(i, j)] = pts[(i, j)] - self.mean[j];
+            }
+        }
+        let c = self.centred.as_ref();
+        matmul(
+            self.sigma.as_mut(),
+            Accum::Replace,
+            c.transpose(),
+            c,
+            1.0,
+            Par::Seq,
+        );
+        let mut denom = n;
+        if let Some(p) = prior {
+            let w = n * p.m / (n + p.m);
+            for i in 0..d {
+                self.dev[i] = self.mean[i] - p.mu0[i];
+            }
+            self.sigma += &p.phi;
+            let dev = self.dev.as_mat();
+            matmul(
+                self.sigma.as_mut(),
+                Accum::Add,
+                dev,
+                dev.transpose(),
+                w,
+                Par::Seq,
+            );
+            denom += p.n0;
+        }
+        self.sigma *= faer::Scale(1.0 / denom);
+        symmetrise(self.sigma.as_mut());
+        self.chol.copy_from(self.sigma.submatrix(0, 0, d_a, d_a));
+        for i in 0..d_a {
+            self.chol[(i, i)] += ridge_a;
+        }
+        cholesky_lower_in_place(self.chol.as_mut()).map_err(|_| NotPositiveDefinite)?;
+        // Round-off can leave a singular block with tiny positive pivots: reject condition > 1e13.
+        let pivots = (0..d_a).map(|i| self.chol[(i, i)].powi(2));
+        let (lo, hi) = pivots.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+        if lo <= MIN_RELATIVE_PIVOT * hi {
+            return Err(NotPositiveDefinite);
+        }
+        // G = L⁻¹ Σ_ab; cov = Σ_bb − GᵀG (the PSD-preserving form of Σ_bb − Σ_ba Σ_aa⁻¹ Σ_ab).
+        let g = &mut self.g;
+        g.copy_from(self.sigma.submatrix(0, d_a, d_a, d_b));
+        solve_lower_triangular_in_place(self.chol.as_ref(), g.as_mut(), Par::Seq);
+        self.cov.copy_from(self.sigma.submatrix(d_a, d_a, d_b, d_b));
+        matmul(
+            self.cov.as_mut(),
+            Accum::Add,
+            g.transpose(),
+            g.as_ref(),
+            -1.0,
+            Par::Seq,
+        );
+        symmetrise(self.cov.as_mut());
+        // gain = (Σ_aa⁻¹ Σ_ab)ᵀ = (L⁻ᵀ G)ᵀ; bias = μ̂_b − gain·μ̂_a.
+        solve_upper_triangular_in_place(self.chol.transpose(), g.as_mut(), Par::Seq);
+        self.gain.copy_from(g.transpose());
+        let (mean_a, mean_b) = (self.mean.subrows(0, d_a), self.mean.subrows(d_a, d_b));
+        self.bias.copy_from(mean_b);
+        matmul(
+            self.bias.as_mat_mut(),
+            Accum::Add,
+            self.gain.as_ref(),
+            mean_a.as_mat(),
+            -1.0,
+            Par::Seq,
+        );
+        Ok(())
+    }
+}
+
+/// Fits the dynamics of one condition from its N ≥ 2 samples (x: T × dX, u: T × dU each), with
+/// the prior's GMM when it is fitted. `regularisation` is the ridge on the [x; u] block.
+/// Runs sequentially (callers parallelise over conditions).
+pub fn fit_dynamics(
+    x: &[MatRef<'_, f64>],
+    u: &[MatRef<'_, f64>],
+    prior: &DynamicsPrior,
+    condition: usize,
+    regularisation: f64,
+) -> Result<LinearDynamics, DynamicsError> {
+    let n = x.len();
+    if n < 2 {
+        return Err(DynamicsError::TooFewSamples(n));
+    }
+    let (horizon, dx, du) = (
+        x[0].nrows(),
+        x[0].ncols(),
+        u.first().map_or(0, |u| u.ncols()),
+    );
+    let bad = |xi: &MatRef<'_, f64>, ui: &MatRef<'_, f64>| {
+        xi.nrows() != horizon || ui.nrows() != horizon || xi.ncols() != dx || ui.ncols() != du
+    };
+    if u.len() != n || horizon < 2 || x.iter().zip(u).any(|(xi, ui)| bad(xi, ui)) {
+        return Err(DynamicsError::Shape(format!(
+            "{n} x and {} u samples must all be T × dX, T × dU, T ≥ 2",
+            u.len()
+        )));
+    }
+    if prior.is_fitted() && prior.dims != Some((dx, du)) {
+        return Err(DynamicsError::Shape(format!(
+            "samples have dX = {dx}, dU = {du}, prior {:?}",
+            prior.dims
+        )));
+    }
+    let (dz, d) = (dx + du, 2 * dx + du);
+    // Rows grouped by time step: row t·N + i is [x_t, u_t, x_{t+1}] of sample i.
+    let mut pts = Mat::<f64>::zeros(n * (horizon - 1), d);
+    for t in 0..horizon - 1 {
+        for i in 0..n {
+            write_transition(
+                x[i],
+                u[i],
+                t,
+                pts.as_mut().row_mut(t * n + i).transpose_mut(),
+            );
+        }
+    }
+    let weights = if prior.is_fitted() {
+        Some(prior.gmm.mean_responsibilities(pts.as_ref(), n)?)
+    } else {
+        None
+    };
+    let mut niw = NiwPrior::zeros(d);
+    let mut fit = ConditionalFit::new(n, d, dz);
+    let mut fm = vec![Mat::zeros(dx, dz); horizon];
+    let mut fv = vec![Col::zeros(dx); horizon];
+    let mut dyn_covar = vec![Mat::zeros(dx, dx); horizon];
+    for t in 0..horizon - 1 {
+        let p = weights.as_ref().map(|w| {
+            prior.gmm.niw_from_weights(w.col(t), &mut niw);
+            scale_prior(&mut niw, prior.config.strength);
+            &niw
+        });
+        let y = pts.as_ref().subrows(t * n, n);
+        fit.fit(y, p, regularisation)
+            .map_err(|_| DynamicsError::NotPositiveDefinite { t })?;
+        fm[t].copy_from(&fit.gain);
+        fv[t].copy_from(&fit.bias);
+        dyn_covar[t].copy_from(&fit.cov);
+    }
+    let (x0_mean, var) = initial_moments(x);
+    let mut x0_cov = Mat::from_fn(dx, dx, |i, j| if i == j { var[i] } else { 0.0 });
+    if let Some(p) = prior.initial_state(condition) {
+        let nf = n as f64;
+        let w = nf * p.m / (nf + p.m);
+        x0_cov = Mat::from_fn(dx, dx, |i, j| {
+            let dd = (x0_mean[i] - p.mu0[i]) * (x0_mean[j] - p.mu0[j]);
+            (nf * x0_cov[(i, j)] + p.phi[(i, j)] + w * dd) / (nf + p.n0)
+        });
+    }
+    Ok(LinearDynamics {
+        dim_x: dx,
+        dim_u: du,
+        fm,
+        fv,
+        dyn_covar,
+        x0_mean,
+        x0_cov,
+    })
+}
+
+/// [`fit_dynamics`] for every condition (index = position), conditions in parallel with rayon.
+pub fn fit_dynamics_conditions(
+    conditions: &[ConditionSamples<'_>],
+    prior: &DynamicsPrior,
+    regularisation: f64,
+) -> Result<Vec<LinearDynamics>, DynamicsError> {
+    conditions
+        .par_iter()
+        .enumerate()
+        .map(|(m, c)| fit_dynamics(c.x, c.u, prior, m, regularisation))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::dynamics::{SyntheticLinearSystem, relative_fm_error};
+
+    type Batch = Vec<Vec<(Mat<f64>, Mat<f64>)>>;
+
+    fn refs(batch: &Batch) -> Vec<SampleRef<'_>> {
+        let per = batch.iter().enumerate();
+        per.flat_map(|(m, s)| {
+            s.iter().map(move |(x, u)| SampleRef {
+                condition: m,
+                x: x.as_ref(),
+                u: u.as_ref(),
+            })
+        })
+        .collect()
+    }
+
+    fn fit(
+        batch: &Batch,
+        m: usize,
+        prior: &DynamicsPrior,
+        reg: f64,
+    ) -> Result<LinearDynamics, DynamicsError> {
+        let x: Vec<_> = batch[m].iter().map(|(x, _)| x.as_ref()).collect();
+        let u: Vec<_> = batch[m].iter().map(|(_, u)| u.as_ref()).collect();
+        fit_dynamics(&x, &u, prior, m, reg)
+    }
+
+    #[test]
+    fn conditional_fit_matches_scalar_hand_computation() {
+        // Points (a, b) with a prior: every step of gauss_fit_joint_prior done by hand in 1 + 1 D.
+        let pts = Mat::from_fn(3, 2, |i, j| [[0.0, 1.0], [1.0, 2.5], [2.0, 5.5]][i][j]);
+        let prior = NiwPrior {
+            mu0: Col::from_fn(2, |i| [1.5, 2.0][i]),
+            phi: Mat::from_fn(2, 2, |i, j| [[2.0, 0.5], [0.5, 1.0]][i][j]),
+            m: 0.5,
+            n0: 1.5,
+        };
+        let mut fit = ConditionalFit::new(3, 2, 1);
+        fit.fit(pts.as_ref(), Some(&prior), 0.1).unwrap();
+        let (gain, bias, cov) = (&fit.gain, &fit.bias, &fit.cov);
+        let (ma, mb) = (1.0, 3.0);
+        let (saa, sab, sbb) = (2.0 / 3.0, 4.5 / 3.0, 10.5 / 3.0);
+        let w = 3.0 * 0.5 / 3.5;
+        let (da, db) = (ma - 1.5, mb - 2.0);
+        let aa = (3.0 * saa + 2.0 + w * da * da) / 4.5 + 0.1;
+        let ab = (3.0 * sab + 0.5 + w * da * db) / 4.5;
+        let bb = (3.0 * sbb + 1.0 + w * db * db) / 4.5;
+        assert!((gain[(0, 0)] - ab / aa).abs() < 1e-12);
+        assert!((bias[0] - (mb - ab / aa * ma)).abs() < 1e-12);
+        assert!((cov[(0, 0)] - (bb - ab * ab / aa)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn fit_recovers_linear_system_with_error_falling_in_n() {
+        let sys = SyntheticLinearSystem::random(4, 2, 0.05, 1);
+        let errors: Vec<(f64, f64)> = [6, 24, 96]
+            .iter()
+            .map(|&n| {
+                let batch = sys.sample_conditions(1, n, 10, 1.0, n as u64);
+                let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 2);
+                prior.update(&refs(&batch)).unwrap();
+                let dynamics = fit(&batch, 0, &prior, 1e-6).unwrap();
+                let fv_err = dynamics.fv[..9]
+                    .iter()
+                    .map(|f| (f - &sys.c).norm_l2())
+                    .sum::<f64>()
+                    / 9.0;
+                (relative_fm_error(&dynamics, sys.fm().as_ref()), fv_err)
+            })
+            .collect();
+        assert!(
+            errors[0].0 > errors[1].0 && errors[1].0 > errors[2].0,
+            "F errors {errors:?}"
+        );
+        assert!(errors[0].1 > errors[2].1, "f errors {errors:?}");
+        assert!(
+            errors[2].0 < 0.05 && errors[2].1 < 0.05,
+            "errors {errors:?}"
+        );
+    }
+
+    #[test]
+    fn prior_keeps_fit_with_fewer_samples_than_dimensions_well_posed() {
+        let (dx, du, n) = (6, 2, 3);
+        let sys = SyntheticLinearSystem::random(dx, du, 0.01, 4);
+        // Condition 1 has many samples, condition 0 only n < dX + dU.
+        let mut batch = sys.sample_conditions(2, 20, 12, 1.0, 5);
+        batch[0].truncate(n);
+        let unfitted = DynamicsPrior::new(DynamicsPriorConfig::default(), 6);
+        assert!(matches!(
+            fit(&batch, 0, &unfitted, 0.0),
+            Err(DynamicsError::NotPositiveDefinite { t: 0 })
+        ));
+        let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 6);
+        prior.update(&refs(&batch)).unwrap();
+        let dynamics = fit(&batch, 0, &prior, 0.0).unwrap();
+        let err = relative_fm_error(&dynamics, sys.fm().as_ref());
+        assert!(err < 0.1, "F error with prior {err}");
+        for s in &dynamics.dyn_covar[..11] {
+            assert!((0..dx).all(|i| s[(i, i)] > 0.0) && (s - s.transpose()).norm_max() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn initial_state_is_the_niw_posterior_of_this_condition() {
+        let sys = SyntheticLinearSystem::random(3, 1, 0.01, 8);
+        let batch = sys.sample_conditions(2, 5, 4, 0.3, 9);
+        let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 1);
+        prior.update(&refs(&batch)).unwrap();
+        let dynamics = fit(&batch, 1, &prior, 1e-6).unwrap();
+        let x0: Vec<_> = batch[1].iter().map(|(x, _)| x.as_ref()).collect();
+        let (mean, var) = initial_moments(&x0);
+        assert!((&dynamics.x0_mean - &mean).norm_max() < 1e-15);
+        // The stored x_0's are this batch, so μ0 = mean and Φ = n0·S: x0_cov = S.
+        for i in 0..3 {
+            assert!((dynamics.x0_cov[(i, i)] / var[i] - 1.0).abs() < 1e-12);
+        }
+        let unfitted = DynamicsPrior::new(DynamicsPriorConfig::default(), 1);
+        let plain = fit(&batch, 1, &unfitted, 1e-6).unwrap();
+        assert!((&plain.x0_cov - &dynamics.x0_cov).norm_max() < 1e-12);
+    }
+
+    #[test]
+    fn prior_keeps_the_most_recent_max_samples_per_condition() {
+        let sys = SyntheticLinearSystem::random(2, 1, 0.01, 3);
+        let batch = sys.sample_conditions(2, 7, 5, 0.1, 4);
+        let config = DynamicsPriorConfig {
+            max_samples: 5,
+            min_samples_per_cluster: 10,
+            ..Default::default()
+        };
+        let mut prior = DynamicsPrior::new(config, 0);
+        let r = refs(&batch);
+        prior.update(&r[..9]).unwrap();
+        assert_eq!((prior.num_stored(0), prior.num_stored(1)), (5, 2));
+        prior.update(&r[9..]).unwrap();
+        assert_eq!((prior.num_stored(0), prior.num_stored(1)), (5, 5));
+        // 10 trajectories × 4 transitions / 10 per cluster.
+        assert_eq!(prior.gmm().num_clusters(), 4);
+        let p0 = prior.initial_state(0).unwrap();
+        let newest: Vec<_> = batch[0][2..].iter().map(|(x, _)| x.as_ref()).collect();
+        assert!((&p0.mu0 - initial_moments(&newest).0).norm_max() < 1e-15);
+    }
+
+    #[test]
+    fn conditions_in_parallel_equal_sequential_fits() {
+        let sys = SyntheticLinearSystem::random(5, 2, 0.02, 10);
+        let batch = sys.sample_conditions(3, 8, 6, 0.5, 11);
+        let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 12);
+        prior.update(&refs(&batch)).unwrap();
+        let xs: Vec<Vec<_>> = batch
+            .iter()
+            .map(|s| s.iter().map(|(x, _)| x.as_ref()).collect())
+            .collect();
+        let us: Vec<Vec<_>> = batch
+            .iter()
+            .map(|s| s.iter().map(|(_, u)| u.as_ref()).collect())
+            .collect();
+        let conds: Vec<_> = xs
+            .iter()
+            .zip(&us)
+            .map(|(x, u)| ConditionSamples { x, u })
+            .collect();
+        let all = fit_dynamics_conditions(&conds, &prior, 1e-6).unwrap();
+        for (m, d) in all.iter().enumerate() {
+            let one = fit(&batch, m, &prior, 1e-6).unwrap();
+            assert!(d.fm.iter().zip(&one.fm).all(|(a, b)| a == b));
+            assert_eq!(d.x0_cov, one.x0_cov);
+        }
+        assert!(matches!(
+            fit_dynamics(&xs[0][..1], &us[0][..1], &prior, 0, 0.0),
+            Err(DynamicsError::TooFewSamples(1))
+        ));
+    }
 }

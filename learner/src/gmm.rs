@@ -212,7 +212,7 @@ impl Gmm {
         let xt = data.transpose().to_owned();
         let initialised = !self.is_fitted() || self.dim() != d;
         if initialised {
-            self.initialise(xt.as_ref())?;
+            self.initialise(&xt)?;
         }
         self.n_fit = n;
         let mut logobs = Mat::<f64>::zeros(n, self.k);
@@ -226,7 +226,7 @@ impl Gmm {
         };
         let mut prev_ll = f64::NEG_INFINITY;
         for _ in 0..max_iters {
-            log_obs(&self.clusters, xt.as_ref(), logobs.as_mut(), true);
+            log_obs(&self.clusters, &xt, logobs.as_mut(), true);
             let ll = row_log_sum_exp(logobs.as_ref(), &mut row_lse);
             report.iterations += 1;
             report.log_likelihood = ll;
@@ -238,7 +238,7 @@ impl Gmm {
                 break;
             }
             prev_ll = ll;
-            report.reboots += self.m_step(xt.as_ref(), logobs.as_mut(), &row_lse)?;
+            report.reboots += self.m_step(&xt, logobs.as_mut(), &row_lse)?;
         }
         Ok(report)
     }
@@ -275,7 +275,7 @@ impl Gmm {
         );
         let xt = pts.transpose().to_owned();
         let mut logobs = Mat::<f64>::zeros(n, self.k);
-        log_obs(&self.clusters, xt.as_ref(), logobs.as_mut(), false);
+        log_obs(&self.clusters, &xt, logobs.as_mut(), false);
         let mut row_lse = vec![0.0; n];
         row_log_sum_exp(logobs.as_ref(), &mut row_lse);
         let groups = n / group_len;
@@ -324,16 +324,14 @@ impl Gmm {
     }
 
     /// k-means++ seeds, nearest-seed labels, then the labelled clusters' moments.
-    fn initialise(&mut self, xt: MatRef<'_, f64>) -> Result<(), GmmError> {
+    fn initialise(&mut self, xt: &Mat<f64>) -> Result<(), GmmError> {
         let (d, n) = (xt.nrows(), xt.ncols());
-        let sq = |a: ColRef<'_, f64>, b: ColRef<'_, f64>| {
-            a.iter()
-                .zip(b.iter())
-                .map(|(x, y)| (x - y) * (x - y))
-                .sum::<f64>()
+        let sq = |a: usize, b: usize| {
+            let (a, b) = (xt.col_as_slice(a), xt.col_as_slice(b));
+            a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()
         };
         let mut seeds = vec![self.rng.random_range(0..n)];
-        let mut dist: Vec<f64> = (0..n).map(|j| sq(xt.col(j), xt.col(seeds[0]))).collect();
+        let mut dist: Vec<f64> = (0..n).map(|j| sq(j, seeds[0])).collect();
         let mut label = vec![0usize; n];
         while seeds.len() < self.k {
             let total: f64 = dist.iter().sum();
@@ -351,7 +349,7 @@ impl Gmm {
             let s = seeds.len();
             seeds.push(next);
             for j in 0..n {
-                let dj = sq(xt.col(j), xt.col(next));
+                let dj = sq(j, next);
                 if dj < dist[j] {
                     dist[j] = dj;
                     label[j] = s;
@@ -399,7 +397,7 @@ impl Gmm {
     /// Returns the number of rebooted clusters.
     fn m_step(
         &mut self,
-        xt: MatRef<'_, f64>,
+        xt: &Mat<f64>,
         mut logobs: MatMut<'_, f64>,
         row_lse: &[f64],
     ) -> Result<usize, GmmError> {
@@ -463,55 +461,77 @@ impl Cluster {
         Ok(())
     }
 
-    /// log(mass · N(x_j; mean, cov)) for every column x_j of `xt`, into `out`.
-    fn log_density_into(&self, xt: MatRef<'_, f64>, mut scratch: MatMut<'_, f64>, out: &mut [f64]) {
-        let (d, n) = (xt.nrows(), xt.ncols());
+    /// log(mass · N(x_j; mean, cov)) for the columns `start..start + out.len()` of `xt`.
+    fn log_density_into(
+        &self,
+        xt: &Mat<f64>,
+        start: usize,
+        scratch: &mut Mat<f64>,
+        out: &mut [f64],
+    ) {
+        let (d, len) = (xt.nrows(), out.len());
         let c = -0.5 * d as f64 * LN_2PI - self.half_log_det + self.log_mass;
-        let mut start = 0;
-        while start < n {
-            let len = scratch.ncols().min(n - start);
-            let mut s = scratch.rb_mut().subcols_mut(0, len);
-            for j in 0..len {
-                let x = xt.col(start + j);
-                for (si, (xi, mi)) in s
-                    .rb_mut()
-                    .col_mut(j)
-                    .iter_mut()
-                    .zip(x.iter().zip(self.mean.iter()))
-                {
-                    *si = xi - mi;
-                }
+        let mean = self
+            .mean
+            .try_as_col_major()
+            .expect("owned column")
+            .as_slice();
+        for j in 0..len {
+            let x = xt.col_as_slice(start + j);
+            for ((si, xi), mi) in scratch.col_as_slice_mut(j).iter_mut().zip(x).zip(mean) {
+                *si = xi - mi;
             }
-            solve_lower_triangular_in_place(self.chol.as_ref(), s.rb_mut(), Par::Seq);
-            for j in 0..len {
-                out[start + j] = c - 0.5 * s.rb().col(j).squared_norm_l2();
-            }
-            start += len;
+        }
+        solve_lower_triangular_in_place(
+            self.chol.as_ref(),
+            scratch.as_mut().subcols_mut(0, len),
+            Par::Seq,
+        );
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = c - 0.5 * sum_of_squares(scratch.col_as_slice(j));
         }
     }
 }
 
-/// log(mass_k · N(x_n | k)) into `logobs` (N × K), clusters in parallel when `parallel`.
-fn log_obs(clusters: &[Cluster], xt: MatRef<'_, f64>, mut logobs: MatMut<'_, f64>, parallel: bool) {
+/// Σ v_i², with eight partial sums so that it vectorises.
+fn sum_of_squares(v: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let chunks = v.chunks_exact(8);
+    let tail: f64 = chunks.remainder().iter().map(|x| x * x).sum();
+    for ch in chunks {
+        for (a, x) in acc.iter_mut().zip(ch) {
+            *a += x * x;
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// log(mass_k · N(x_n | k)) into `logobs` (N × K). Blocks of points are the outer loop so that a
+/// block stays in cache while every cluster visits it; blocks run in parallel when `parallel`.
+fn log_obs(clusters: &[Cluster], xt: &Mat<f64>, logobs: MatMut<'_, f64>, parallel: bool) {
     let (d, n) = (xt.nrows(), xt.ncols());
     let block = BLOCK.min(n);
-    let run = |scratch: &mut Mat<f64>, c: &Cluster, mut out: faer::ColMut<'_, f64>| {
-        let out = out
-            .rb_mut()
-            .try_as_col_major_mut()
-            .expect("owned column")
-            .as_slice_mut();
-        c.log_density_into(xt, scratch.as_mut(), out);
+    let run = |scratch: &mut Mat<f64>, b: usize, mut out: MatMut<'_, f64>| {
+        for (k, c) in clusters.iter().enumerate() {
+            let col = out
+                .rb_mut()
+                .col_mut(k)
+                .try_as_col_major_mut()
+                .expect("contiguous column");
+            c.log_density_into(xt, b * block, scratch, col.as_slice_mut());
+        }
     };
     if parallel {
         logobs
-            .par_col_iter_mut()
-            .zip(clusters.par_iter())
-            .for_each_init(|| Mat::zeros(d, block), |s, (out, c)| run(s, c, out));
+            .par_row_chunks_mut(block)
+            .enumerate()
+            .for_each_init(|| Mat::zeros(d, block), |s, (b, out)| run(s, b, out));
     } else {
         let mut s = Mat::zeros(d, block);
-        for (k, c) in clusters.iter().enumerate() {
-            run(&mut s, c, logobs.rb_mut().col_mut(k));
+        let mut logobs = logobs;
+        for b in 0..n.div_ceil(block) {
+            let len = block.min(n - b * block);
+            run(&mut s, b, logobs.rb_mut().subrows_mut(b * block, len));
         }
     }
 }
@@ -538,7 +558,7 @@ pub fn log_sum_exp(v: &[f64]) -> f64 {
 /// Mean Σ w_j x_j and scatter Σ w_j (x_j − μ)(x_j − μ)ᵀ of the columns of `xt` (weights sum to 1;
 /// weights below the floor are skipped) into `mean`, `cov`; `z` is a D × block scratch.
 fn weighted_moments_into(
-    xt: MatRef<'_, f64>,
+    xt: &Mat<f64>,
     w: &[f64],
     mean: &mut Col<f64>,
     cov: &mut Mat<f64>,
@@ -554,7 +574,7 @@ fn weighted_moments_into(
     mean.fill(0.0);
     for (j, &wj) in w.iter().enumerate() {
         if wj > SCATTER_WEIGHT_FLOOR {
-            for (m, x) in mean.iter_mut().zip(xt.col(j).iter()) {
+            for (m, x) in mean.iter_mut().zip(xt.col_as_slice(j)) {
                 *m += wj * x;
             }
         }
@@ -579,10 +599,12 @@ fn weighted_moments_into(
             continue;
         }
         let s = wj.sqrt();
-        for (zi, (xi, mi)) in z
-            .col_mut(len)
+        let mean = mean.try_as_col_major().expect("owned column").as_slice();
+        for ((zi, xi), mi) in z
+            .col_as_slice_mut(len)
             .iter_mut()
-            .zip(xt.col(j).iter().zip(mean.iter()))
+            .zip(xt.col_as_slice(j))
+            .zip(mean)
         {
             *zi = s * (xi - mi);
         }
@@ -603,6 +625,17 @@ pub fn symmetrise_from_lower(mut a: MatMut<'_, f64>) {
     for j in 0..a.ncols() {
         for i in 0..j {
             a[(i, j)] = a[(j, i)];
+        }
+    }
+}
+
+/// A ← (A + Aᵀ)/2.
+pub fn symmetrise(mut a: MatMut<'_, f64>) {
+    for j in 0..a.ncols() {
+        for i in 0..j {
+            let v = 0.5 * (a[(i, j)] + a[(j, i)]);
+            a[(i, j)] = v;
+            a[(j, i)] = v;
         }
     }
 }
