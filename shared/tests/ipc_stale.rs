@@ -4,16 +4,15 @@
 use iceoryx2::prelude::SemanticString;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use tt4_shared::ipc::{
-    RunDomain, StatusPublisher, TrajectoryHeader, TrajectoryPublisher, TrajectorySubscriber,
-    WorkerStatus, clean_stale_nodes,
+    EventWaiter, RunDomain, StatusPublisher, TrajectoryHeader, TrajectoryPublisher,
+    TrajectorySubscriber, Wake, WorkerStatus, clean_stale_nodes,
 };
 
 const CHILD_ENV: &str = "TT4_IPC_STALE_CHILD_PREFIX";
 const READY: &str = "TT4_STALE_CHILD_READY";
-const TEST_NAME: &str = "dead_node_resources_are_cleaned";
 
 /// Files under `dir` (recursively) whose name starts with `prefix`, except the per-prefix node
 /// counter iceoryx2 keeps on purpose.
@@ -61,15 +60,10 @@ fn run_child(prefix: &str) {
     std::thread::sleep(Duration::from_secs(60));
 }
 
-#[test]
-fn dead_node_resources_are_cleaned() {
-    if let Ok(prefix) = std::env::var(CHILD_ENV) {
-        run_child(&prefix);
-        return;
-    }
-    let domain = RunDomain::isolated("stale");
+/// Starts the child role of test `test_name` in `domain` and waits until it is ready.
+fn spawn_worker(domain: &RunDomain, test_name: &str) -> Child {
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", TEST_NAME, "--nocapture", "--test-threads=1"])
+        .args(["--exact", test_name, "--nocapture", "--test-threads=1"])
         .env(CHILD_ENV, domain.prefix())
         .stdout(Stdio::piped())
         .spawn()
@@ -80,6 +74,17 @@ fn dead_node_resources_are_cleaned() {
         .map_while(Result::ok)
         .any(|l| l.contains(READY));
     assert!(ready, "child never became ready");
+    child
+}
+
+#[test]
+fn dead_node_resources_are_cleaned() {
+    if let Ok(prefix) = std::env::var(CHILD_ENV) {
+        run_child(&prefix);
+        return;
+    }
+    let domain = RunDomain::isolated("stale");
+    let mut child = spawn_worker(&domain, "dead_node_resources_are_cleaned");
     assert!(
         !all_resources(&domain).is_empty(),
         "child created no resources"
@@ -115,4 +120,42 @@ fn dead_node_resources_are_cleaned() {
         .filter(|n| n.starts_with(domain.prefix()))
         .collect();
     assert_eq!(left, Vec::<String>::new());
+}
+
+#[test]
+fn the_learner_is_woken_when_a_dead_worker_is_cleaned_up() {
+    if let Ok(prefix) = std::env::var(CHILD_ENV) {
+        run_child(&prefix);
+        return;
+    }
+    let domain = RunDomain::isolated("deadev");
+    let learner = domain.create_node("learner").unwrap();
+    let trajectories = TrajectorySubscriber::new(&learner, &domain).unwrap();
+    let waiter = EventWaiter::new(&domain).unwrap();
+    let name = "the_learner_is_woken_when_a_dead_worker_is_cleaned_up";
+    let mut child = spawn_worker(&domain, name);
+    assert_eq!(trajectories.publishers(), 1);
+    let quiet = waiter
+        .wait(&[&trajectories], Duration::from_millis(50))
+        .unwrap();
+    assert_eq!(quiet, Wake::TimedOut);
+
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(domain.clean_stale_nodes(), 1);
+    let Wake::Events(set) = waiter
+        .wait(&[&trajectories], Duration::from_secs(5))
+        .unwrap()
+    else {
+        panic!("the cleanup must wake the learner");
+    };
+    assert!(set.fired(0) && set.peer_died(0));
+    assert_eq!(trajectories.publishers(), 0);
+    assert!(
+        trajectories.receive().unwrap().is_none(),
+        "the unsent loan is gone"
+    );
+    drop((waiter, trajectories, learner));
+    // SAFETY: the child is dead and the domain is private to this test.
+    assert!(unsafe { domain.remove_node_counter() });
 }
