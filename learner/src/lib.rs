@@ -10,8 +10,16 @@
 //! - [`c_step`]: the KL-constrained C-step (η dual search) and the ε step-multiplier rule.
 //! - [`pi2`]: PI² update of a linear-Gaussian controller (PIGPS C-step).
 //! - [`sstep`]: the S-step: supervised, precision-weighted training of the global MLP policy.
+//! - [`lqr`]: the LQR baseline controller for the TT-4 (linearised about the rest pose on each base).
+//! - [`mdgps`]: one MDGPS / PIGPS iteration, top to bottom, as in the paper's Algorithm 1.
+//! - [`checkpoint`]: the learner's whole training state on disk (atomic writes).
+//! - [`inprocess`]: sampling and training in one process (tests, tuning, studies).
 //! - [`bench`]: benchmarks of the numerics, reported by `tt4-cluster bench learner`.
 pub mod bench;
+pub mod checkpoint;
+pub mod inprocess;
+pub mod lqr;
+pub mod mdgps;
 pub mod c_step;
 pub mod cost_expansion;
 pub mod dynamics;

@@ -14,6 +14,8 @@
 //! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
 //! - [`mlp`]: the global neural-network policy: inference and safetensors checkpoints.
 //! - [`ipc`]: iceoryx2 service names and zero-copy message types.
+//! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
+pub mod config;
 pub mod controller;
 pub mod cost;
 pub mod geometry;

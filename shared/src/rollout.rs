@@ -151,3 +151,53 @@ pub fn run(
         invalid,
     }
 }
+
+/// Read access to one sampled trajectory, wherever it lives (an owned [`Trajectory`], or an
+/// iceoryx2 sample read in place in shared memory). Slices are row-major, `steps` rows each.
+pub trait TrajectoryView {
+    fn x(&self) -> &[f64];
+    fn u(&self) -> &[f64];
+    fn o(&self) -> &[f64];
+    fn cost(&self) -> &[f64];
+}
+
+impl TrajectoryView for Trajectory {
+    fn x(&self) -> &[f64] {
+        &self.x
+    }
+    fn u(&self) -> &[f64] {
+        &self.u
+    }
+    fn o(&self) -> &[f64] {
+        &self.o
+    }
+    fn cost(&self) -> &[f64] {
+        &self.cost
+    }
+}
+
+/// Identity of one rollout; its random stream is derived from these four numbers only, so results
+/// do not depend on which process ran it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SampleId {
+    pub run_seed: u64,
+    pub iteration: u64,
+    pub condition: u64,
+    pub sample: u64,
+}
+
+/// One training sample: a copy of the settled start state `start`, driven by `controller` for
+/// `opts.steps` control steps, written into `out`.
+pub fn sample_into(
+    start: &Simulator,
+    controller: &mut dyn Controller,
+    obs: &ObservationSpace,
+    cost: &StepCost,
+    opts: RolloutOptions,
+    id: SampleId,
+    out: TrajectoryBuffers<'_>,
+) -> RolloutSummary {
+    let mut sim = start.clone();
+    let mut rng = crate::seed::rollout_rng(id.run_seed, id.iteration, id.condition, id.sample);
+    run(&mut sim, controller, obs, cost, opts, &mut rng, Some(out))
+}
