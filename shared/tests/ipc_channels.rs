@@ -330,3 +330,32 @@ fn a_restarted_worker_gets_the_current_command() {
     assert_eq!((got.seq, got.iteration), (2, 2));
     assert!(commands_in.receive().unwrap().is_none());
 }
+
+#[test]
+fn a_linear_gaussian_controller_crosses_in_write_flat_layout() {
+    use tt4_shared::linear_gaussian::LinearGaussian;
+    let domain = small_domain("lgflat");
+    let learner = domain.create_node("learner").unwrap();
+    let worker = domain.create_node("worker").unwrap();
+    let sub = ControllerSubscriber::new(&worker, &domain).unwrap();
+    let publisher = ControllerPublisher::new(&learner, &domain, 2).unwrap();
+    let k: Vec<f64> = (0..ACTION_DIM).map(|i| 0.01 * i as f64).collect();
+    let mut lg = LinearGaussian::constant(2, STATE_DIM, ACTION_DIM, &k, 0.04);
+    lg.gain[1][(3, 5)] = 0.7;
+    let mut loan = publisher.loan(6, 0, 2).unwrap();
+    lg.write_flat(loan.payload_mut());
+    loan.send().unwrap();
+    let got = sub.receive_latest_timeout(0, LONG).unwrap().unwrap();
+    let h = *got.header();
+    let back = LinearGaussian::from_flat(
+        h.horizon as usize,
+        h.dim_x as usize,
+        h.dim_u as usize,
+        got.flat(),
+    )
+    .unwrap();
+    assert_eq!(back.gain[1][(3, 5)], 0.7);
+    assert_eq!(back.gain[0][(3, 5)], 0.0);
+    assert_eq!(back.bias[1][7], k[7]);
+    assert!((back.chol_cov[0][(2, 2)] - 0.2).abs() < 1e-12);
+}
