@@ -20,7 +20,7 @@
 //!
 //! Submodules: [`names`] (domain, service names, QoS, stale cleanup), [`trajectory`],
 //! [`controller`], [`policy`], [`control`] (commands and heartbeats), [`events`] (waiting) and
-//! [`bench`] (`tt4-cluster bench ipc`).
+//! [`mod@bench`] (`tt4-cluster bench ipc`).
 
 pub mod bench;
 pub mod control;

@@ -7,7 +7,7 @@
 //! X, U, O (each row-major, one row per control step) and cost. Metadata lives in the
 //! [`TrajectoryHeader`] (iceoryx2 user header).
 //!
-//! Submodules: [`publisher`] (the worker's end) and [`subscriber`] (the learner's end).
+//! Submodules: `publisher` (the worker's end) and `subscriber` (the learner's end).
 
 mod publisher;
 mod subscriber;
