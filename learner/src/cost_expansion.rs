@@ -68,11 +68,11 @@ pub struct QuadraticCost {
     pub horizon: usize,
     pub dim_x: usize,
     pub dim_u: usize,
-    /// dX × dX, symmetric.
+    /// dX × dX, symmetric (the LQG reads only its lower triangle).
     pub lxx: Vec<Mat<f64>>,
     /// dU × dX.
     pub lux: Vec<Mat<f64>>,
-    /// dU × dU, symmetric.
+    /// dU × dU, symmetric (the LQG reads only its lower triangle).
     pub luu: Vec<Mat<f64>>,
     pub lx: Vec<Col<f64>>,
     pub lu: Vec<Col<f64>>,

@@ -10,7 +10,10 @@
 //! Decisions on reference quirks: the pass is deterministic in its inputs; on a Cholesky
 //! failure it returns [`LqgError::NotPositiveDefinite`] and the η-increase retry lives in the
 //! C-step (`c_step::backward_with_recovery`), so plain LQG (no KL term) can be called and tested
-//! on its own. The reference symmetrises Q_tt and V_xx by ½(A + Aᵀ); kept.
+//! on its own. The reference symmetrises Q_tt, V_xx and the state covariance by ½(A + Aᵀ); here
+//! the products known to be symmetric (Fᵀ V F, Q_xu K, A S Aᵀ) are formed on their lower triangle
+//! only, with half the flops, and mirrored. That is the same for symmetric inputs, so `lxx`,
+//! `luu` and the dynamics covariances must be symmetric: only their lower triangles are read.
 
 use crate::cost_expansion::QuadraticCost;
 use crate::dynamics::LinearDynamics;
@@ -95,8 +98,8 @@ impl LqgWorkspace {
     }
 }
 
-/// Floating-point operations of one backward pass by the dominant products (V F, Fᵀ(V F),
-/// Q_xu K), used to report GFLOP/s.
+/// Flops of one backward pass of the reference algorithm (full products V F, Fᵀ(V F), Q_xu K):
+/// the nominal count (≈ 266 MFLOP at T = 50, dX = 96, dU = 24) that GFLOP/s figures use.
 pub fn backward_flops(horizon: usize, dim_x: usize, dim_u: usize) -> f64 {
     let (n, m) = (dim_x as f64, dim_u as f64);
     let z = n + m;
@@ -104,19 +107,49 @@ pub fn backward_flops(horizon: usize, dim_x: usize, dim_u: usize) -> f64 {
     coupled * (2.0 * n * n * z + 2.0 * z * n * z) + horizon as f64 * 2.0 * n * m * n
 }
 
+/// Flops this implementation executes for the same products: the symmetric ones are formed on
+/// their lower triangle only.
+pub fn backward_flops_executed(horizon: usize, dim_x: usize, dim_u: usize) -> f64 {
+    let (n, m) = (dim_x as f64, dim_u as f64);
+    let z = n + m;
+    let coupled = horizon.saturating_sub(1) as f64;
+    coupled * (2.0 * n * n * z + z * (z + 1.0) * n) + horizon as f64 * n * (n + 1.0) * m
+}
+
 /// dst = a·b (or dst += a·b), sequential.
 fn mm(dst: MatMut<'_, f64>, acc: Accum, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
     matmul(dst, acc, a, b, 1.0, Par::Seq);
 }
 
-/// dst = s·src, without the temporary that `s * &src` would allocate.
+/// dst (lower triangle) += a·b, computing only the lower triangle of a product known to be
+/// symmetric (half the flops of `mm`).
+fn mm_lower(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    use faer::linalg::matmul::triangular::{BlockStructure::*, matmul as tri};
+    tri(
+        dst,
+        TriangularLower,
+        Accum::Add,
+        a,
+        Rectangular,
+        b,
+        Rectangular,
+        1.0,
+        Par::Seq,
+    );
+}
+
+/// dst = s·src for vectors, without the temporary that `s * &src` would allocate.
 fn scale_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>, s: f64) {
     zip!(dst, src).for_each(|unzip!(d, x)| *d = s * *x);
 }
 
-/// dst += s·src.
-fn add_scaled(dst: MatMut<'_, f64>, src: MatRef<'_, f64>, s: f64) {
-    zip!(dst, src).for_each(|unzip!(d, x)| *d += s * *x);
+/// Copies the strict lower triangle of `a` onto its upper triangle.
+pub(crate) fn mirror_lower(mut a: MatMut<'_, f64>) {
+    for j in 0..a.ncols() {
+        for i in j + 1..a.nrows() {
+            a[(j, i)] = a[(i, j)];
+        }
+    }
 }
 
 /// Replaces `a` by ½(a + aᵀ).
@@ -126,6 +159,49 @@ pub(crate) fn symmetrise(mut a: MatMut<'_, f64>) {
             let s = 0.5 * (a[(i, j)] + a[(j, i)]);
             a[(i, j)] = s;
             a[(j, i)] = s;
+        }
+    }
+}
+
+/// q = s·c + e·m, elementwise over equal-length slices.
+fn axpby(q: &mut [f64], c: &[f64], s: f64, m: &[f64], e: f64) {
+    for ((qi, ci), mi) in q.iter_mut().zip(c).zip(m) {
+        *qi = s * ci + e * mi;
+    }
+}
+
+/// Lower triangle of Q_tt = s·C_t + e·M_t (M from the KL penalty, if any), column by column so
+/// the inner loops run over contiguous memory. The strict upper triangle is left stale.
+fn assemble_lower(
+    q: &mut Mat<f64>,
+    cost: &QuadraticCost,
+    t: usize,
+    s: f64,
+    pen: Option<(&Mat<f64>, f64)>,
+) {
+    let (nx, nz) = (cost.dim_x, cost.dim_x + cost.dim_u);
+    for j in 0..nz {
+        let qc = &mut q.col_as_slice_mut(j)[j..];
+        // The C_t column from the diagonal down: [lxx; lux] for j < dX, luu for j ≥ dX.
+        let (head, tail): (&[f64], &[f64]) = if j < nx {
+            (
+                &cost.lxx[t].col_as_slice(j)[j..],
+                cost.lux[t].col_as_slice(j),
+            )
+        } else {
+            (&cost.luu[t].col_as_slice(j - nx)[j - nx..], &[])
+        };
+        let (qh, qt) = qc.split_at_mut(head.len());
+        match pen {
+            Some((m, e)) => {
+                let (mh, mt) = m.col_as_slice(j)[j..].split_at(head.len());
+                axpby(qh, head, s, mh, e);
+                axpby(qt, tail, s, mt, e);
+            }
+            None => {
+                qh.iter_mut().zip(head).for_each(|(qi, ci)| *qi = s * ci);
+                qt.iter_mut().zip(tail).for_each(|(qi, ci)| *qi = s * ci);
+            }
         }
     }
 }
@@ -193,53 +269,31 @@ pub fn backward_into(
     ws.vxx.fill(0.0);
     ws.vx.fill(0.0);
     for t in (0..cost.horizon).rev() {
+        let pen = augmentation.map(|a| (&a.penalty.m[t], eta_scale));
+        assemble_lower(&mut ws.qtt, cost, t, scale, pen);
         let (mut q, mut qv) = (ws.qtt.as_mut(), ws.qt.as_mut().as_mat_mut());
-        scale_into(
-            q.rb_mut().submatrix_mut(0, 0, nx, nx),
-            cost.lxx[t].as_ref(),
-            scale,
-        );
-        scale_into(
-            q.rb_mut().submatrix_mut(nx, 0, nu, nx),
-            cost.lux[t].as_ref(),
-            scale,
-        );
-        scale_into(
-            q.rb_mut().submatrix_mut(0, nx, nx, nu),
-            cost.lux[t].transpose(),
-            scale,
-        );
-        scale_into(
-            q.rb_mut().submatrix_mut(nx, nx, nu, nu),
-            cost.luu[t].as_ref(),
-            scale,
-        );
         scale_into(qv.rb_mut().subrows_mut(0, nx), cost.lx[t].as_mat(), scale);
         scale_into(qv.rb_mut().subrows_mut(nx, nu), cost.lu[t].as_mat(), scale);
         if let Some(a) = augmentation {
-            add_scaled(q.rb_mut(), a.penalty.m[t].as_ref(), eta_scale);
-            add_scaled(qv.rb_mut(), a.penalty.v[t].as_mat(), eta_scale);
+            zip!(qv.rb_mut(), a.penalty.v[t].as_mat())
+                .for_each(|unzip!(d, x)| *d += eta_scale * *x);
         }
         if t + 1 < cost.horizon {
             let (f, fv) = (dynamics.fm[t].as_ref(), dynamics.fv[t].as_mat());
             mm(ws.vf.as_mut(), Accum::Replace, ws.vxx.as_ref(), f);
-            mm(q.rb_mut(), Accum::Add, f.transpose(), ws.vf.as_ref());
+            mm_lower(q.rb_mut(), f.transpose(), ws.vf.as_ref());
             ws.tmp.copy_from(&ws.vx);
-            mm(
-                ws.tmp.as_mut().as_mat_mut(),
-                Accum::Add,
-                ws.vxx.as_ref(),
-                fv,
-            );
+            let vxx = ws.vxx.as_ref();
+            mm(ws.tmp.as_mut().as_mat_mut(), Accum::Add, vxx, fv);
             mm(qv.rb_mut(), Accum::Add, f.transpose(), ws.tmp.as_mat());
         }
-        symmetrise(q.rb_mut());
         let (q, qv) = (q.rb(), qv.rb());
         let quu = q.submatrix(nx, nx, nu, nu);
         if !cholesky_lower(quu, ws.chol.as_mut(), stack) {
             return Err(LqgError::NotPositiveDefinite { t });
         }
         out.inv_cov[t].copy_from(quu);
+        mirror_lower(out.inv_cov[t].as_mut());
         invert_lower_triangular(ws.linv.as_mut(), ws.chol.as_ref(), Par::Seq);
         let cov = &mut out.cov[t];
         mm(
@@ -262,10 +316,11 @@ pub fn backward_into(
             Par::Seq,
             stack,
         );
-        let qxu = q.submatrix(0, nx, nx, nu);
+        // V_xx = Q_xx + Q_xu K (symmetric: −Q_xu Q_uu⁻¹ Q_ux), formed on the lower triangle.
+        let qxu = q.submatrix(nx, 0, nu, nx).transpose();
         ws.vxx.copy_from(q.submatrix(0, 0, nx, nx));
-        mm(ws.vxx.as_mut(), Accum::Add, qxu, gain.as_ref());
-        symmetrise(ws.vxx.as_mut());
+        mm_lower(ws.vxx.as_mut(), qxu, gain.as_ref());
+        mirror_lower(ws.vxx.as_mut());
         ws.vx.as_mut().as_mat_mut().copy_from(qv.subrows(0, nx));
         mm(ws.vx.as_mut().as_mat_mut(), Accum::Add, qxu, bias.as_mat());
     }
@@ -331,10 +386,10 @@ pub fn forward_into(lg: &LinearGaussian, dynamics: &LinearDynamics, out: &mut Tr
             mm(a.as_mut(), Accum::Add, fu, k_);
             mm(a_s.as_mut(), Accum::Replace, a.as_ref(), s_next.as_ref());
             s_next.copy_from(&dynamics.dyn_covar[t]);
-            mm(s_next.as_mut(), Accum::Add, a_s.as_ref(), a.transpose());
+            mm_lower(s_next.as_mut(), a_s.as_ref(), a.transpose());
             mm(fu_cov.as_mut(), Accum::Replace, fu, lg.cov[t].as_ref());
-            mm(s_next.as_mut(), Accum::Add, fu_cov.as_ref(), fu.transpose());
-            symmetrise(s_next.as_mut());
+            mm_lower(s_next.as_mut(), fu_cov.as_ref(), fu.transpose());
+            mirror_lower(s_next.as_mut());
             mu_next.copy_from(&dynamics.fv[t]);
             mm(mu_next.as_mut().as_mat_mut(), Accum::Add, f, mu.rb());
         }
