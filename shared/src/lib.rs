@@ -14,7 +14,10 @@
 //! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
 //! - [`mlp`]: the global neural-network policy: inference and safetensors checkpoints.
 //! - [`ipc`]: iceoryx2 service names and zero-copy message types.
+//! - [`assignment`]: which worker samples which (condition, sample).
+//! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
+pub mod assignment;
 pub mod config;
 pub mod controller;
 pub mod cost;
@@ -25,6 +28,7 @@ pub mod mlp;
 pub mod obs;
 pub mod params;
 pub mod rollout;
+pub mod run;
 pub mod seed;
 pub mod sim;
 pub mod state;

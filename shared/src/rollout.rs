@@ -201,3 +201,19 @@ pub fn sample_into(
     let mut rng = crate::seed::rollout_rng(id.run_seed, id.iteration, id.condition, id.sample);
     run(&mut sim, controller, obs, cost, opts, &mut rng, Some(out))
 }
+
+/// A trajectory received over iceoryx2 is read in place, in shared memory.
+impl TrajectoryView for crate::ipc::TrajectorySample {
+    fn x(&self) -> &[f64] {
+        crate::ipc::TrajectorySample::x(self)
+    }
+    fn u(&self) -> &[f64] {
+        crate::ipc::TrajectorySample::u(self)
+    }
+    fn o(&self) -> &[f64] {
+        crate::ipc::TrajectorySample::o(self)
+    }
+    fn cost(&self) -> &[f64] {
+        crate::ipc::TrajectorySample::cost(self)
+    }
+}

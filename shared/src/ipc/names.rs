@@ -58,6 +58,9 @@ pub struct IpcConfig {
     pub conditions: usize,
     /// Trajectories each worker may have queued at the learner before back-pressure applies.
     pub trajectory_buffer: usize,
+    /// Trajectories the learner may hold borrowed at once: a whole iteration (M · N), so the
+    /// MDGPS iteration reads every sample in place in shared memory.
+    pub trajectories_held: usize,
     /// How long (ms) a trajectory `send()` waits for a full learner queue before failing.
     pub send_timeout_ms: u64,
     /// Let iceoryx2 capture SIGINT/SIGTERM so waits return [`super::Wake::Stop`] (otherwise the
@@ -71,6 +74,7 @@ impl Default for IpcConfig {
             max_workers: 8,
             conditions: 8,
             trajectory_buffer: 32,
+            trajectories_held: 4,
             send_timeout_ms: 5_000,
             handle_termination: true,
         }
@@ -119,7 +123,7 @@ impl IpcConfig {
             max_subscribers: 2,
             max_nodes: self.max_nodes(),
             buffer: self.trajectory_buffer,
-            borrowed: 4,
+            borrowed: self.trajectories_held.max(1),
             history: 0,
             // Experience must not be dropped silently: a full learner queue back-pressures.
             safe_overflow: false,

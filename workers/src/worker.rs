@@ -1,0 +1,221 @@
+//! The worker process loop.
+//!
+//! Lifetimes: the node owns every port; ports live for the process; a loan borrows the trajectory
+//! publisher until `send()` consumes it. The worker never busy-polls: it blocks in an
+//! [`EventWaiter`] on the command channel with a heartbeat timeout, and between rollouts it checks
+//! for SIGTERM (iceoryx2 captures it after the first wait).
+
+use crate::sampling::{self, RolloutContext};
+use anyhow::{Context, Result, bail};
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+use tt4_shared::assignment;
+use tt4_shared::cost::StepCost;
+use tt4_shared::ipc::{
+    Command, CommandKind, CommandSubscriber, ControllerSubscriber, EventWaiter, PolicySubscriber,
+    SamplingMode, StatusPublisher, TrajectoryHeader, TrajectoryPublisher, ValidityReason, Wake,
+    WorkerState, WorkerStatus, termination_requested,
+};
+use tt4_shared::linear_gaussian::LinearGaussian;
+use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::obs::ObservationSpace;
+use tt4_shared::rollout::{RolloutOptions, SampleId};
+use tt4_shared::run::RunDir;
+use tt4_shared::sim::Simulator;
+use tt4_shared::sim::start::HEADING;
+use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+
+/// Heartbeat period while idle.
+const HEARTBEAT: Duration = Duration::from_millis(500);
+/// How long a worker waits for the policy or controllers an iteration names.
+const INPUT_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Runs worker `worker_id` of the run in `run_dir` until the learner says shut down or the
+/// process receives SIGTERM/SIGINT.
+pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
+    let spec = run_dir.read_spec().map_err(anyhow::Error::msg)?;
+    if worker_id >= spec.workers {
+        bail!(
+            "worker id {worker_id} out of range: the run has {} workers",
+            spec.workers
+        );
+    }
+    let domain = spec.domain()?;
+    let node = domain.create_node(&format!("worker-{worker_id}"))?;
+    let commands = CommandSubscriber::new(&node, &domain)?;
+    let policies = PolicySubscriber::new(&node, &domain)?;
+    let controllers = ControllerSubscriber::new(&node, &domain)?;
+    let obs = ObservationSpace::parse(&spec.obs_space)?;
+    let trajectories = TrajectoryPublisher::new(&node, &domain, spec.horizon, obs.dim())?;
+    let status = StatusPublisher::new(&node, &domain)?;
+    let waiter = EventWaiter::new(&domain)?;
+    let cost = StepCost {
+        params: spec.cost.clone(),
+        heading: HEADING,
+        u_nominal: spec.sim.robot.nominal_rest_length_m(),
+    };
+    let mut policy = MlpPolicy::new(
+        spec.obs_space.clone(),
+        obs.dim(),
+        &spec.hidden,
+        ACTION_DIM,
+        0,
+    );
+    let mut policy_version = None;
+    let mut starts: HashMap<usize, Simulator> = HashMap::new();
+    let mut heartbeat = WorkerStatus {
+        worker_id: worker_id as u32,
+        state: WorkerState::Idle as u32,
+        ..Default::default()
+    };
+    let mut last_seq = 0;
+    info!(worker_id, pid = std::process::id(), "worker up");
+    loop {
+        status.send(&heartbeat)?;
+        match waiter.wait(&[&commands], HEARTBEAT)? {
+            Wake::Stop => break,
+            Wake::TimedOut | Wake::Events(_) => {}
+        }
+        let mut latest: Option<Command> = None;
+        while let Some(c) = commands.receive()? {
+            latest = Some(c);
+        }
+        let Some(cmd) = latest.filter(|c| c.seq != last_seq) else {
+            continue;
+        };
+        last_seq = cmd.seq;
+        match cmd.kind() {
+            Some(CommandKind::Shutdown) => break,
+            Some(CommandKind::StartIteration) => {}
+            None => {
+                warn!(kind = cmd.kind, "unknown command kind ignored");
+                continue;
+            }
+        }
+        let mode = cmd.sampling_mode().context("unknown sampling mode")?;
+        let items = assignment::items(
+            worker_id,
+            spec.workers,
+            spec.conditions.len(),
+            cmd.samples_per_condition as usize,
+        );
+        for (m, _) in &items {
+            if !cmd.conditions_for(worker_id).any(|c| c == *m) {
+                bail!(
+                    "command {} does not assign condition {m} to worker {worker_id}",
+                    cmd.seq
+                );
+            }
+        }
+        // The iteration's inputs: the global policy of the named version, or local controllers.
+        let mut local: HashMap<usize, LinearGaussian> = HashMap::new();
+        match mode {
+            SamplingMode::OnPolicy if policy_version != Some(cmd.policy_version) => {
+                let deadline = Instant::now() + INPUT_TIMEOUT;
+                loop {
+                    if let Some(p) = policies.receive_latest_timeout(Duration::from_millis(200))?
+                        && p.version() == cmd.policy_version
+                    {
+                        policy.load_flat(p.params())?;
+                        policy_version = Some(p.version());
+                        break;
+                    }
+                    if Instant::now() > deadline || termination_requested(&node) {
+                        bail!("policy version {} never arrived", cmd.policy_version);
+                    }
+                }
+            }
+            SamplingMode::OnPolicy => {}
+            SamplingMode::LocalController => {
+                for (m, _) in &items {
+                    if local.contains_key(m) {
+                        continue;
+                    }
+                    let deadline = Instant::now() + INPUT_TIMEOUT;
+                    loop {
+                        if let Some(c) =
+                            controllers.receive_latest_timeout(*m, Duration::from_millis(200))?
+                            && c.header().iteration == cmd.iteration
+                        {
+                            let h = c.header();
+                            let law = LinearGaussian::from_flat(
+                                h.horizon as usize,
+                                h.dim_x as usize,
+                                h.dim_u as usize,
+                                c.flat(),
+                            )?;
+                            local.insert(*m, law);
+                            break;
+                        }
+                        if Instant::now() > deadline || termination_requested(&node) {
+                            bail!(
+                                "controller of condition {m}, iteration {} never arrived",
+                                cmd.iteration
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        heartbeat.iteration = cmd.iteration;
+        heartbeat.rollouts_done = 0;
+        heartbeat.state = WorkerState::Sampling as u32;
+        for &(m, s) in &items {
+            if termination_requested(&node) {
+                info!(worker_id, "stopping on signal");
+                return Ok(());
+            }
+            let base = spec.conditions[m];
+            if !starts.contains_key(&m) {
+                starts.insert(m, Simulator::settled_on(&spec.sim, base)?);
+            }
+            let ctx = RolloutContext {
+                start: &starts[&m],
+                obs: &obs,
+                cost: &cost,
+                opts: RolloutOptions {
+                    steps: spec.horizon,
+                    obs_noise_std: spec.obs_noise_std,
+                },
+            };
+            let mut controller =
+                sampling::controller_for(mode, &policy, spec.policy_noise_scale, local.get(&m))
+                    .context("no controller for this condition")?;
+            let header = TrajectoryHeader {
+                run_id: spec.run_id,
+                policy_version: cmd.policy_version,
+                iteration: cmd.iteration,
+                condition: m as u32,
+                sample: s as u32,
+                worker_id: worker_id as u32,
+                horizon: spec.horizon as u32,
+                dim_x: STATE_DIM as u32,
+                dim_u: ACTION_DIM as u32,
+                dim_o: obs.dim() as u32,
+                ..Default::default()
+            };
+            let mut loan = trajectories.loan(header)?;
+            let id = SampleId {
+                run_seed: spec.seed,
+                iteration: cmd.iteration as u64,
+                condition: m as u64,
+                sample: s as u64,
+            };
+            let summary = sampling::roll_into(&ctx, controller.as_mut(), id, loan.views_mut());
+            if let Some(invalid) = summary.invalid {
+                let reason =
+                    ValidityReason::from_code(invalid.code()).unwrap_or(ValidityReason::NonFinite);
+                loan.set_validity(reason);
+            }
+            loan.send()?;
+            heartbeat.rollouts_done += 1;
+            status.send(&heartbeat)?;
+        }
+        heartbeat.state = WorkerState::Idle as u32;
+    }
+    heartbeat.state = WorkerState::Stopping as u32;
+    let _ = status.send(&heartbeat);
+    info!(worker_id, "worker down");
+    Ok(())
+}
