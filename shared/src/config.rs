@@ -1,1 +1,550 @@
-//! (in progress)
+//! The training configuration of `tt4-cluster up` and of in-process training: problem size (T,
+//! samples, conditions, iterations), the global policy (observation space, hidden layers), the
+//! local-controller initialisation, the cost, the simulator, and every learner hyper-parameter as a
+//! nested TOML table. [`TrainConfig::default`] is the embedded default; a TOML file overrides any
+//! subset of fields (`#[serde(deny_unknown_fields, default)]` everywhere), and
+//! [`TrainConfig::validate`] rejects impossible values naming the field and the value.
+//!
+//! The learner's own settings structs live in `tt4-learner`, which depends on this crate, so the
+//! tables here mirror them field for field ([`CStepParams`], [`SStepParams`], [`PriorParams`],
+//! [`Pi2Params`]) and the learner converts. Defaults follow cbfinn/gps (gps-math §5) and the
+//! paper (T = 50 steps of 0.1 s, 15 samples per condition, the six belt bases, 3 × 128 ReLU)
+//! except where a field's doc says why it differs.
+
+use crate::cost::CostParams;
+use crate::geometry::{self, BELT};
+use crate::obs::ObservationSpace;
+use crate::params::{ParamError, SimConfig};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The guided-policy-search variant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// Mirror-descent GPS: fitted dynamics, KL-constrained LQG C-step against the linearised
+    /// global policy, step-size adaptation.
+    #[default]
+    Mdgps,
+    /// PI²-GPS: model-free PI² C-step on the sample costs, no dynamics fit.
+    Pigps,
+}
+
+/// The open-loop gait the local controllers start from (K = 0, k_t = the gait's actions).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InitGait {
+    /// The hand-engineered punctuated-rolling gait run once from each base for T steps.
+    #[default]
+    Hand,
+    /// Every motor held at the nominal rest length.
+    Nominal,
+}
+
+/// Initial local controllers u_t ~ N(k_t, variance·I).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitParams {
+    pub gait: InitGait,
+    /// Initial action variance (m² of motor target). 0.01 m² (a 0.1 m std, a third of the 0.33 m
+    /// contraction that tips the robot) explores enough to move the robot without drowning the gait.
+    pub variance_m2: f64,
+}
+
+impl Default for InitParams {
+    fn default() -> Self {
+        Self {
+            gait: InitGait::Hand,
+            variance_m2: 0.01,
+        }
+    }
+}
+
+/// Which cost estimates drive the ε step rule (mirror of `tt4_learner::c_step::StepRule`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepRule {
+    #[default]
+    Laplace,
+    MonteCarlo,
+}
+
+/// C-step and ε settings (mirror of `tt4_learner::c_step::CStepConfig`; gps-math §2f, §1d).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CStepParams {
+    pub min_eta: f64,
+    pub max_eta: f64,
+    /// Dual iterations before giving up.
+    pub max_iterations: usize,
+    /// Converged when |KL − ε| < kl_tolerance·ε.
+    pub kl_tolerance: f64,
+    pub eta_failure_delta: f64,
+    pub eta_failure_limit: f64,
+    /// Max-entropy weight ω.
+    pub max_ent: f64,
+    /// KL step per time step (nats): ε = kl_step · step_mult · T. The reference's MDGPS examples
+    /// use 1.0 (Zhang et al. too); 0.2 is the base default.
+    pub kl_step: f64,
+    pub min_step_mult: f64,
+    pub max_step_mult: f64,
+    pub min_mult: f64,
+    pub max_mult: f64,
+    pub step_rule: StepRule,
+}
+
+impl Default for CStepParams {
+    fn default() -> Self {
+        Self {
+            min_eta: 1e-8,
+            max_eta: 1e16,
+            max_iterations: 50,
+            kl_tolerance: 0.1,
+            eta_failure_delta: 1e-4,
+            eta_failure_limit: 1e16,
+            max_ent: 0.0,
+            kl_step: 1.0,
+            min_step_mult: 0.5,
+            max_step_mult: 3.0,
+            min_mult: 0.1,
+            max_mult: 5.0,
+            step_rule: StepRule::Laplace,
+        }
+    }
+}
+
+/// S-step settings (mirror of `tt4_learner::sstep::SStepConfig`; gps-math §1b).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SStepParams {
+    /// Adam minibatch steps per S-step.
+    pub iterations: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub epsilon: f64,
+    pub weight_decay: f64,
+    pub ent_reg: f64,
+}
+
+impl Default for SStepParams {
+    fn default() -> Self {
+        Self {
+            iterations: 5000,
+            batch_size: 25,
+            learning_rate: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+            weight_decay: 0.005,
+            ent_reg: 0.0,
+        }
+    }
+}
+
+/// A GMM prior (mirror of the learner's `DynamicsPriorConfig` and `PolicyPriorConfig`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PriorParams {
+    /// Most recent trajectories kept per condition.
+    pub max_samples: usize,
+    pub max_clusters: usize,
+    /// Clusters K = clamp(rows / this, 2, max_clusters).
+    pub min_samples_per_cluster: usize,
+    /// Pseudo-observations the prior is worth.
+    pub strength: f64,
+}
+
+impl Default for PriorParams {
+    fn default() -> Self {
+        Self {
+            max_samples: 20,
+            max_clusters: 50,
+            min_samples_per_cluster: 20,
+            strength: 1.0,
+        }
+    }
+}
+
+/// Dynamics fit settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DynamicsParams {
+    /// Ridge on the [x; u] block of every joint fit (the reference examples' `regularization`).
+    pub regularisation: f64,
+    pub prior: PriorParams,
+}
+
+impl Default for DynamicsParams {
+    fn default() -> Self {
+        Self {
+            regularisation: 1e-6,
+            prior: PriorParams::default(),
+        }
+    }
+}
+
+/// How PI² picks its temperature (mirror of `tt4_learner::pi2::Pi2Temperature`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pi2Temperature {
+    Fixed(f64),
+    #[default]
+    KlDual,
+}
+
+/// PI² settings (mirror of `tt4_learner::pi2::Pi2Config`; gps-math §4, §5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Pi2Params {
+    pub temperature: Pi2Temperature,
+    pub kl_threshold: f64,
+    pub min_temperature: f64,
+    pub covariance_damping: f64,
+    /// Minimum eigenvalue of each new Σ_t (m²).
+    pub variance_floor: f64,
+}
+
+impl Default for Pi2Params {
+    fn default() -> Self {
+        Self {
+            temperature: Pi2Temperature::KlDual,
+            kl_threshold: 1.0,
+            min_temperature: 0.001,
+            covariance_damping: 2.0,
+            variance_floor: 1e-6,
+        }
+    }
+}
+
+/// Everything one training run needs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub algorithm: Algorithm,
+    /// Run seed: every rollout's noise, the network initialisation, the GMM seeds and the S-step
+    /// shuffles derive from it.
+    pub seed: u64,
+    /// GPS iterations.
+    pub iterations: usize,
+    /// Horizon T of every training rollout (control steps of `sim.sim.control_period_s`).
+    pub horizon: usize,
+    /// Rollouts per condition and iteration.
+    pub samples_per_condition: usize,
+    /// The conditions: one closed base face each (the robot settled on it, belt heading +x).
+    pub conditions: Vec<usize>,
+    /// Observation space of the global policy (see `obs`). `acc12+motors` by default: the
+    /// accelerometers measure gravity in each rod's frame (the orientation, hence the base face)
+    /// plus the motion, and the motor rest lengths are the gait's phase, which a reactive policy
+    /// cannot infer from accelerations of a robot at rest. The accelerometer-only spaces of the
+    /// paper (`acc12`, `acc6`, `acc3`) remain selectable.
+    pub obs_space: String,
+    /// Hidden layer widths of the MLP (Luo et al.: 3 × 128 ReLU).
+    pub hidden: Vec<usize>,
+    /// Sample from the noisy global policy after iteration 0 (otherwise from the local controllers).
+    pub sample_on_policy: bool,
+    /// Scale of the global policy's std when sampling on-policy.
+    pub policy_noise_scale: f64,
+    /// Std of additive Gaussian sensor noise during training rollouts (observation units).
+    pub obs_noise_std: f64,
+    pub init: InitParams,
+    pub cost: CostParams,
+    pub sim: SimConfig,
+    pub dynamics: DynamicsParams,
+    pub policy_prior: PriorParams,
+    pub c_step: CStepParams,
+    pub s_step: SStepParams,
+    pub pi2: Pi2Params,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            algorithm: Algorithm::Mdgps,
+            seed: 0,
+            iterations: 15,
+            horizon: 50,
+            samples_per_condition: 15,
+            conditions: BELT.to_vec(),
+            obs_space: "acc12+motors".into(),
+            hidden: crate::mlp::DEFAULT_HIDDEN.to_vec(),
+            sample_on_policy: true,
+            policy_noise_scale: 1.0,
+            obs_noise_std: 0.0,
+            init: InitParams::default(),
+            cost: CostParams::default(),
+            sim: SimConfig::default(),
+            dynamics: DynamicsParams::default(),
+            policy_prior: PriorParams::default(),
+            c_step: CStepParams::default(),
+            s_step: SStepParams::default(),
+            pi2: Pi2Params::default(),
+        }
+    }
+}
+
+/// A training configuration could not be read or is invalid.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+    #[error("{}: {source}", path.display())]
+    Invalid {
+        path: PathBuf,
+        #[source]
+        source: ParamError,
+    },
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ParamError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, "must be a finite number > 0"))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, "must be a finite number ≥ 0"))
+    }
+}
+
+fn at_least(field: &str, v: usize, min: usize) -> Result<(), ParamError> {
+    if v >= min {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, &format!("must be ≥ {min}")))
+    }
+}
+
+fn ordered(field: &str, lo: f64, hi: f64) -> Result<(), ParamError> {
+    if lo <= hi {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, lo, &format!("must not exceed {hi}")))
+    }
+}
+
+fn unit_interval(field: &str, v: f64) -> Result<(), ParamError> {
+    if (0.0..1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, "must be in [0, 1)"))
+    }
+}
+
+impl PriorParams {
+    fn validate(&self, table: &str) -> Result<(), ParamError> {
+        at_least(&format!("{table}.max_samples"), self.max_samples, 1)?;
+        at_least(&format!("{table}.max_clusters"), self.max_clusters, 2)?;
+        let min = format!("{table}.min_samples_per_cluster");
+        at_least(&min, self.min_samples_per_cluster, 1)?;
+        non_negative(&format!("{table}.strength"), self.strength)
+    }
+}
+
+impl TrainConfig {
+    /// Checks every field; the first impossible one is reported with its name and value.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        at_least("iterations", self.iterations, 1)?;
+        at_least("horizon", self.horizon, 2)?;
+        // The dynamics fit conditions on N samples per time step and needs N ≥ 2.
+        at_least("samples_per_condition", self.samples_per_condition, 2)?;
+        if self.conditions.is_empty() {
+            return Err(ParamError::new(
+                "conditions",
+                "[]",
+                "needs at least one base",
+            ));
+        }
+        if let Some(&bad) = self.conditions.iter().find(|&&c| !geometry::is_closed(c)) {
+            return Err(ParamError::new(
+                "conditions",
+                bad,
+                "every base must be a closed face: one of 0, 2, 5, 7, 8, 10, 13, 15",
+            ));
+        }
+        ObservationSpace::parse(&self.obs_space)
+            .map_err(|e| ParamError::new("obs_space", &self.obs_space, &e.why))?;
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return Err(ParamError::new(
+                "hidden",
+                format!("{:?}", self.hidden),
+                "needs at least one layer, every width ≥ 1",
+            ));
+        }
+        non_negative("policy_noise_scale", self.policy_noise_scale)?;
+        non_negative("obs_noise_std", self.obs_noise_std)?;
+        positive("init.variance_m2", self.init.variance_m2)?;
+        if !self.cost.velocity_weight.is_finite() {
+            let v = self.cost.velocity_weight;
+            return Err(ParamError::new("cost.velocity_weight", v, "must be finite"));
+        }
+        non_negative("cost.action_weight", self.cost.action_weight)?;
+        // SimConfig names its fields from its own root (`sim.dt_s`); here it sits under `sim`.
+        self.sim.validate().map_err(|e| ParamError {
+            field: format!("sim.{}", e.field),
+            ..e
+        })?;
+        non_negative("dynamics.regularisation", self.dynamics.regularisation)?;
+        self.dynamics.prior.validate("dynamics.prior")?;
+        self.policy_prior.validate("policy_prior")?;
+        self.validate_c_step()?;
+        let s = &self.s_step;
+        at_least("s_step.iterations", s.iterations, 1)?;
+        at_least("s_step.batch_size", s.batch_size, 1)?;
+        positive("s_step.learning_rate", s.learning_rate)?;
+        unit_interval("s_step.beta1", s.beta1)?;
+        unit_interval("s_step.beta2", s.beta2)?;
+        positive("s_step.epsilon", s.epsilon)?;
+        non_negative("s_step.weight_decay", s.weight_decay)?;
+        non_negative("s_step.ent_reg", s.ent_reg)?;
+        let p = &self.pi2;
+        if let Pi2Temperature::Fixed(eta) = p.temperature {
+            positive("pi2.temperature.fixed", eta)?;
+        }
+        positive("pi2.kl_threshold", p.kl_threshold)?;
+        positive("pi2.min_temperature", p.min_temperature)?;
+        non_negative("pi2.covariance_damping", p.covariance_damping)?;
+        non_negative("pi2.variance_floor", p.variance_floor)
+    }
+
+    fn validate_c_step(&self) -> Result<(), ParamError> {
+        let c = &self.c_step;
+        positive("c_step.min_eta", c.min_eta)?;
+        positive("c_step.max_eta", c.max_eta)?;
+        ordered("c_step.min_eta", c.min_eta, c.max_eta)?;
+        at_least("c_step.max_iterations", c.max_iterations, 1)?;
+        positive("c_step.kl_tolerance", c.kl_tolerance)?;
+        positive("c_step.eta_failure_delta", c.eta_failure_delta)?;
+        positive("c_step.eta_failure_limit", c.eta_failure_limit)?;
+        non_negative("c_step.max_ent", c.max_ent)?;
+        positive("c_step.kl_step", c.kl_step)?;
+        positive("c_step.min_step_mult", c.min_step_mult)?;
+        positive("c_step.max_step_mult", c.max_step_mult)?;
+        ordered("c_step.min_step_mult", c.min_step_mult, c.max_step_mult)?;
+        positive("c_step.min_mult", c.min_mult)?;
+        positive("c_step.max_mult", c.max_mult)?;
+        ordered("c_step.min_mult", c.min_mult, c.max_mult)
+    }
+
+    /// The observation space named by `obs_space` (valid after [`TrainConfig::validate`]).
+    pub fn observation_space(&self) -> Result<ObservationSpace, ParamError> {
+        ObservationSpace::parse(&self.obs_space)
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        let path = origin.to_path_buf();
+        let cfg: TrainConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()
+            .map_err(|source| ConfigError::Invalid { path, source })?;
+        Ok(cfg)
+    }
+
+    /// Loads and validates a TOML file; every error names the file.
+    pub fn from_toml_file(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// The configuration as TOML (e.g. to print the embedded defaults).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a TrainConfig always serialises to TOML")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<TrainConfig, ConfigError> {
+        TrainConfig::from_toml_str(text, Path::new("train.toml"))
+    }
+
+    #[test]
+    fn defaults_are_valid_and_follow_the_paper() {
+        let c = TrainConfig::default();
+        c.validate().unwrap();
+        assert_eq!((c.horizon, c.samples_per_condition), (50, 15));
+        assert_eq!(c.conditions, BELT.to_vec());
+        assert_eq!(c.hidden, vec![128, 128, 128]);
+        assert_eq!(c.algorithm, Algorithm::Mdgps);
+        assert!(c.sample_on_policy);
+    }
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let c = TrainConfig::default();
+        assert_eq!(parse(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn nested_tables_override_single_fields() {
+        let c = parse(
+            "algorithm = \"pigps\"\nconditions = [0, 2]\n[c_step]\nkl_step = 0.5\n\
+             step_rule = \"monte_carlo\"\n[dynamics.prior]\nmax_clusters = 8\n\
+             [pi2]\ntemperature = { fixed = 2.0 }\n[sim.robot]\nrod_mass_kg = 0.5\n",
+        )
+        .unwrap();
+        assert_eq!(c.algorithm, Algorithm::Pigps);
+        assert_eq!(c.conditions, vec![0, 2]);
+        assert_eq!(c.c_step.kl_step, 0.5);
+        assert_eq!(c.c_step.step_rule, StepRule::MonteCarlo);
+        assert_eq!(c.c_step.max_iterations, 50);
+        assert_eq!(c.dynamics.prior.max_clusters, 8);
+        assert_eq!(c.pi2.temperature, Pi2Temperature::Fixed(2.0));
+        assert_eq!(c.sim.robot.rod_mass_kg, 0.5);
+        assert_eq!(c.horizon, 50);
+    }
+
+    #[test]
+    fn errors_name_the_file_the_field_and_the_value() {
+        let cases = [
+            ("horizon = 1\n", "horizon"),
+            ("conditions = [3]\n", "conditions = 3"),
+            ("obs_space = \"sonar\"\n", "obs_space = sonar"),
+            ("[c_step]\nkl_step = -1.0\n", "c_step.kl_step = -1"),
+            ("[s_step]\nbeta1 = 1.5\n", "s_step.beta1 = 1.5"),
+            (
+                "[dynamics.prior]\nmax_clusters = 1\n",
+                "dynamics.prior.max_clusters = 1",
+            ),
+            ("[sim.sim]\ndt_s = 0.0\n", "sim.sim.dt_s = 0"),
+            ("hidden = []\n", "hidden"),
+        ];
+        for (text, want) in cases {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(
+                e.starts_with("train.toml: ") && e.contains(want),
+                "{text:?}: {e}"
+            );
+        }
+        let e = parse("kl_stepp = 1.0\n").unwrap_err().to_string();
+        assert!(e.contains("train.toml") && e.contains("kl_stepp"), "{e}");
+        let e = parse("[s_step]\nlr = 1.0\n").unwrap_err().to_string();
+        assert!(e.contains("lr"), "{e}");
+        let missing = Path::new("/nonexistent/train.toml");
+        let e = TrainConfig::from_toml_file(missing)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/train.toml"), "{e}");
+    }
+}
