@@ -98,8 +98,9 @@ impl CStepConfig {
 /// Why a C-step failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CStepError {
-    #[error("Q_uu stayed indefinite until η = {eta:e}{}", if *.non_finite_dynamics { " (dynamics contain NaN/inf)" } else { "" })]
-    EtaDiverged { eta: f64, non_finite_dynamics: bool },
+    #[error("Q_uu stayed indefinite until η = {eta:e}{}", if *.nan_dynamics { " (dynamics contain NaN/inf)" } else { "" })]
+    /// `nan_dynamics`: the fitted dynamics contain NaN or inf (the likely cause).
+    EtaDiverged { eta: f64, nan_dynamics: bool },
     #[error(transparent)]
     Lqg(#[from] LqgError),
     #[error("invalid C-step input: {0}")]
@@ -139,23 +140,16 @@ pub fn backward_with_recovery(
     let (mut eta, mut delta, mut passes) = (eta0, config.eta_failure_delta, 0);
     loop {
         passes += 1;
-        let aug = Augmentation {
-            penalty,
-            eta,
-            max_ent: config.max_ent,
-        };
+        let aug = Augmentation::new(penalty, eta, config.max_ent);
         match backward_into(dynamics, cost, Some(&aug), out, ws) {
             Ok(()) => return Ok((eta, passes)),
             Err(LqgError::NotPositiveDefinite { .. }) => {
                 eta = eta0 + delta;
                 delta *= 2.0;
                 if eta >= config.eta_failure_limit {
-                    let non_finite_dynamics = dynamics.fm.iter().any(|f| !f.is_all_finite())
+                    let nan_dynamics = dynamics.fm.iter().any(|f| !f.is_all_finite())
                         || dynamics.fv.iter().any(|f| !f.is_all_finite());
-                    return Err(CStepError::EtaDiverged {
-                        eta,
-                        non_finite_dynamics,
-                    });
+                    return Err(CStepError::EtaDiverged { eta, nan_dynamics });
                 }
             }
             Err(e) => return Err(e.into()),
@@ -183,9 +177,8 @@ impl EtaBracket {
             (self.min_eta * self.max_eta).sqrt().max(0.1 * self.max_eta)
         } else {
             self.min_eta = eta_used;
-            (self.min_eta * self.max_eta)
-                .sqrt()
-                .min(10.0 * self.min_eta)
+            let mid = (self.min_eta * self.max_eta).sqrt();
+            mid.min(10.0 * self.min_eta)
         }
     }
 }
@@ -208,10 +201,8 @@ pub fn c_step(
     let mut ws = LqgWorkspace::new(nx, nu);
     let mut controller = target.clone();
     let mut marginals = TrajectoryMarginals::zeros(cost.horizon, nx + nu);
-    let mut bracket = EtaBracket {
-        min_eta: config.min_eta,
-        max_eta: config.max_eta,
-    };
+    let (min_eta, max_eta) = (config.min_eta, config.max_eta);
+    let mut bracket = EtaBracket { min_eta, max_eta };
     let mut eta = eta_init.clamp(config.min_eta, config.max_eta);
     let (mut eta_used, mut kl, mut passes, mut iterations, mut converged) = (eta, 0.0, 0, 0, false);
     while iterations < config.max_iterations {
@@ -278,9 +269,8 @@ pub fn laplace_cost(
     dynamics: &LinearDynamics,
     cost: &QuadraticCost,
 ) -> f64 {
-    cost.expected_per_step(&forward(controller, dynamics))
-        .iter()
-        .sum()
+    let marginals = forward(controller, dynamics);
+    cost.expected_per_step(&marginals).iter().sum()
 }
 
 /// The five cost totals of the step rule, each averaged over conditions (gps-math §1d).
@@ -306,16 +296,11 @@ pub fn adjust_step_multiplier(
     costs: &StepAdjustCosts,
     config: &CStepConfig,
 ) -> f64 {
-    let (predicted, actual) = match config.step_rule {
-        StepRule::Laplace => (
-            costs.prev_laplace - costs.prev_predicted,
-            costs.prev_laplace - costs.cur_laplace,
-        ),
-        StepRule::MonteCarlo => (
-            costs.prev_mc - costs.prev_predicted,
-            costs.prev_mc - costs.cur_mc,
-        ),
+    let (prev, cur) = match config.step_rule {
+        StepRule::Laplace => (costs.prev_laplace, costs.cur_laplace),
+        StepRule::MonteCarlo => (costs.prev_mc, costs.cur_mc),
     };
+    let (predicted, actual) = (prev - costs.prev_predicted, prev - cur);
     let new_mult = (predicted / (2.0 * (predicted - actual).max(1e-4)))
         .clamp(config.min_mult, config.max_mult);
     (new_mult * step_mult).clamp(config.min_step_mult, config.max_step_mult)
@@ -324,7 +309,7 @@ pub fn adjust_step_multiplier(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kl::tests::{randn, random_controller, random_dynamics, random_spd};
+    use crate::kl::tests::{rand_col, random_controller, random_dynamics, random_spd};
     use crate::lqg::backward;
     use faer::Mat;
     use rand::SeedableRng;
@@ -340,8 +325,8 @@ mod tests {
         for t in 0..horizon {
             cost.lxx[t] = random_spd(&mut rng, nx, 0.5);
             cost.luu[t] = random_spd(&mut rng, nu, 0.1);
-            cost.lx[t] = randn(&mut rng, nx, 1, 2.0).col(0).to_owned();
-            cost.lu[t] = randn(&mut rng, nu, 1, 2.0).col(0).to_owned();
+            cost.lx[t] = rand_col(&mut rng, nx, 2.0);
+            cost.lu[t] = rand_col(&mut rng, nu, 2.0);
         }
         (target, dynamics, cost)
     }
@@ -401,62 +386,37 @@ mod tests {
     }
 
     #[test]
-    fn indefinite_quu_raises_eta_and_the_pass_recovers() {
+    fn indefinite_quu_raises_eta_and_the_pass_recovers_or_fails_cleanly() {
         let (target, dynamics, cost) = indefinite_problem();
         let config = CStepConfig::default();
         let penalty = KlPenalty::new(&target);
-        let mut out = target.clone();
-        let mut ws = LqgWorkspace::new(3, 2);
-        let aug = Augmentation {
-            penalty: &penalty,
-            eta: 1e-3,
-            max_ent: 0.0,
+        let (mut out, mut ws) = (target.clone(), LqgWorkspace::new(3, 2));
+        let mut fails = |eta: f64| {
+            let aug = Augmentation::new(&penalty, eta, 0.0);
+            backward_into(&dynamics, &cost, Some(&aug), &mut target.clone(), &mut ws).is_err()
         };
-        assert!(backward_into(&dynamics, &cost, Some(&aug), &mut out, &mut ws).is_err());
+        assert!(fails(1e-3));
+        let mut ws = LqgWorkspace::new(3, 2);
         let (eta, passes) =
             backward_with_recovery(&dynamics, &cost, &penalty, 1e-3, &config, &mut out, &mut ws)
                 .unwrap();
         assert!(eta > 1.0 && passes > 1, "η = {eta}, passes = {passes}");
         // η follows η₀ + δ·2^k: the first success is the first such value that is large enough.
-        let k = passes - 2;
-        assert!((eta - (1e-3 + 1e-4 * 2f64.powi(k as i32))).abs() < 1e-12);
-        let prev_eta = 1e-3 + 1e-4 * 2f64.powi(k as i32 - 1);
-        let aug_prev = Augmentation {
-            penalty: &penalty,
-            eta: prev_eta,
-            max_ent: 0.0,
-        };
-        assert!(
-            backward_into(
-                &dynamics,
-                &cost,
-                Some(&aug_prev),
-                &mut target.clone(),
-                &mut ws
-            )
-            .is_err()
-        );
+        let k = passes as i32 - 2;
+        assert!((eta - (1e-3 + 1e-4 * 2f64.powi(k))).abs() < 1e-12);
+        assert!(fails(1e-3 + 1e-4 * 2f64.powi(k - 1)));
         assert!(out.cov.iter().all(|c| c.is_all_finite()) && out.chol_cov[0][(0, 0)] > 0.0);
         // And the whole C-step recovers and meets its budget.
         let r = c_step(&target, &dynamics, &cost, 1.0, 1e-3, &config).unwrap();
         assert!(r.converged && r.eta > 1.0, "{r:?}");
-    }
-
-    #[test]
-    fn hopelessly_indefinite_cost_fails_cleanly() {
-        let (target, dynamics, mut cost) = indefinite_problem();
-        cost.luu = vec![Mat::from_fn(2, 2, |i, j| if i == j { -1e20 } else { 0.0 }); 4];
-        let err = c_step(&target, &dynamics, &cost, 1.0, 1.0, &CStepConfig::default()).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                CStepError::EtaDiverged {
-                    non_finite_dynamics: false,
-                    ..
-                }
-            ),
-            "{err}"
-        );
+        // A curvature no η below the failure limit can fix is an error, not a hang.
+        let mut hopeless = cost.clone();
+        hopeless.luu = vec![Mat::from_fn(2, 2, |i, j| if i == j { -1e20 } else { 0.0 }); 4];
+        let err = c_step(&target, &dynamics, &hopeless, 1.0, 1.0, &config).unwrap_err();
+        let CStepError::EtaDiverged { nan_dynamics, .. } = err else {
+            panic!("{err}")
+        };
+        assert!(!nan_dynamics);
     }
 
     #[test]
@@ -471,16 +431,18 @@ mod tests {
     fn conditions_in_parallel_match_sequential_runs() {
         let probs: Vec<_> = (30..34).map(problem).collect();
         let config = CStepConfig::default();
-        let problems: Vec<CStepProblem> = probs
-            .iter()
-            .map(|(t, d, c)| CStepProblem {
-                target: t,
-                dynamics: d,
-                cost: c,
-                epsilon: 3.0,
-                eta_init: 1.0,
-            })
-            .collect();
+        fn as_problem(p: &(LinearGaussian, LinearDynamics, QuadraticCost)) -> CStepProblem<'_> {
+            let (target, dynamics, cost) = (&p.0, &p.1, &p.2);
+            let (epsilon, eta_init) = (3.0, 1.0);
+            CStepProblem {
+                target,
+                dynamics,
+                cost,
+                epsilon,
+                eta_init,
+            }
+        }
+        let problems: Vec<CStepProblem> = probs.iter().map(as_problem).collect();
         let par = c_step_conditions(&problems, &config);
         for (p, r) in problems.iter().zip(par) {
             let r = r.unwrap();

@@ -119,6 +119,43 @@ impl QuadraticCost {
 }
 
 impl QuadraticCost {
+    /// Lower triangle of s·C_t + e·M_t into `q` ((dX+dU)²), where C_t = [[lxx, luxᵀ], [lux, luu]]
+    /// and M_t is an optional extra term (the LQG's KL penalty). Column by column, so the inner
+    /// loops run over contiguous memory; the strict upper triangle of `q` is left stale.
+    pub(crate) fn joint_lower_into(
+        &self,
+        t: usize,
+        s: f64,
+        pen: Option<(&Mat<f64>, f64)>,
+        q: &mut Mat<f64>,
+    ) {
+        let (cost, nx, nz) = (self, self.dim_x, self.dim_x + self.dim_u);
+        for j in 0..nz {
+            let qc = &mut q.col_as_slice_mut(j)[j..];
+            // The C_t column from the diagonal down: [lxx; lux] for j < dX, luu for j ≥ dX.
+            let (head, tail): (&[f64], &[f64]) = if j < nx {
+                (
+                    &cost.lxx[t].col_as_slice(j)[j..],
+                    cost.lux[t].col_as_slice(j),
+                )
+            } else {
+                (&cost.luu[t].col_as_slice(j - nx)[j - nx..], &[])
+            };
+            let (qh, qt) = qc.split_at_mut(head.len());
+            match pen {
+                Some((m, e)) => {
+                    let (mh, mt) = m.col_as_slice(j)[j..].split_at(head.len());
+                    axpby(qh, head, s, mh, e);
+                    axpby(qt, tail, s, mt, e);
+                }
+                None => {
+                    qh.iter_mut().zip(head).for_each(|(qi, ci)| *qi = s * ci);
+                    qt.iter_mut().zip(tail).for_each(|(qi, ci)| *qi = s * ci);
+                }
+            }
+        }
+    }
+
     /// The Laplace (expected-cost) estimate E[l_t] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t
     /// per step under state-action marginals, exact for this quadratic model (gps-math §2e).
     pub fn expected_per_step(&self, marginals: &TrajectoryMarginals) -> Vec<f64> {
@@ -148,6 +185,13 @@ impl QuadraticCost {
                 v
             })
             .collect()
+    }
+}
+
+/// q = s·c + e·m, elementwise over equal-length slices.
+fn axpby(q: &mut [f64], c: &[f64], s: f64, m: &[f64], e: f64) {
+    for ((qi, ci), mi) in q.iter_mut().zip(c).zip(m) {
+        *qi = s * ci + e * mi;
     }
 }
 
@@ -256,7 +300,9 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kl::tests::{randn, random_controller, random_dynamics, random_spd};
+    use crate::kl::tests::{
+        joint, rand_col, randn, random_controller, random_dynamics, random_spd, stack,
+    };
     use crate::lqg::forward;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -360,32 +406,14 @@ mod tests {
             .map(|_| random_spd(&mut rng, nu, 0.1))
             .collect();
         cost.lux = (0..horizon).map(|_| randn(&mut rng, nu, nx, 0.5)).collect();
-        cost.lx = (0..horizon)
-            .map(|_| randn(&mut rng, nx, 1, 1.0).col(0).to_owned())
-            .collect();
-        cost.lu = (0..horizon)
-            .map(|_| randn(&mut rng, nu, 1, 1.0).col(0).to_owned())
-            .collect();
+        cost.lx = (0..horizon).map(|_| rand_col(&mut rng, nx, 1.0)).collect();
+        cost.lu = (0..horizon).map(|_| rand_col(&mut rng, nu, 1.0)).collect();
         cost.l0 = vec![0.7; horizon];
         let marg = forward(&lg, &dynamics);
         let got = cost.expected_per_step(&marg);
         for t in 0..horizon {
-            let mut c = Mat::<f64>::zeros(nx + nu, nx + nu);
-            c.as_mut()
-                .submatrix_mut(0, 0, nx, nx)
-                .copy_from(&cost.lxx[t]);
-            c.as_mut()
-                .submatrix_mut(nx, 0, nu, nx)
-                .copy_from(&cost.lux[t]);
-            c.as_mut()
-                .submatrix_mut(0, nx, nx, nu)
-                .copy_from(cost.lux[t].transpose());
-            c.as_mut()
-                .submatrix_mut(nx, nx, nu, nu)
-                .copy_from(&cost.luu[t]);
-            let mut cv = Col::<f64>::zeros(nx + nu);
-            cv.as_mut().subrows_mut(0, nx).copy_from(&cost.lx[t]);
-            cv.as_mut().subrows_mut(nx, nu).copy_from(&cost.lu[t]);
+            let c = joint(&cost.lxx[t], &cost.lux[t], &cost.luu[t]);
+            let cv = stack(&cost.lx[t], &cost.lu[t]);
             let mu = &marg.mu[t];
             let want = 0.7
                 + 0.5 * (&marg.sigma[t] * &c).diagonal().column_vector().sum()

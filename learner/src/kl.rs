@@ -142,6 +142,27 @@ pub(crate) mod tests {
         Mat::from_fn(r, c, |_, _| scale * rng.sample::<f64, _>(StandardNormal))
     }
 
+    pub(crate) fn rand_col(rng: &mut ChaCha8Rng, n: usize, scale: f64) -> Col<f64> {
+        randn(rng, n, 1, scale).col(0).to_owned()
+    }
+
+    /// The symmetric block matrix [[xx, uxᵀ], [ux, uu]].
+    pub(crate) fn joint(xx: &Mat<f64>, ux: &Mat<f64>, uu: &Mat<f64>) -> Mat<f64> {
+        let (nx, nu) = (xx.nrows(), uu.nrows());
+        Mat::from_fn(nx + nu, nx + nu, |i, j| match (i < nx, j < nx) {
+            (true, true) => xx[(i, j)],
+            (false, true) => ux[(i - nx, j)],
+            (true, false) => ux[(j - nx, i)],
+            (false, false) => uu[(i - nx, j - nx)],
+        })
+    }
+
+    /// [x; u].
+    pub(crate) fn stack(x: &Col<f64>, u: &Col<f64>) -> Col<f64> {
+        let nx = x.nrows();
+        Col::from_fn(nx + u.nrows(), |i| if i < nx { x[i] } else { u[i - nx] })
+    }
+
     pub(crate) fn random_spd(rng: &mut ChaCha8Rng, n: usize, floor: f64) -> Mat<f64> {
         let a = randn(rng, n, n, 1.0 / (n as f64).sqrt());
         let mut s = &a * a.transpose();
@@ -159,9 +180,7 @@ pub(crate) mod tests {
     ) -> LinearGaussian {
         LinearGaussian::from_parts(
             (0..horizon).map(|_| randn(rng, nu, nx, 0.3)).collect(),
-            (0..horizon)
-                .map(|_| randn(rng, nu, 1, 1.0).col(0).to_owned())
-                .collect(),
+            (0..horizon).map(|_| rand_col(rng, nu, 1.0)).collect(),
             (0..horizon).map(|_| random_spd(rng, nu, 0.2)).collect(),
         )
         .unwrap()
@@ -186,35 +205,20 @@ pub(crate) mod tests {
             dim_x: nx,
             dim_u: nu,
             fm,
-            fv: (0..horizon)
-                .map(|_| randn(rng, nx, 1, 0.1).col(0).to_owned())
-                .collect(),
+            fv: (0..horizon).map(|_| rand_col(rng, nx, 0.1)).collect(),
             dyn_covar: (0..horizon).map(|_| random_spd(rng, nx, 0.01)).collect(),
-            x0_mean: randn(rng, nx, 1, 1.0).col(0).to_owned(),
+            x0_mean: rand_col(rng, nx, 1.0),
             x0_cov: random_spd(rng, nx, 0.05),
         }
     }
 
     /// The reference's M-matrix form (`traj_distr_kl`), written independently.
     fn kl_m_form(marg: &TrajectoryMarginals, new: &LinearGaussian, prev: &LinearGaussian) -> f64 {
-        let (nx, nu) = (new.dim_x, new.dim_u);
         let parts = |c: &LinearGaussian, t: usize| {
             let p = &c.inv_cov[t];
             let (k_, kb) = (&c.gain[t], &c.bias[t]);
-            let mut m = Mat::<f64>::zeros(nx + nu, nx + nu);
-            m.as_mut()
-                .submatrix_mut(0, 0, nx, nx)
-                .copy_from(k_.transpose() * p * k_);
-            m.as_mut()
-                .submatrix_mut(0, nx, nx, nu)
-                .copy_from(-(k_.transpose() * p));
-            m.as_mut().submatrix_mut(nx, 0, nu, nx).copy_from(-(p * k_));
-            m.as_mut().submatrix_mut(nx, nx, nu, nu).copy_from(p);
-            let mut v = Col::<f64>::zeros(nx + nu);
-            v.as_mut()
-                .subrows_mut(0, nx)
-                .copy_from(k_.transpose() * p * kb);
-            v.as_mut().subrows_mut(nx, nu).copy_from(-(p * kb));
+            let m = joint(&(k_.transpose() * p * k_), &-(p * k_), p);
+            let v = stack(&(k_.transpose() * p * kb), &-(p * kb));
             let c0 = 0.5 * (kb.transpose() * p * kb);
             (m, v, c0, c.log_det_cov(t))
         };
@@ -289,7 +293,7 @@ pub(crate) mod tests {
         let pen = KlPenalty::new(&target);
         // ½zᵀMz + vᵀz + ½k̄ᵀP̄k̄ = ½(u − K̄x − k̄)ᵀP̄(u − K̄x − k̄).
         for _ in 0..5 {
-            let z = randn(&mut rng, 5, 1, 1.0).col(0).to_owned();
+            let z = rand_col(&mut rng, 5, 1.0);
             let x = z.as_ref().subrows(0, 3);
             let u = z.as_ref().subrows(3, 2);
             let r = u - &target.gain[1] * x - &target.bias[1];

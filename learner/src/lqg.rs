@@ -47,6 +47,16 @@ pub struct Augmentation<'a> {
     pub max_ent: f64,
 }
 
+impl<'a> Augmentation<'a> {
+    pub fn new(penalty: &'a KlPenalty, eta: f64, max_ent: f64) -> Self {
+        Self {
+            penalty,
+            eta,
+            max_ent,
+        }
+    }
+}
+
 /// State-action marginals of a linear-Gaussian controller under linear-Gaussian dynamics:
 /// `mu[t]` (dX+dU) and `sigma[t]` ((dX+dU)²), z = [x; u].
 #[derive(Clone, Debug)]
@@ -80,6 +90,7 @@ pub struct LqgWorkspace {
 impl LqgWorkspace {
     pub fn new(dim_x: usize, dim_u: usize) -> Self {
         let nz = dim_x + dim_u;
+        let scratch = cholesky_in_place_scratch::<f64>(dim_u, Par::Seq, Default::default());
         Self {
             qtt: Mat::zeros(nz, nz),
             qt: Col::zeros(nz),
@@ -89,11 +100,7 @@ impl LqgWorkspace {
             tmp: Col::zeros(dim_x),
             chol: Mat::zeros(dim_u, dim_u),
             linv: Mat::zeros(dim_u, dim_u),
-            stack: MemBuffer::new(cholesky_in_place_scratch::<f64>(
-                dim_u,
-                Par::Seq,
-                Default::default(),
-            )),
+            stack: MemBuffer::new(scratch),
         }
     }
 }
@@ -125,17 +132,8 @@ fn mm(dst: MatMut<'_, f64>, acc: Accum, a: MatRef<'_, f64>, b: MatRef<'_, f64>) 
 /// symmetric (half the flops of `mm`).
 fn mm_lower(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
     use faer::linalg::matmul::triangular::{BlockStructure::*, matmul as tri};
-    tri(
-        dst,
-        TriangularLower,
-        Accum::Add,
-        a,
-        Rectangular,
-        b,
-        Rectangular,
-        1.0,
-        Par::Seq,
-    );
+    let (lower, full) = (TriangularLower, Rectangular);
+    tri(dst, lower, Accum::Add, a, full, b, full, 1.0, Par::Seq);
 }
 
 /// dst = s·src for vectors, without the temporary that `s * &src` would allocate.
@@ -163,62 +161,11 @@ pub(crate) fn symmetrise(mut a: MatMut<'_, f64>) {
     }
 }
 
-/// q = s·c + e·m, elementwise over equal-length slices.
-fn axpby(q: &mut [f64], c: &[f64], s: f64, m: &[f64], e: f64) {
-    for ((qi, ci), mi) in q.iter_mut().zip(c).zip(m) {
-        *qi = s * ci + e * mi;
-    }
-}
-
-/// Lower triangle of Q_tt = s·C_t + e·M_t (M from the KL penalty, if any), column by column so
-/// the inner loops run over contiguous memory. The strict upper triangle is left stale.
-fn assemble_lower(
-    q: &mut Mat<f64>,
-    cost: &QuadraticCost,
-    t: usize,
-    s: f64,
-    pen: Option<(&Mat<f64>, f64)>,
-) {
-    let (nx, nz) = (cost.dim_x, cost.dim_x + cost.dim_u);
-    for j in 0..nz {
-        let qc = &mut q.col_as_slice_mut(j)[j..];
-        // The C_t column from the diagonal down: [lxx; lux] for j < dX, luu for j ≥ dX.
-        let (head, tail): (&[f64], &[f64]) = if j < nx {
-            (
-                &cost.lxx[t].col_as_slice(j)[j..],
-                cost.lux[t].col_as_slice(j),
-            )
-        } else {
-            (&cost.luu[t].col_as_slice(j - nx)[j - nx..], &[])
-        };
-        let (qh, qt) = qc.split_at_mut(head.len());
-        match pen {
-            Some((m, e)) => {
-                let (mh, mt) = m.col_as_slice(j)[j..].split_at(head.len());
-                axpby(qh, head, s, mh, e);
-                axpby(qt, tail, s, mt, e);
-            }
-            None => {
-                qh.iter_mut().zip(head).for_each(|(qi, ci)| *qi = s * ci);
-                qt.iter_mut().zip(tail).for_each(|(qi, ci)| *qi = s * ci);
-            }
-        }
-    }
-}
-
 /// Cholesky (lower) of `a` into `l`, zeroing the strict upper triangle; false if not SPD.
 fn cholesky_lower(a: MatRef<'_, f64>, mut l: MatMut<'_, f64>, stack: &mut MemStack) -> bool {
     l.copy_from(a);
-    let par = Par::Seq;
-    if cholesky_in_place(
-        l.rb_mut(),
-        Default::default(),
-        par,
-        stack,
-        Default::default(),
-    )
-    .is_err()
-    {
+    let (reg, params) = (Default::default(), Default::default());
+    if cholesky_in_place(l.rb_mut(), reg, Par::Seq, stack, params).is_err() {
         return false;
     }
     for j in 0..l.ncols() {
@@ -270,7 +217,7 @@ pub fn backward_into(
     ws.vx.fill(0.0);
     for t in (0..cost.horizon).rev() {
         let pen = augmentation.map(|a| (&a.penalty.m[t], eta_scale));
-        assemble_lower(&mut ws.qtt, cost, t, scale, pen);
+        cost.joint_lower_into(t, scale, pen, &mut ws.qtt);
         let (mut q, mut qv) = (ws.qtt.as_mut(), ws.qt.as_mut().as_mat_mut());
         scale_into(qv.rb_mut().subrows_mut(0, nx), cost.lx[t].as_mat(), scale);
         scale_into(qv.rb_mut().subrows_mut(nx, nu), cost.lu[t].as_mat(), scale);
@@ -295,34 +242,25 @@ pub fn backward_into(
         out.inv_cov[t].copy_from(quu);
         mirror_lower(out.inv_cov[t].as_mut());
         invert_lower_triangular(ws.linv.as_mut(), ws.chol.as_ref(), Par::Seq);
-        let cov = &mut out.cov[t];
-        mm(
-            cov.as_mut(),
-            Accum::Replace,
-            ws.linv.transpose(),
-            ws.linv.as_ref(),
-        );
+        let (cov, linv) = (&mut out.cov[t], ws.linv.as_ref());
+        mm(cov.as_mut(), Accum::Replace, linv.transpose(), linv);
         symmetrise(cov.as_mut());
         if !cholesky_lower(cov.as_ref(), out.chol_cov[t].as_mut(), stack) {
             return Err(LqgError::NotPositiveDefinite { t });
         }
-        let (gain, bias) = (&mut out.gain[t], &mut out.bias[t]);
+        let (gain, bias, chol) = (&mut out.gain[t], &mut out.bias[t], ws.chol.as_ref());
         scale_into(gain.as_mut(), q.submatrix(nx, 0, nu, nx), -1.0);
-        solve_in_place(ws.chol.as_ref(), gain.as_mut(), Par::Seq, stack);
-        scale_into(bias.as_mut().as_mat_mut(), qv.subrows(nx, nu), -1.0);
-        solve_in_place(
-            ws.chol.as_ref(),
-            bias.as_mut().as_mat_mut(),
-            Par::Seq,
-            stack,
-        );
+        solve_in_place(chol, gain.as_mut(), Par::Seq, stack);
+        let mut bias = bias.as_mut().as_mat_mut();
+        scale_into(bias.rb_mut(), qv.subrows(nx, nu), -1.0);
+        solve_in_place(chol, bias.rb_mut(), Par::Seq, stack);
         // V_xx = Q_xx + Q_xu K (symmetric: −Q_xu Q_uu⁻¹ Q_ux), formed on the lower triangle.
         let qxu = q.submatrix(nx, 0, nu, nx).transpose();
         ws.vxx.copy_from(q.submatrix(0, 0, nx, nx));
         mm_lower(ws.vxx.as_mut(), qxu, gain.as_ref());
         mirror_lower(ws.vxx.as_mut());
         ws.vx.as_mut().as_mat_mut().copy_from(qv.subrows(0, nx));
-        mm(ws.vx.as_mut().as_mat_mut(), Accum::Add, qxu, bias.as_mat());
+        mm(ws.vx.as_mut().as_mat_mut(), Accum::Add, qxu, bias.rb());
     }
     Ok(())
 }
@@ -346,14 +284,8 @@ pub fn backward(
 /// with fewer flops.
 pub fn forward_into(lg: &LinearGaussian, dynamics: &LinearDynamics, out: &mut TrajectoryMarginals) {
     let (nx, nu, horizon) = (lg.dim_x, lg.dim_u, lg.horizon);
-    assert!(
-        (dynamics.dim_x, dynamics.dim_u) == (nx, nu),
-        "forward: dimensions"
-    );
-    assert!(
-        out.mu.len() == horizon && out.sigma.len() == horizon,
-        "forward: horizon"
-    );
+    assert!((dynamics.dim_x, dynamics.dim_u) == (nx, nu), "dimensions");
+    assert!(out.mu.len() == horizon && out.sigma.len() == horizon);
     let (mut a, mut a_s) = (Mat::<f64>::zeros(nx, nx), Mat::<f64>::zeros(nx, nx));
     let (mut fu_cov, mut ks) = (Mat::<f64>::zeros(nx, nu), Mat::<f64>::zeros(nu, nx));
     let mut s_next = dynamics.x0_cov.clone();
@@ -406,7 +338,9 @@ pub fn forward(lg: &LinearGaussian, dynamics: &LinearDynamics) -> TrajectoryMarg
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kl::tests::{randn, random_controller, random_dynamics, random_spd};
+    use crate::kl::tests::{
+        joint, rand_col, randn, random_controller, random_dynamics, random_spd, stack,
+    };
     use faer::linalg::solvers::DenseSolveCore;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -496,17 +430,11 @@ mod tests {
             &random_spd(&mut rng, nu, 0.5),
             horizon,
         );
-        cost.lx = (0..horizon)
-            .map(|_| randn(&mut rng, nx, 1, 1.0).col(0).to_owned())
-            .collect();
+        cost.lx = (0..horizon).map(|_| rand_col(&mut rng, nx, 1.0)).collect();
         let target = random_controller(&mut rng, horizon, nx, nu);
         let penalty = KlPenalty::new(&target);
         let gap = |eta: f64| {
-            let aug = Augmentation {
-                penalty: &penalty,
-                eta,
-                max_ent: 0.0,
-            };
+            let aug = Augmentation::new(&penalty, eta, 0.0);
             let lg = backward(&dynamics, &cost, Some(&aug)).unwrap();
             (0..horizon)
                 .map(|t| {
@@ -516,10 +444,7 @@ mod tests {
                 })
                 .fold(0.0, f64::max)
         };
-        let gaps: Vec<f64> = [1e-2, 1.0, 1e2, 1e4, 1e6, 1e8]
-            .iter()
-            .map(|&e| gap(e))
-            .collect();
+        let gaps: Vec<f64> = [1e-2, 1.0, 1e2, 1e4, 1e6, 1e8].map(gap).to_vec();
         assert!(gaps.windows(2).all(|w| w[1] < w[0]), "gaps {gaps:?}");
         assert!(gaps[0] > 1e-2, "small η must differ from the target");
         assert!(gaps[5] < 1e-6, "gaps {gaps:?}");
@@ -536,20 +461,8 @@ mod tests {
         let mut s = dynamics.x0_cov.clone();
         for t in 0..horizon {
             let k = &lg.gain[t];
-            let mut sz = Mat::<f64>::zeros(nx + nu, nx + nu);
-            sz.as_mut().submatrix_mut(0, 0, nx, nx).copy_from(&s);
-            sz.as_mut().submatrix_mut(nx, 0, nu, nx).copy_from(k * &s);
-            sz.as_mut()
-                .submatrix_mut(0, nx, nx, nu)
-                .copy_from(&s * k.transpose());
-            sz.as_mut()
-                .submatrix_mut(nx, nx, nu, nu)
-                .copy_from(k * &s * k.transpose() + &lg.cov[t]);
-            let mut mz = Col::<f64>::zeros(nx + nu);
-            mz.as_mut().subrows_mut(0, nx).copy_from(&mu_x);
-            mz.as_mut()
-                .subrows_mut(nx, nu)
-                .copy_from(k * &mu_x + &lg.bias[t]);
+            let sz = joint(&s, &(k * &s), &(k * &s * k.transpose() + &lg.cov[t]));
+            let mz = stack(&mu_x, &(k * &mu_x + &lg.bias[t]));
             assert!((&marg.sigma[t] - &sz).norm_max() < 1e-10, "Σ_{t}");
             assert!((&marg.mu[t] - &mz).norm_max() < 1e-10, "μ_{t}");
             let f = &dynamics.fm[t];
