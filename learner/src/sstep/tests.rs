@@ -1,3 +1,4 @@
+use super::train::{TrainingSet, Workspace, penalty};
 use super::*;
 use faer::Mat;
 use rand::Rng;
@@ -122,7 +123,7 @@ fn analytic_gradient_matches_finite_differences() {
     let indices = [0, 3, 4, 6, 7, 2];
     let decay = 0.05;
     let mut ws = Workspace::new(&policy, indices.len());
-    data.loss_and_gradient(&policy, &indices, decay, &mut ws);
+    data.gradient(&policy, &indices, decay, &mut ws);
     let analytic = ws.grad.clone();
     let h = 1e-3f32;
     let mut worst = 0.0f32;
@@ -130,7 +131,7 @@ fn analytic_gradient_matches_finite_differences() {
         let theta = policy.network_params()[p];
         let mut at = |value: f32| {
             policy.network_params_mut()[p] = value;
-            data.loss_and_gradient(&policy, &indices, decay, &mut ws)
+            data.gradient(&policy, &indices, decay, &mut ws) + penalty(&policy, decay as f64)
         };
         let fd = ((at(theta + h) - at(theta - h)) / (2.0 * h as f64)) as f32;
         policy.network_params_mut()[p] = theta;
@@ -156,7 +157,7 @@ fn analytic_gradient_matches_finite_differences() {
             .sum();
         reference += weights[i] * quad / (2.0 * indices.len() as f64);
     }
-    let loss = data.loss_and_gradient(&policy, &indices, 0.0, &mut ws);
+    let loss = data.gradient(&policy, &indices, 0.0, &mut ws);
     assert!(
         (loss - reference).abs() < 1e-4 * reference,
         "{loss} vs {reference}"
@@ -253,4 +254,57 @@ fn normalisation_is_fitted_once_then_frozen() {
             ..SStepConfig::default()
         }
     );
+}
+
+#[test]
+fn weight_decay_alone_leaves_no_subnormal_parameters() {
+    // With zero precision only the weight decay drives Adam, the regime of dead ReLU units.
+    let (obs, mean) = nonlinear_tuples(50, 3);
+    let zero = Mat::<f64>::zeros(4, 4);
+    let precisions = vec![zero.as_ref(); 50];
+    let mut policy = MlpPolicy::new("test", 3, &[8], 4, 1);
+    let config = SStepConfig {
+        iterations: 3000,
+        ..Default::default()
+    };
+    s_step(
+        &mut policy,
+        obs.as_ref(),
+        mean.as_ref(),
+        &precisions,
+        &config,
+        2,
+    );
+    let subnormal = policy
+        .flat_params()
+        .iter()
+        .filter(|x| x.is_subnormal())
+        .count();
+    assert_eq!(subnormal, 0);
+    assert!(
+        policy
+            .network_params()
+            .iter()
+            .all(|&x| x == 0.0 || x.abs() >= FLUSH)
+    );
+}
+
+#[test]
+fn shared_and_copied_precisions_train_identically() {
+    // Tuples referencing one matrix (stored once) and tuples with their own copies.
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let (obs, mean) = nonlinear_tuples(60, 5);
+    let per_step: Vec<Mat<f64>> = (0..6).map(|_| spd(4, &mut rng)).collect();
+    let shared: Vec<_> = (0..60).map(|i| per_step[i % 6].as_ref()).collect();
+    let copies: Vec<Mat<f64>> = (0..60).map(|i| per_step[i % 6].clone()).collect();
+    let copied: Vec<_> = copies.iter().map(|p| p.as_ref()).collect();
+    let config = SStepConfig {
+        iterations: 100,
+        ..Default::default()
+    };
+    let start = MlpPolicy::with_init_std("test", 3, &[8], 4, 0.3, 1);
+    let (mut a, mut b) = (start.clone(), start);
+    let ra = s_step(&mut a, obs.as_ref(), mean.as_ref(), &shared, &config, 4);
+    let rb = s_step(&mut b, obs.as_ref(), mean.as_ref(), &copied, &config, 4);
+    assert_eq!((ra, a.flat_params()), (rb, b.flat_params()));
 }
