@@ -58,7 +58,9 @@ impl RunSpec {
 
     /// The run's iceoryx2 domain.
     pub fn domain(&self) -> Result<crate::ipc::RunDomain, crate::ipc::IpcError> {
-        crate::ipc::RunDomain::from_prefix(&self.ipc_prefix)?.with_ipc_config(self.ipc_config())
+        crate::ipc::RunDomain::from_prefix(&self.ipc_prefix)?
+            .with_run_id(self.run_id)
+            .with_ipc_config(self.ipc_config())
     }
 }
 

@@ -268,6 +268,12 @@ impl RunDomain {
         })
     }
 
+    /// The same domain, stamping `run_id` into every message header it sends.
+    pub fn with_run_id(mut self, run_id: u64) -> Self {
+        self.run_id = run_id;
+        self
+    }
+
     /// A fresh domain no other process or thread uses (for tests and benchmarks): the prefix
     /// combines `tag`, the process id, a per-process counter and the clock.
     pub fn isolated(tag: &str) -> Self {
