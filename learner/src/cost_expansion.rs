@@ -7,7 +7,8 @@
 //! [`StepCost`]) it reproduces l(x, u) everywhere.
 
 use crate::lqg::TrajectoryMarginals;
-use faer::{Col, Mat};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Col, ColRef, Mat, Par, unzip, zip};
 use tt4_shared::cost::StepCost;
 
 /// A borrowed batch of N sampled trajectories of T steps.
@@ -97,24 +98,12 @@ impl QuadraticCost {
 
     /// The model's value at (x, u) and step t.
     pub fn value(&self, t: usize, x: &[f64], u: &[f64]) -> f64 {
-        let (nx, nu) = (self.dim_x, self.dim_u);
-        let mut v = self.l0[t];
-        for i in 0..nx {
-            v += self.lx[t][i] * x[i];
-            for j in 0..nx {
-                v += 0.5 * x[i] * self.lxx[t][(i, j)] * x[j];
-            }
-        }
-        for a in 0..nu {
-            v += self.lu[t][a] * u[a];
-            for j in 0..nx {
-                v += u[a] * self.lux[t][(a, j)] * x[j];
-            }
-            for b in 0..nu {
-                v += 0.5 * u[a] * self.luu[t][(a, b)] * u[b];
-            }
-        }
-        v
+        let (x, u) = (ColRef::from_slice(x), ColRef::from_slice(u));
+        let linear = self.lx[t].transpose() * x + self.lu[t].transpose() * u;
+        let quad = 0.5 * (x.transpose() * &self.lxx[t] * x)
+            + u.transpose() * &self.lux[t] * x
+            + 0.5 * (u.transpose() * &self.luu[t] * u);
+        self.l0[t] + linear + quad
     }
 }
 
@@ -258,40 +247,32 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
     let mut q = QuadraticCost::zeros(horizon, nx, nu);
     let mut costs = vec![0.0; samples.count * horizon];
     let mut d = PointDerivatives::zeros(nx, nu);
+    let (mut hx, mut hu) = (Col::<f64>::zeros(nx), Col::<f64>::zeros(nu));
     let w = 1.0 / samples.count as f64;
+    let acc = |dst: &mut Mat<f64>, src: &Mat<f64>| {
+        zip!(dst.as_mut(), src.as_ref()).for_each(|unzip!(a, b)| *a += w * *b);
+    };
     for t in 0..horizon {
         for n in 0..samples.count {
-            let (x, u) = (samples.state(n, t), samples.action(n, t));
-            let l = cost.expand_at(t, x, u, &mut d);
+            let (xs, us) = (samples.state(n, t), samples.action(n, t));
+            let l = cost.expand_at(t, xs, us, &mut d);
             costs[n * horizon + t] = l;
-            // hx = lxx x + luxᵀ u, hu = lux x + luu u: the two blocks of Hŷ.
-            let mut c0 = l;
-            for i in 0..nx {
-                let mut hx = 0.0;
-                for j in 0..nx {
-                    hx += d.lxx[(i, j)] * x[j];
-                }
-                for a in 0..nu {
-                    hx += d.lux[(a, i)] * u[a];
-                }
-                c0 += -d.lx[i] * x[i] + 0.5 * x[i] * hx;
-                q.lx[t][i] += w * (d.lx[i] - hx);
-            }
-            for a in 0..nu {
-                let mut hu = 0.0;
-                for j in 0..nx {
-                    hu += d.lux[(a, j)] * x[j];
-                }
-                for b in 0..nu {
-                    hu += d.luu[(a, b)] * u[b];
-                }
-                c0 += -d.lu[a] * u[a] + 0.5 * u[a] * hu;
-                q.lu[t][a] += w * (d.lu[a] - hu);
-            }
-            q.l0[t] += w * c0;
-            q.lxx[t] += w * &d.lxx;
-            q.lux[t] += w * &d.lux;
-            q.luu[t] += w * &d.luu;
+            let (x, u) = (ColRef::from_slice(xs), ColRef::from_slice(us));
+            // Hŷ in blocks: hx = lxx x + luxᵀ u, hu = lux x + luu u.
+            matmul(hx.as_mut(), Accum::Replace, &d.lxx, x, 1.0, Par::Seq);
+            matmul(hx.as_mut(), Accum::Add, d.lux.transpose(), u, 1.0, Par::Seq);
+            matmul(hu.as_mut(), Accum::Replace, &d.lux, x, 1.0, Par::Seq);
+            matmul(hu.as_mut(), Accum::Add, &d.luu, u, 1.0, Par::Seq);
+            let g_y = d.lx.transpose() * x + d.lu.transpose() * u;
+            let y_h_y = x.transpose() * &hx + u.transpose() * &hu;
+            q.l0[t] += w * (l - g_y + 0.5 * y_h_y);
+            zip!(q.lx[t].as_mut(), d.lx.as_ref(), hx.as_ref())
+                .for_each(|unzip!(c, g, h)| *c += w * (*g - *h));
+            zip!(q.lu[t].as_mut(), d.lu.as_ref(), hu.as_ref())
+                .for_each(|unzip!(c, g, h)| *c += w * (*g - *h));
+            acc(&mut q.lxx[t], &d.lxx);
+            acc(&mut q.lux[t], &d.lux);
+            acc(&mut q.luu[t], &d.luu);
         }
     }
     (q, costs)
@@ -411,7 +392,7 @@ mod tests {
         cost.l0 = vec![0.7; horizon];
         let marg = forward(&lg, &dynamics);
         let got = cost.expected_per_step(&marg);
-        for t in 0..horizon {
+        for (t, got_t) in got.iter().enumerate() {
             let c = joint(&cost.lxx[t], &cost.lux[t], &cost.luu[t]);
             let cv = stack(&cost.lx[t], &cost.lu[t]);
             let mu = &marg.mu[t];
@@ -419,7 +400,7 @@ mod tests {
                 + 0.5 * (&marg.sigma[t] * &c).diagonal().column_vector().sum()
                 + 0.5 * (mu.transpose() * &c * mu)
                 + mu.transpose() * &cv;
-            assert!((got[t] - want).abs() < 1e-10, "{} vs {want}", got[t]);
+            assert!((got_t - want).abs() < 1e-10, "{got_t} vs {want}");
         }
     }
 }

@@ -331,9 +331,9 @@ mod tests {
         };
         let r = pi2_update(&prev, &samples, &costs, &undamped).unwrap();
         let var_w = [0.00991332618180573, 0.0179617724523636];
-        for t in 0..2 {
-            assert!((r.controller.cov[t][(0, 0)] - var_w[t]).abs() < 1e-14);
-            assert!((r.controller.inv_cov[t][(0, 0)] * var_w[t] - 1.0).abs() < 1e-12);
+        for (t, v) in var_w.iter().enumerate() {
+            assert!((r.controller.cov[t][(0, 0)] - v).abs() < 1e-14);
+            assert!((r.controller.inv_cov[t][(0, 0)] * v - 1.0).abs() < 1e-12);
         }
     }
 

@@ -359,7 +359,7 @@ mod tests {
         let noise = [0.3, -1.2];
         let mut u = [0.0; 2];
         lg.act(1, &x, &noise, &mut u);
-        for i in 0..2 {
+        for (i, ui) in u.iter().enumerate() {
             let mut want = lg.bias[1][i];
             for (j, xj) in x.iter().enumerate() {
                 want += lg.gain[1][(i, j)] * xj;
@@ -367,7 +367,7 @@ mod tests {
             for (j, nj) in noise.iter().enumerate() {
                 want += lg.chol_cov[1][(i, j)] * nj;
             }
-            assert!((u[i] - want).abs() < 1e-12);
+            assert!((ui - want).abs() < 1e-12);
         }
     }
 
