@@ -167,11 +167,14 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                 return Ok(());
             }
             let base = spec.conditions[m];
-            if !starts.contains_key(&m) {
-                starts.insert(m, Simulator::settled_on(&spec.sim, base)?);
-            }
+            let start = match starts.entry(m) {
+                std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    e.insert(Simulator::settled_on(&spec.sim, base)?)
+                }
+            };
             let ctx = RolloutContext {
-                start: &starts[&m],
+                start,
                 obs: &obs,
                 cost: &cost,
                 opts: RolloutOptions {

@@ -143,14 +143,15 @@ impl Controller for HandEngineered {
             let v = crate::cost::StepCost::com_velocity(x);
             let still = geometry::norm(v) < REST_SPEED_M_PER_S;
             debug_assert_eq!(x.len(), VEL_OFFSET + 60);
-            if released && still {
-                if let Some((target, cable)) = Self::plan(&nodes, face) {
-                    self.phase = Phase::Step {
-                        cable,
-                        target,
-                        since: t,
-                    };
-                }
+            if released
+                && still
+                && let Some((target, cable)) = Self::plan(&nodes, face)
+            {
+                self.phase = Phase::Step {
+                    cable,
+                    target,
+                    since: t,
+                };
             }
         }
         u.fill(self.nominal_m);
