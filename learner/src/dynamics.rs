@@ -18,7 +18,8 @@
 //! - **Batched inference**: the GMM inference for all T − 1 steps is one E-step over all points.
 
 use crate::gmm::{
-    EM_MAX_ITERATIONS, EmReport, Gmm, GmmError, NiwPrior, cholesky_lower_in_place, symmetrise,
+    EM_MAX_ITERATIONS, EmReport, Gmm, GmmError, GroupedInference, NiwPrior,
+    cholesky_lower_in_place, symmetrise,
 };
 use faer::linalg::matmul::matmul;
 use faer::linalg::triangular_solve::{
@@ -215,6 +216,42 @@ pub fn scale_prior(prior: &mut NiwPrior, strength: f64) {
     prior.m *= strength;
     prior.n0 *= strength;
     prior.phi *= faer::Scale(prior.m);
+}
+
+/// The NIW priors of each run of `group_len` rows of `pts` under a GMM, scaled by `strength`;
+/// none while the GMM is unfitted. One buffer is reused for every group.
+pub struct ScaledPriors<'a> {
+    batch: Option<GroupedInference<'a>>,
+    strength: f64,
+    buf: NiwPrior,
+}
+
+impl<'a> ScaledPriors<'a> {
+    pub fn new(
+        gmm: &'a Gmm,
+        pts: MatRef<'_, f64>,
+        group_len: usize,
+        strength: f64,
+    ) -> Result<Self, GmmError> {
+        let batch = if gmm.is_fitted() {
+            Some(gmm.inference_grouped(pts, group_len)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            batch,
+            strength,
+            buf: NiwPrior::zeros(gmm.dim()),
+        })
+    }
+
+    /// The prior of group `g`, or None without a fitted GMM.
+    pub fn get(&mut self, g: usize) -> Option<&NiwPrior> {
+        let batch = self.batch.as_ref()?;
+        batch.prior_into(g, &mut self.buf);
+        scale_prior(&mut self.buf, self.strength);
+        Some(&self.buf)
+    }
 }
 
 /// Writes [x_t, u_t, x_{t+1}] into `out`.
@@ -420,24 +457,14 @@ pub fn fit_dynamics(
             );
         }
     }
-    let weights = if prior.is_fitted() {
-        Some(prior.gmm.mean_responsibilities(pts.as_ref(), n)?)
-    } else {
-        None
-    };
-    let mut niw = NiwPrior::zeros(d);
+    let mut priors = ScaledPriors::new(&prior.gmm, pts.as_ref(), n, prior.config.strength)?;
     let mut fit = ConditionalFit::new(n, d, dz);
     let mut fm = vec![Mat::zeros(dx, dz); horizon];
     let mut fv = vec![Col::zeros(dx); horizon];
     let mut dyn_covar = vec![Mat::zeros(dx, dx); horizon];
     for t in 0..horizon - 1 {
-        let p = weights.as_ref().map(|w| {
-            prior.gmm.niw_from_weights(w.col(t), &mut niw);
-            scale_prior(&mut niw, prior.config.strength);
-            &niw
-        });
         let y = pts.as_ref().subrows(t * n, n);
-        fit.fit(y, p, regularisation)
+        fit.fit(y, priors.get(t), regularisation)
             .map_err(|_| DynamicsError::NotPositiveDefinite { t })?;
         fm[t].copy_from(&fit.gain);
         fv[t].copy_from(&fit.bias);

@@ -13,10 +13,8 @@
 //!   state-independent (diag(var)), so it is one dU × dU matrix.
 //! - **Batched inference**: one E-step over all N·T points, as in the dynamics fit.
 
-use crate::dynamics::{ConditionalFit, scale_prior};
-use crate::gmm::{
-    EM_MAX_ITERATIONS, EmReport, Gmm, GmmError, NiwPrior, cholesky_lower_in_place, symmetrise,
-};
+use crate::dynamics::{ConditionalFit, ScaledPriors};
+use crate::gmm::{EM_MAX_ITERATIONS, EmReport, Gmm, GmmError, cholesky_lower_in_place, symmetrise};
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
@@ -177,12 +175,7 @@ pub fn fit_policy_linearisation(
     }
     let n = x.len();
     let pts = stack(x, pol_mu, (horizon, dx, du));
-    let weights = if prior.is_fitted() {
-        Some(prior.gmm.mean_responsibilities(pts.as_ref(), n)?)
-    } else {
-        None
-    };
-    let mut niw = NiwPrior::zeros(dx + du);
+    let mut priors = ScaledPriors::new(&prior.gmm, pts.as_ref(), n, prior.config.strength)?;
     let mut fit = ConditionalFit::new(n, dx + du, dx);
     let (gain, bias, cov, chol_cov, inv_cov) = (vec![], vec![], vec![], vec![], vec![]);
     let mut lg = LinearGaussian {
@@ -196,14 +189,9 @@ pub fn fit_policy_linearisation(
         inv_cov,
     };
     for t in 0..horizon {
-        let p = weights.as_ref().map(|w| {
-            prior.gmm.niw_from_weights(w.col(t), &mut niw);
-            scale_prior(&mut niw, prior.config.strength);
-            &niw
-        });
         let ridge = if t == 0 { T0_RIDGE } else { 0.0 };
         let not_pd = PolicyFitError::NotPositiveDefinite { t };
-        fit.fit(pts.as_ref().subrows(t * n, n), p, ridge)
+        fit.fit(pts.as_ref().subrows(t * n, n), priors.get(t), ridge)
             .map_err(|_| not_pd)?;
         let cov = &fit.cov + pol_cov;
         let (chol, inv) =
