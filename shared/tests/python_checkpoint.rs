@@ -1,11 +1,71 @@
 //! Cross-check of MLP policy checkpoints against an independent numpy forward pass
-//! (`tests/python/forward.py`, reading the file with the PyPI `safetensors` package).
+//! (`tests/python/forward.py`, reading the file with the PyPI `safetensors` package), and a check
+//! that inference does not allocate (this test binary counts allocations per thread).
 //! The test installs `safetensors` and `numpy` with pip when they are missing.
 
 use faer::Mat;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::Path;
 use std::process::Command;
-use tt4_shared::mlp::{MlpPolicy, MlpScratch};
+use tt4_shared::mlp::{DEFAULT_HIDDEN, MlpPolicy, MlpScratch};
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+/// The system allocator, counting allocations made by the current thread.
+struct CountingAllocator;
+
+// SAFETY: every call is forwarded unchanged to the system allocator.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // try_with: the thread-local may already be gone while a thread shuts down.
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
+
+#[test]
+fn inference_does_not_allocate() {
+    let p = MlpPolicy::new("gravity", 12, &DEFAULT_HIDDEN, 24, 0);
+    let obs = Mat::from_fn(500, 12, |i, j| (i as f64 * 0.01).sin() + j as f64);
+    let mut scratch = MlpScratch::new(&p, 500);
+    let mut out = Mat::<f64>::zeros(500, 24);
+    let mut action = vec![0.0; 24];
+    let single: Vec<f64> = obs.row(0).iter().copied().collect();
+    // faer's matmul sizes a per-thread packing buffer on its first calls.
+    p.forward(&single, &mut scratch, &mut action);
+    p.forward_batch(obs.as_ref(), &mut scratch, out.as_mut());
+    let before = allocations();
+    for _ in 0..10 {
+        p.forward(&single, &mut scratch, &mut action);
+    }
+    for n in [1, 25, 500] {
+        p.forward_batch(
+            obs.as_ref().subrows(0, n),
+            &mut scratch,
+            out.as_mut().subrows_mut(0, n),
+        );
+    }
+    assert_eq!(allocations() - before, 0);
+    // The counter works: a batch larger than the scratch grows it.
+    let big = Mat::<f64>::zeros(600, 12);
+    let mut big_out = Mat::<f64>::zeros(600, 24);
+    let before = allocations();
+    p.forward_batch(big.as_ref(), &mut scratch, big_out.as_mut());
+    assert!(allocations() > before);
+}
 
 const PYTHON: &str = "python3";
 

@@ -285,7 +285,7 @@ impl MlpPolicy {
     }
 
     /// Mean action f_θ(o) of one observation. Allocation-free; `scratch` must come from
-    /// [`MlpScratch::new`] for a policy of the same architecture.
+    /// [`MlpScratch::new`] for a policy of the same architecture (or any scratch: it grows once).
     pub fn forward(&self, obs: &[f64], scratch: &mut MlpScratch, out: &mut [f64]) {
         assert_eq!(obs.len(), self.obs_dim, "observation length");
         assert_eq!(out.len(), self.action_dim, "action length");
@@ -294,7 +294,8 @@ impl MlpPolicy {
     }
 
     /// Mean actions of many observations: row `i` of `obs` (`n × obs_dim`) gives row `i` of `out`
-    /// (`n × action_dim`). Allocation-free once `scratch` holds `n` columns (it grows otherwise).
+    /// (`n × action_dim`). Allocation-free once `scratch` holds `n` columns (it grows otherwise),
+    /// apart from faer's one-time set-up (cache-size detection) on the first large product.
     pub fn forward_batch(
         &self,
         obs: MatRef<'_, f64>,
