@@ -78,6 +78,17 @@ pub fn trajectory_kl_per_step(
     new: &LinearGaussian,
     prev: &LinearGaussian,
 ) -> Vec<f64> {
+    let mut kl = unclamped_kl_per_step(marginals, new, prev);
+    kl.iter_mut().for_each(|k| *k = k.max(0.0));
+    kl
+}
+
+/// The per-step closed form before the clamp at 0 (≥ 0 up to roundoff, as any KL).
+fn unclamped_kl_per_step(
+    marginals: &TrajectoryMarginals,
+    new: &LinearGaussian,
+    prev: &LinearGaussian,
+) -> Vec<f64> {
     let (nx, nu) = (new.dim_x, new.dim_u);
     assert!(prev.dim_x == nx && prev.dim_u == nu && prev.horizon == new.horizon);
     assert_eq!(marginals.mu.len(), new.horizon, "marginals horizon");
@@ -115,7 +126,7 @@ pub fn trajectory_kl_per_step(
         }
         let quad: f64 = (0..nu).map(|i| delta[i] * pdelta[i]).sum();
         let kl = 0.5 * (trace + quad - nu as f64 + prev.log_det_cov(t) - new.log_det_cov(t));
-        out.push(kl.max(0.0));
+        out.push(kl);
     }
     out
 }
@@ -255,8 +266,9 @@ pub(crate) mod tests {
             let new = random_controller(&mut rng, 5, nx, nu);
             let prev = random_controller(&mut rng, 5, nx, nu);
             let marg = forward(&new, &dynamics);
+            let raw = unclamped_kl_per_step(&marg, &new, &prev);
+            assert!(raw.iter().all(|&k| k > -1e-12), "negative KL {raw:?}");
             let per_step = trajectory_kl_per_step(&marg, &new, &prev);
-            assert!(per_step.iter().all(|&k| k >= 0.0));
             let kl: f64 = per_step.iter().sum();
             assert!(kl > 0.0, "different controllers must have positive KL");
             let reference = kl_m_form(&marg, &new, &prev);
