@@ -295,7 +295,8 @@ impl MlpPolicy {
 
     /// Mean actions of many observations: row `i` of `obs` (`n × obs_dim`) gives row `i` of `out`
     /// (`n × action_dim`). Allocation-free once `scratch` holds `n` columns (it grows otherwise),
-    /// apart from faer's one-time set-up (cache-size detection) on the first large product.
+    /// apart from a one-time set-up inside faer on the first large product (measured: ~500 small
+    /// allocations once, none afterwards).
     pub fn forward_batch(
         &self,
         obs: MatRef<'_, f64>,
