@@ -16,6 +16,9 @@
 //!   (N·S + Φ + N·m/(N+m)·(μ̂ − μ0)(μ̂ − μ0)ᵀ)/(N + n0) with S = diag(max(var(x_0), 1e-6)),
 //!   the same floor on the stored variance, and x_0's of this condition only.
 //! - **Batched inference**: the GMM inference for all T − 1 steps is one E-step over all points.
+//! - **Ill-posed fits**: as in the reference a fit needs N ≥ 2 samples; a conditioning block whose
+//!   squared Cholesky pivots span more than 1e13 (numerically singular: too few samples and no
+//!   prior or ridge) is an error instead of a fit from round-off.
 
 use crate::gmm::{
     EM_MAX_ITERATIONS, EmReport, Gmm, GmmError, GroupedInference, NiwPrior,
@@ -139,21 +142,23 @@ impl DynamicsPrior {
     /// Stores `samples`, drops the oldest beyond `max_samples` per condition and refits the GMM
     /// (warm start unless the cluster count changes). Clusters are fitted in parallel.
     pub fn update(&mut self, samples: &[SampleRef<'_>]) -> Result<EmReport, DynamicsError> {
+        let dims = self
+            .dims
+            .or(samples.first().map(|s| (s.x.ncols(), s.u.ncols())));
         for s in samples {
-            let (dx, du) = *self.dims.get_or_insert((s.x.ncols(), s.u.ncols()));
+            let (dx, du) = dims.expect("samples is not empty");
             if s.x.ncols() != dx
                 || s.u.ncols() != du
                 || s.x.nrows() != s.u.nrows()
                 || s.x.nrows() < 2
             {
-                return Err(DynamicsError::Shape(format!(
-                    "sample x {}×{}, u {}×{}; prior has dX = {dx}, dU = {du}, T ≥ 2",
-                    s.x.nrows(),
-                    s.x.ncols(),
-                    s.u.nrows(),
-                    s.u.ncols()
-                )));
+                let (x, u) = (s.x.shape(), s.u.shape());
+                let msg = format!("sample x {x:?}, u {u:?}; prior has dX = {dx}, dU = {du}, T ≥ 2");
+                return Err(DynamicsError::Shape(msg));
             }
+        }
+        self.dims = dims;
+        for s in samples {
             if self.stored.len() <= s.condition {
                 self.stored.resize_with(s.condition + 1, VecDeque::new);
             }

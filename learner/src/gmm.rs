@@ -19,7 +19,12 @@
 //!   reference's `(μ_k − μ̄)μ_kᵀ` form, accumulated from second moments about the mixture mean.
 //!   Clusters with mean responsibility below 1e-12 are skipped (a relative change below 1e-10),
 //!   as are points with normalised weight below 1e-16 in a cluster's M-step scatter.
-//! - **Caching**: clusters keep their Cholesky factors; the reference refactors them per E-step.
+//!
+//! Speed (same densities, different factorisations): a cluster's covariance is ZZᵀ + εI, with Z
+//! its r weighted, centred points and ε the jitter, so for r < D/2 the E-step whitens by Woodbury
+//! with an r × D matrix (one GEMM per block of points) instead of a D × D triangular solve; other
+//! clusters keep a cached Cholesky factor (the reference refactors every cluster per E-step).
+//! Rebooted clusters are identical, so they are fitted once and share their E-step densities.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{LltError, cholesky_in_place, cholesky_in_place_scratch};
@@ -479,10 +484,7 @@ impl Gmm {
     /// k-means++ seeds, nearest-seed labels, then the labelled clusters' moments.
     fn initialise(&mut self, xt: &Mat<f64>) -> Result<(), GmmError> {
         let (d, n) = (xt.nrows(), xt.ncols());
-        let sq = |a: usize, b: usize| {
-            let (a, b) = (xt.col_as_slice(a), xt.col_as_slice(b));
-            a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()
-        };
+        let sq = |a: usize, b: usize| squared_distance(xt.col_as_slice(a), xt.col_as_slice(b));
         let first = self.rng.random_range(0..n);
         let mut dist: Vec<f64> = (0..n).map(|j| sq(j, first)).collect();
         let mut label = vec![0usize; n];
@@ -640,6 +642,24 @@ pub fn log_sum_exp(v: &[f64]) -> f64 {
     let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let shift = if max == f64::NEG_INFINITY { 0.0 } else { max };
     shift + v.iter().map(|x| (x - shift).exp()).sum::<f64>().ln()
+}
+
+/// Σ (a_i − b_i)², with eight partial sums so that it vectorises.
+fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum();
+    for (xa, xb) in ca.zip(cb) {
+        for ((s, x), y) in acc.iter_mut().zip(xa).zip(xb) {
+            *s += (x - y) * (x - y);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Σ v_i², with eight partial sums so that it vectorises.
