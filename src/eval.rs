@@ -8,17 +8,17 @@ use std::path::PathBuf;
 use tt4_shared::controller::Controller;
 use tt4_shared::controller::hand::HandEngineered;
 use tt4_shared::controller::policy::PolicyController;
-use tt4_shared::mlp::MlpPolicy;
-use tt4_shared::mlp::checkpoint::CheckpointExpectation;
-use tt4_shared::state::ACTION_DIM;
 use tt4_shared::cost::{CostParams, StepCost};
 use tt4_shared::geometry::BELT;
+use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::mlp::checkpoint::CheckpointExpectation;
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
 use tt4_shared::rollout::{self, RolloutOptions, RolloutSummary};
 use tt4_shared::seed::rollout_rng;
 use tt4_shared::sim::Simulator;
 use tt4_shared::sim::start::HEADING;
+use tt4_shared::state::ACTION_DIM;
 
 /// Which controller to run.
 #[derive(Clone, Debug)]
@@ -56,10 +56,10 @@ impl ControllerSpec {
                 Box::new(HandEngineered::new(config)),
                 ObservationSpace::parse("acc6")?,
             )),
-            Self::Lqr => {
-                let _ = base;
-                bail!("the LQR baseline is being built")
-            }
+            Self::Lqr => Ok((
+                Box::new(tt4_learner::lqr::LqrController::for_base(config, base)?),
+                ObservationSpace::parse("acc6")?,
+            )),
             Self::Policy(path) => {
                 let policy = load_policy(path)?;
                 let obs = ObservationSpace::parse(policy.obs_space())

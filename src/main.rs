@@ -1,16 +1,24 @@
 //! `tt4-cluster`: the command line and supervisor of the TT-4 guided-policy-search cluster.
 //!
-//! Modules: [`eval`] (controller evaluation from the six belt bases), [`cli`] (one module per
-//! subcommand).
+//! Modules: [`cli`] (one module per subcommand), [`eval`] (controller evaluation from the six belt
+//! bases), [`supervisor`] (child processes, restarts, signals), [`results`] and [`plots`] (the end
+//! of a run).
 
 mod cli;
 mod eval;
+mod plots;
+mod results;
+mod supervisor;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "tt4-cluster", version, about = "Guided policy search for the TT-4 six-bar tensegrity robot")]
+#[command(
+    name = "tt4-cluster",
+    version,
+    about = "Guided policy search for the TT-4 six-bar tensegrity robot"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -24,6 +32,14 @@ enum Command {
     Eval(cli::sim::EvalArgs),
     /// Rebuild the punctuated-rolling lookup table by search in the simulator.
     HandTable(cli::sim::HandTableArgs),
+    /// Train: start the learner and N workers, supervise them, evaluate the result.
+    Up(cli::up::UpArgs),
+    /// (internal) The learner process of a run.
+    #[command(hide = true)]
+    Learner(cli::cluster::LearnerArgs),
+    /// (internal) A worker process of a run.
+    #[command(hide = true)]
+    Worker(cli::cluster::WorkerArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(cli::bench::BenchCommand),
@@ -43,6 +59,9 @@ fn main() -> ExitCode {
         Command::Eval(a) => cli::sim::eval(a),
         Command::HandTable(a) => cli::sim::hand_table(a),
         Command::Bench(b) => cli::bench::run(b),
+        Command::Up(a) => cli::up::up(a),
+        Command::Learner(a) => cli::cluster::learner(a),
+        Command::Worker(a) => cli::cluster::worker(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,19 +13,21 @@
 //! - [`lqr`]: the LQR baseline controller for the TT-4 (linearised about the rest pose on each base).
 //! - [`mdgps`]: one MDGPS / PIGPS iteration, top to bottom, as in the paper's Algorithm 1.
 //! - [`checkpoint`]: the learner's whole training state on disk (atomic writes).
+//! - [`process`]: the learner process (collect over iceoryx2, iterate, checkpoint, metrics).
 //! - [`inprocess`]: sampling and training in one process (tests, tuning, studies).
 //! - [`bench`]: benchmarks of the numerics, reported by `tt4-cluster bench learner`.
 pub mod bench;
-pub mod checkpoint;
-pub mod inprocess;
-pub mod lqr;
-pub mod mdgps;
 pub mod c_step;
+pub mod checkpoint;
 pub mod cost_expansion;
 pub mod dynamics;
 pub mod gmm;
+pub mod inprocess;
 pub mod kl;
 pub mod lqg;
+pub mod lqr;
+pub mod mdgps;
 pub mod pi2;
 pub mod policy_fit;
+pub mod process;
 pub mod sstep;

@@ -16,6 +16,20 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The learner numerics at dX = 96, dU = 24, T = 50: C-step, dynamics fit and GMM, S-step.
+    Learner {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Handoff latency of a 50-step trajectory: iceoryx2 zero copy vs a Unix socket with
+    /// serialisation, in one run.
+    Ipc {
+        /// Handoffs per transport.
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
@@ -29,10 +43,46 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             if json {
                 super::print_json(&r)
             } else {
-                println!("TT-4 flat:  {:>10.0} physics steps/s (one core)", r.flat_steps_per_s);
+                println!(
+                    "TT-4 flat:  {:>10.0} physics steps/s (one core)",
+                    r.flat_steps_per_s
+                );
                 println!("TT-4 rough: {:>10.0} physics steps/s", r.rough_steps_per_s);
-                println!("bare rapier (6 capsules, no cables): {:>10.0} steps/s", r.bare_steps_per_s);
+                println!(
+                    "bare rapier (6 capsules, no cables): {:>10.0} steps/s",
+                    r.bare_steps_per_s
+                );
                 println!("overhead ratio bare/flat: {:.3}", r.overhead_ratio);
+                Ok(())
+            }
+        }
+        BenchCommand::Learner { json } => {
+            use tt4_learner::bench;
+            let cstep = bench::cstep::run(&bench::cstep::CStepBenchConfig::default());
+            let dynamics = bench::dynamics::run(&bench::dynamics::DynamicsBenchConfig::default());
+            let sstep = bench::sstep::run(&bench::sstep::SStepBenchConfig::default());
+            let report =
+                serde_json::json!({ "c_step": cstep, "dynamics": dynamics, "s_step": sstep });
+            if json {
+                super::print_json(&report)
+            } else {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+                Ok(())
+            }
+        }
+        BenchCommand::Ipc { samples, json } => {
+            let r = tt4_shared::ipc::bench::run(samples.max(10))?;
+            if json {
+                super::print_json(&r)
+            } else {
+                println!(
+                    "iceoryx2 (zero copy, event wake-up): p50 {:.1} µs, p99 {:.1} µs",
+                    r.iceoryx2.p50_us, r.iceoryx2.p99_us
+                );
+                println!(
+                    "Unix socket (serialised):           p50 {:.1} µs, p99 {:.1} µs",
+                    r.socket.p50_us, r.socket.p99_us
+                );
                 Ok(())
             }
         }

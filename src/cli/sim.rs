@@ -130,7 +130,13 @@ pub fn hand_table(a: HandTableArgs) -> Result<()> {
     println!("from | cable | lands on | in research table");
     for s in &found {
         let known = tt4_shared::controller::hand::LOOKUP.contains(&(s.from, s.landed, s.cable));
-        println!("{:>4} | {:>5} | {:>8} | {}", s.from, s.cable, s.landed, if known { "yes" } else { "NO" });
+        println!(
+            "{:>4} | {:>5} | {:>8} | {}",
+            s.from,
+            s.cable,
+            s.landed,
+            if known { "yes" } else { "NO" }
+        );
     }
     Ok(())
 }

@@ -1,0 +1,288 @@
+//! `up`: the training cluster. Resolves the configuration, prepares the run directory, starts the
+//! learner and the workers under the supervisor, shows progress, and evaluates the result.
+
+use crate::results;
+use crate::supervisor::{self, Event, Role, Supervisor};
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+use tt4_shared::config::TrainConfig;
+use tt4_shared::params::TerrainKind;
+use tt4_shared::run::{RunDir, RunSpec, write_atomic};
+
+#[derive(Args)]
+pub struct UpArgs {
+    /// Worker processes.
+    #[arg(long, default_value_t = 6)]
+    workers: usize,
+    /// Training configuration overrides (TOML); the embedded defaults follow the paper.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Where the run writes everything (default: runs/<UTC time>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Continue the run in DIR from its last checkpoint.
+    #[arg(long, conflicts_with_all = ["config", "run_dir"])]
+    resume: Option<PathBuf>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// mdgps or pigps.
+    #[arg(long)]
+    algorithm: Option<String>,
+    /// flat or rough.
+    #[arg(long)]
+    terrain: Option<String>,
+    /// Also run the hardware gateway, following this run's policy: udp://HOST:PORT.
+    #[arg(long)]
+    gateway: Option<String>,
+    /// Skip the final evaluation against the baselines.
+    #[arg(long)]
+    no_eval: bool,
+    /// Seconds of the final evaluation rollouts.
+    #[arg(long, default_value_t = 60.0)]
+    eval_seconds: f64,
+    /// Seconds one iteration may take before the learner gives up.
+    #[arg(long, default_value_t = 600)]
+    iteration_timeout_s: u64,
+    /// Print the embedded default configuration as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
+
+fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
+    if args.workers == 0 || args.workers > 64 {
+        bail!("--workers = {}: must be between 1 and 64", args.workers);
+    }
+    if let Some(dir) = &args.resume {
+        let run_dir = RunDir::new(dir);
+        let config = TrainConfig::from_toml_file(run_dir.config())?;
+        let mut spec = run_dir.read_spec().map_err(anyhow::Error::msg)?;
+        spec.workers = args.workers;
+        return Ok((run_dir, config, spec, true));
+    }
+    let mut config = match &args.config {
+        Some(p) => TrainConfig::from_toml_file(p)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(i) = args.iterations {
+        config.iterations = i;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(a) = &args.algorithm {
+        config.algorithm = toml::Value::String(a.clone())
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("--algorithm = {a}: known algorithms: mdgps, pigps"))?;
+    }
+    if let Some(t) = &args.terrain {
+        config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
+    }
+    config.validate().context("the resolved configuration")?;
+    let run_dir = RunDir::new(
+        args.run_dir
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("runs").join(utc_stamp())),
+    );
+    if run_dir.spec().exists() {
+        bail!(
+            "{}: already holds a run; use --resume {} or another --run-dir",
+            run_dir.path().display(),
+            run_dir.path().display()
+        );
+    }
+    let run_id = tt4_shared::ipc::now_unix_ns() ^ u64::from(std::process::id()) << 32;
+    let domain = tt4_shared::ipc::RunDomain::from_run_id(run_id);
+    let spec = RunSpec {
+        ipc_prefix: domain.prefix().to_string(),
+        run_id,
+        workers: args.workers,
+        seed: config.seed,
+        horizon: config.horizon,
+        samples_per_condition: config.samples_per_condition,
+        conditions: config.conditions.clone(),
+        obs_space: config.obs_space.clone(),
+        hidden: config.hidden.clone(),
+        obs_noise_std: config.obs_noise_std,
+        policy_noise_scale: config.policy_noise_scale,
+        cost: config.cost.clone(),
+        sim: config.sim.clone(),
+    };
+    Ok((run_dir, config, spec, false))
+}
+
+pub fn up(args: UpArgs) -> Result<()> {
+    if args.print_config {
+        print!("{}", TrainConfig::default().to_toml());
+        return Ok(());
+    }
+    let (run_dir, config, spec, resume) = resolve(&args)?;
+    std::fs::create_dir_all(run_dir.path()).with_context(|| {
+        format!(
+            "{}: cannot create the run directory",
+            run_dir.path().display()
+        )
+    })?;
+    if !resume {
+        write_atomic(&run_dir.config(), config.to_toml().as_bytes())?;
+    }
+    run_dir.write_spec(&spec)?;
+    let domain = spec.domain()?;
+    let stale = domain.clean_stale_nodes();
+    if stale > 0 {
+        info!(stale, "removed stale iceoryx2 resources of dead nodes");
+    }
+    eprintln!(
+        "tt4-cluster up: {} · {} workers · {} iterations × {} conditions × {} rollouts of {} steps → {}",
+        format!("{:?}", config.algorithm).to_lowercase(),
+        spec.workers,
+        config.iterations,
+        spec.conditions.len(),
+        spec.samples_per_condition,
+        spec.horizon,
+        run_dir.path().display()
+    );
+    let started = Instant::now();
+    train(&run_dir, &config, &spec, resume, &args)?;
+    let train_s = started.elapsed().as_secs_f64();
+    if args.no_eval {
+        return Ok(());
+    }
+    eprintln!(
+        "evaluating the policy, the hand-engineered gait and LQR for {} s from each base…",
+        args.eval_seconds
+    );
+    let summary = results::evaluate_and_write(&run_dir, &config, args.eval_seconds, train_s)?;
+    println!("{summary}");
+    Ok(())
+}
+
+fn train(
+    run_dir: &RunDir,
+    config: &TrainConfig,
+    spec: &RunSpec,
+    resume: bool,
+    args: &UpArgs,
+) -> Result<()> {
+    let mut sup = Supervisor::new(run_dir.clone())?;
+    let mut learner_args = supervisor::learner_args(run_dir.path(), resume);
+    learner_args.push("--iteration-timeout-s".into());
+    learner_args.push(args.iteration_timeout_s.to_string());
+    sup.spawn(Role::Learner, &learner_args)?;
+    for w in 0..spec.workers {
+        sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
+    }
+    if let Some(robot) = &args.gateway {
+        let gw = vec![
+            "gateway".to_string(),
+            "--robot".into(),
+            robot.clone(),
+            "--follow".into(),
+            run_dir.path().display().to_string(),
+        ];
+        sup.spawn(Role::Gateway, &gw)?;
+    }
+    let bar = ProgressBar::new(config.iterations as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .expect("valid template"),
+    );
+    let max_restarts = 4 * spec.workers + 8;
+    loop {
+        match sup.next_event() {
+            Event::LearnerLine(line) => {
+                let Ok(m) = serde_json::from_str::<serde_json::Value>(&line) else {
+                    continue;
+                };
+                let it = m["iteration"].as_u64().unwrap_or(0);
+                let cost = m["report"]["mean_cost"].as_f64().unwrap_or(f64::NAN);
+                let dist = m["mean_sample_distance_m"].as_f64().unwrap_or(f64::NAN);
+                let text = format!(
+                    "iteration {it:>3}: cost {cost:>9.3} · {dist:>6.3} m per {:.0}-s rollout · {:.1} s · rejected {} · restarts {}",
+                    spec.horizon as f64 * spec.sim.sim.control_period_s,
+                    m["iteration_s"].as_f64().unwrap_or(0.0),
+                    m["rollouts_rejected"],
+                    m["worker_restarts"]
+                );
+                bar.set_position(it + 1);
+                bar.set_message(format!("cost {cost:.3}"));
+                bar.suspend(|| eprintln!("{text}"));
+            }
+            Event::Exited {
+                role: Role::Learner,
+                status,
+                ..
+            } => {
+                sup.exited(Role::Learner);
+                bar.finish_and_clear();
+                if status.success() {
+                    if !sup.wait_all(Duration::from_secs(10)) {
+                        warn!("workers did not leave after shutdown; stopping them");
+                        sup.stop_all(Duration::from_secs(3));
+                    }
+                    let _ = spec.domain().map(|d| d.clean_stale_nodes());
+                    return Ok(());
+                }
+                sup.stop_all(Duration::from_secs(3));
+                let _ = spec.domain().map(|d| d.clean_stale_nodes());
+                bail!(
+                    "the learner died ({}); see {}; continue with: tt4-cluster up --resume {}",
+                    supervisor::describe(&status),
+                    run_dir.logs().join("learner.log").display(),
+                    run_dir.path().display()
+                );
+            }
+            Event::Exited { role, pid, status } => {
+                sup.exited(role);
+                let why = supervisor::describe(&status);
+                bar.suspend(|| eprintln!("{role} (pid {pid}) died: {why}; restarting it"));
+                sup.record_restart(role, pid, why)?;
+                supervisor::check_restart_budget(sup.restarts.len(), max_restarts)?;
+                let args = match role {
+                    Role::Worker(w) => supervisor::worker_args(run_dir.path(), w),
+                    _ => continue,
+                };
+                sup.spawn(role, &args)?;
+            }
+            Event::Signal => {
+                bar.finish_and_clear();
+                eprintln!("interrupted: stopping the cluster…");
+                sup.stop_all(Duration::from_secs(3));
+                let cleaned = spec.domain().map(|d| d.clean_stale_nodes()).unwrap_or(0);
+                bail!(
+                    "interrupted (cleaned {cleaned} stale nodes); continue with: tt4-cluster up --resume {}",
+                    run_dir.path().display()
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,138 @@
+//! The end of `up`: the learned policy against the hand-engineered gait and LQR, 60 s from each of
+//! the six bases (the paper's Fig. 4), written to `results.json`, `results.md` and PNG plots.
+
+use crate::eval::{self, ControllerSpec, EvalReport};
+use crate::plots;
+use anyhow::Result;
+use serde::Serialize;
+use tt4_shared::config::TrainConfig;
+use tt4_shared::run::{RunDir, write_atomic};
+
+#[derive(Serialize)]
+pub struct Controllers {
+    pub policy: EvalReport,
+    pub hand: EvalReport,
+    pub lqr: EvalReport,
+}
+
+#[derive(Serialize)]
+pub struct Results {
+    /// Wall time of training (s).
+    pub wall_s: f64,
+    pub iterations: usize,
+    pub eval_seconds: f64,
+    pub controllers: Controllers,
+    /// policy / hand mean distance; null when the baseline did not move forward.
+    pub ratio_vs_hand: Option<f64>,
+    pub ratio_vs_lqr: Option<f64>,
+}
+
+fn ratio(a: f64, b: f64) -> Option<f64> {
+    (b > 1e-9).then(|| a / b)
+}
+
+/// Per-iteration training costs from `metrics.jsonl`: (iteration, mean cost, per-condition costs).
+pub fn training_costs(run_dir: &RunDir) -> Vec<(usize, f64)> {
+    std::fs::read_to_string(run_dir.metrics())
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| {
+            Some((
+                v["iteration"].as_u64()? as usize,
+                v["report"]["mean_cost"].as_f64()?,
+            ))
+        })
+        .collect()
+}
+
+/// Evaluates the run's policy and the baselines and writes every result file. Returns a summary.
+pub fn evaluate_and_write(
+    run_dir: &RunDir,
+    config: &TrainConfig,
+    seconds: f64,
+    wall_s: f64,
+) -> Result<String> {
+    let sim = &config.sim;
+    let policy = eval::evaluate(
+        &ControllerSpec::Policy(run_dir.policy()),
+        sim,
+        seconds,
+        config.seed,
+    )?;
+    let hand = eval::evaluate(&ControllerSpec::Hand, sim, seconds, config.seed)?;
+    let lqr = eval::evaluate(&ControllerSpec::Lqr, sim, seconds, config.seed)?;
+    let results = Results {
+        wall_s,
+        iterations: config.iterations,
+        eval_seconds: seconds,
+        ratio_vs_hand: ratio(policy.mean_distance_m, hand.mean_distance_m),
+        ratio_vs_lqr: ratio(policy.mean_distance_m, lqr.mean_distance_m),
+        controllers: Controllers { policy, hand, lqr },
+    };
+    let json = serde_json::to_string_pretty(&results)?;
+    write_atomic(&run_dir.path().join("results.json"), json.as_bytes())?;
+    let costs = training_costs(run_dir);
+    plots::training_cost(&run_dir.path().join("training_cost.png"), &costs)?;
+    let c = &results.controllers;
+    let bars = [
+        (
+            "MDGPS policy",
+            c.policy.mean_distance_m,
+            c.policy.std_distance_m,
+        ),
+        (
+            "hand-engineered",
+            c.hand.mean_distance_m,
+            c.hand.std_distance_m,
+        ),
+        ("LQR", c.lqr.mean_distance_m, c.lqr.std_distance_m),
+    ];
+    plots::distance_bars(&run_dir.path().join("distance.png"), &bars, seconds)?;
+    let fmt_ratio = |r: Option<f64>| {
+        r.map_or("n/a (baseline did not move forward)".to_string(), |r| {
+            format!("{r:.2}×")
+        })
+    };
+    let mut md = format!(
+        "# Results of {}\n\nTraining: {} iterations in {:.1} s wall time.\n\n\
+         Mean distance along the heading in {seconds} s from each of the six belt bases:\n\n\
+         | controller | mean (m) | std over bases (m) | per base (m) |\n|---|---|---|---|\n",
+        run_dir.path().display(),
+        config.iterations,
+        wall_s
+    );
+    for (name, r) in [
+        ("MDGPS policy", &c.policy),
+        ("hand-engineered", &c.hand),
+        ("LQR", &c.lqr),
+    ] {
+        let per: Vec<String> = r
+            .bases
+            .iter()
+            .map(|b| format!("{}: {:.2}", b.base, b.distance_m))
+            .collect();
+        md += &format!(
+            "| {name} | {:.3} | {:.3} | {} |\n",
+            r.mean_distance_m,
+            r.std_distance_m,
+            per.join(", ")
+        );
+    }
+    md += &format!(
+        "\nPolicy vs hand-engineered: {} (paper: > 2.5×). Policy vs LQR: {} (paper: > 17×).\n\n\
+         ![training cost](training_cost.png)\n![distance](distance.png)\n",
+        fmt_ratio(results.ratio_vs_hand),
+        fmt_ratio(results.ratio_vs_lqr)
+    );
+    write_atomic(&run_dir.path().join("results.md"), md.as_bytes())?;
+    Ok(format!(
+        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\nwrote {}/results.{{md,json}}, training_cost.png, distance.png",
+        c.policy.mean_distance_m,
+        c.hand.mean_distance_m,
+        c.lqr.mean_distance_m,
+        fmt_ratio(results.ratio_vs_hand),
+        fmt_ratio(results.ratio_vs_lqr),
+        run_dir.path().display()
+    ))
+}

@@ -1,0 +1,251 @@
+//! The supervisor: spawns the learner and the workers (and optionally the gateway) as real OS
+//! processes, restarts a worker that dies and says which one and why, and stops everything cleanly
+//! on Ctrl-C/SIGTERM (children get SIGTERM, then SIGKILL after a grace period; the run's shared
+//! memory is released).
+//!
+//! Each child has one thread blocked in `wait()` and the learner one more blocked reading its
+//! stdout, all reporting on one channel, so the supervisor never polls.
+
+use anyhow::{Context, Result, bail};
+use std::fs::File;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+use tt4_shared::run::{RunDir, write_atomic};
+
+/// Which process a child is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Role {
+    Learner,
+    Worker(usize),
+    Gateway,
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Role::Learner => write!(f, "learner"),
+            Role::Worker(w) => write!(f, "worker {w}"),
+            Role::Gateway => write!(f, "gateway"),
+        }
+    }
+}
+
+/// What the supervisor hears about.
+pub enum Event {
+    /// A child exited.
+    Exited {
+        role: Role,
+        pid: u32,
+        status: ExitStatus,
+    },
+    /// The learner printed a line (one JSON object per iteration).
+    LearnerLine(String),
+    /// Ctrl-C or SIGTERM.
+    Signal,
+}
+
+/// One restart, as logged and counted in `restarts.json`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Restart {
+    pub role: String,
+    pub pid: u32,
+    pub why: String,
+    pub after_s: f64,
+}
+
+/// Describes an exit status the way a person wants to read it.
+pub fn describe(status: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!(
+            "killed by signal {s}{}",
+            if s == 9 { " (SIGKILL)" } else { "" }
+        ),
+        _ => "unknown exit".into(),
+    }
+}
+
+pub struct Supervisor {
+    exe: PathBuf,
+    run_dir: RunDir,
+    tx: Sender<Event>,
+    rx: Receiver<Event>,
+    pids: Vec<(Role, u32)>,
+    started: Instant,
+    pub restarts: Vec<Restart>,
+}
+
+impl Supervisor {
+    pub fn new(run_dir: RunDir) -> Result<Self> {
+        let exe = std::env::current_exe().context("locating the tt4-cluster executable")?;
+        let (tx, rx) = channel();
+        let signal_tx = tx.clone();
+        // A second Ctrl-C while stopping is ignored by the handler; the stop already escalates.
+        ctrlc::set_handler(move || {
+            let _ = signal_tx.send(Event::Signal);
+        })
+        .context("installing the Ctrl-C/SIGTERM handler")?;
+        std::fs::create_dir_all(run_dir.logs())?;
+        Ok(Self {
+            exe,
+            run_dir,
+            tx,
+            rx,
+            pids: Vec::new(),
+            started: Instant::now(),
+            restarts: Vec::new(),
+        })
+    }
+
+    fn log_file(&self, role: Role) -> Result<File> {
+        let name = match role {
+            Role::Learner => "learner.log".to_string(),
+            Role::Worker(w) => format!("worker-{w}.log"),
+            Role::Gateway => "gateway.log".to_string(),
+        };
+        let path = self.run_dir.logs().join(name);
+        File::options()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("{}: cannot open log", path.display()))
+    }
+
+    /// Spawns `role` with `args`, its stderr (and stdout, except the learner's) into its log.
+    pub fn spawn(&mut self, role: Role, args: &[String]) -> Result<u32> {
+        let log = self.log_file(role)?;
+        let mut cmd = Command::new(&self.exe);
+        cmd.args(args).stdin(Stdio::null()).stderr(log.try_clone()?);
+        if role == Role::Learner {
+            cmd.stdout(Stdio::piped());
+        } else {
+            cmd.stdout(log);
+        }
+        let mut child: Child = cmd
+            .spawn()
+            .with_context(|| format!("spawning the {role}"))?;
+        let pid = child.id();
+        if let Some(out) = child.stdout.take() {
+            let tx = self.tx.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(out).lines().map_while(Result::ok) {
+                    let _ = tx.send(Event::LearnerLine(line));
+                }
+            });
+        }
+        let tx = self.tx.clone();
+        std::thread::spawn(move || {
+            if let Ok(status) = child.wait() {
+                let _ = tx.send(Event::Exited { role, pid, status });
+            }
+        });
+        self.pids.retain(|(r, _)| *r != role);
+        self.pids.push((role, pid));
+        info!(%role, pid, "started");
+        Ok(pid)
+    }
+
+    /// Blocks until the next event.
+    pub fn next_event(&self) -> Event {
+        self.rx.recv().expect("the supervisor holds a sender")
+    }
+
+    /// Forgets a child that exited.
+    pub fn exited(&mut self, role: Role) {
+        self.pids.retain(|(r, _)| *r != role);
+    }
+
+    /// Records a restart in `restarts.json` (read by the learner for its metrics).
+    pub fn record_restart(&mut self, role: Role, pid: u32, why: String) -> Result<()> {
+        warn!(%role, pid, %why, "died; restarting");
+        self.restarts.push(Restart {
+            role: role.to_string(),
+            pid,
+            why,
+            after_s: self.started.elapsed().as_secs_f64(),
+        });
+        let text = serde_json::to_string_pretty(&self.restarts)?;
+        write_atomic(&self.run_dir.restarts(), text.as_bytes())?;
+        Ok(())
+    }
+
+    /// Sends SIGTERM to every live child, waits up to `grace` for them to exit, then SIGKILLs the
+    /// rest. Exit events that arrive meanwhile are consumed; a Signal event is ignored.
+    pub fn stop_all(&mut self, grace: Duration) {
+        for &(_, pid) in &self.pids {
+            // SAFETY: kill(2) on a pid we spawned; at worst the process is already gone.
+            unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+        }
+        let deadline = Instant::now() + grace;
+        while !self.pids.is_empty() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.rx.recv_timeout(left) {
+                Ok(Event::Exited { role, .. }) => self.exited(role),
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        for &(role, pid) in &self.pids {
+            warn!(%role, pid, "did not stop in time: SIGKILL");
+            // SAFETY: as above.
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !self.pids.is_empty() && Instant::now() < deadline {
+            if let Ok(Event::Exited { role, .. }) = self.rx.recv_timeout(Duration::from_millis(200))
+            {
+                self.exited(role);
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for all children to exit on their own.
+    pub fn wait_all(&mut self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while !self.pids.is_empty() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.rx.recv_timeout(left) {
+                Ok(Event::Exited { role, .. }) => self.exited(role),
+                Ok(_) => {}
+                Err(_) => return false,
+            }
+        }
+        true
+    }
+}
+
+/// The arguments that start each role.
+pub fn worker_args(run_dir: &Path, w: usize) -> Vec<String> {
+    vec![
+        "worker".into(),
+        "--run-dir".into(),
+        run_dir.display().to_string(),
+        "--worker-id".into(),
+        w.to_string(),
+    ]
+}
+
+pub fn learner_args(run_dir: &Path, resume: bool) -> Vec<String> {
+    let mut v = vec![
+        "learner".into(),
+        "--run-dir".into(),
+        run_dir.display().to_string(),
+    ];
+    if resume {
+        v.push("--resume".into());
+    }
+    v
+}
+
+/// Fails if too many restarts happen: a worker that dies at once every time is a bug, not a fault.
+pub fn check_restart_budget(restarts: usize, max: usize) -> Result<()> {
+    if restarts > max {
+        bail!("more than {max} worker restarts: giving up (see the logs/ of the run directory)");
+    }
+    Ok(())
+}

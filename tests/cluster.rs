@@ -1,0 +1,285 @@
+//! End-to-end tests of `tt4-cluster up` as real processes (supervisor, learner, workers) talking
+//! over iceoryx2 shared memory, on a tiny configuration.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+
+/// 2 iterations (or as given), 2 conditions, 3 rollouts, 1-s horizon, a small network.
+fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    let text = format!(
+        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nhidden = [32, 32]\n{extra}\n"
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn up(args: &[&str]) -> Command {
+    let mut c = Command::new(EXE);
+    c.arg("up").args(args).env("RUST_LOG", "warn");
+    c
+}
+
+fn run_ok(mut c: Command) -> Output {
+    let out = c.output().expect("spawn tt4-cluster");
+    assert!(
+        out.status.success(),
+        "tt4-cluster failed: {}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn metrics(run: &Path) -> Vec<Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// The learner's reports without their wall-clock timings.
+fn reports(m: &[Value]) -> Vec<Value> {
+    m.iter()
+        .map(|l| {
+            let mut r = l["report"].clone();
+            r.as_object_mut().unwrap().remove("seconds");
+            r
+        })
+        .collect()
+}
+
+fn wait_for_metrics(run: &Path, lines: usize, timeout: Duration) {
+    let t0 = Instant::now();
+    while metrics(run).len() < lines {
+        assert!(
+            t0.elapsed() < timeout,
+            "no metrics line {lines} after {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The pid of the child process whose command line contains all of `needles`.
+fn find_pid(needles: &[&str]) -> Option<i32> {
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if needles.iter().all(|n| cmd.contains(n)) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+fn kill9(pid: i32) {
+    let ok = Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+}
+
+fn finish(child: Child, timeout: Duration) -> Output {
+    let t0 = Instant::now();
+    let mut child = child;
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("tt4-cluster up did not finish in {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn up_trains_checkpoints_and_reports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 2, "");
+    let out = run_ok({
+        let mut c = up(&["--workers", "2", "--eval-seconds", "3"]);
+        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        c
+    });
+    let m = metrics(&run);
+    assert_eq!(m.len(), 2);
+    for (k, line) in m.iter().enumerate() {
+        assert_eq!(line["iteration"], k as u64);
+        assert_eq!(line["env_steps"], ((k + 1) * 2 * 3 * 10) as u64);
+        assert!(line["report"]["mean_cost"].as_f64().unwrap().is_finite());
+        assert_eq!(line["rollouts_rejected"], 0);
+    }
+    assert!(run.join("checkpoint").is_dir());
+    assert!(run.join("policy.safetensors").is_file());
+    let results: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("results.json")).unwrap()).unwrap();
+    assert_eq!(results["iterations"], 2);
+    assert!(results["wall_s"].as_f64().unwrap() > 0.0);
+    for c in ["policy", "hand", "lqr"] {
+        let r = &results["controllers"][c];
+        assert!(r["mean_distance_m"].as_f64().unwrap().is_finite(), "{c}");
+        assert_eq!(r["bases"].as_array().unwrap().len(), 6, "{c}");
+    }
+    assert!(results.get("ratio_vs_hand").is_some() && results.get("ratio_vs_lqr").is_some());
+    for png in ["training_cost.png", "distance.png"] {
+        let bytes = std::fs::read(run.join(png)).unwrap();
+        assert_eq!(&bytes[..4], b"\x89PNG", "{png}");
+    }
+    assert!(run.join("results.md").is_file());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("policy"));
+    // The saved policy evaluates on its own, with the same JSON shape as eval --controller.
+    let out = run_ok({
+        let mut c = Command::new(EXE);
+        c.args(["eval", "--seconds", "2", "--json", "--policy"])
+            .arg(run.join("policy.safetensors"));
+        c
+    });
+    let e: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(e["bases"].as_array().unwrap().len(), 6);
+    assert!(e["mean_distance_m"].as_f64().is_some());
+}
+
+#[test]
+fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), 2, "");
+    let mut runs = Vec::new();
+    for workers in ["1", "2", "6"] {
+        let run = tmp.path().join(format!("run{workers}"));
+        run_ok({
+            let mut c = up(&["--workers", workers, "--no-eval"]);
+            c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+            c
+        });
+        let m = metrics(&run);
+        assert_eq!(m.len(), 2);
+        runs.push(reports(&m));
+    }
+    assert_eq!(runs[0], runs[1], "1 vs 2 workers");
+    assert_eq!(runs[0], runs[2], "1 vs 6 workers");
+}
+
+#[test]
+fn a_killed_worker_is_restarted_and_the_run_completes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    // Longer rollouts so the kill lands mid-iteration.
+    let cfg = tiny_config(tmp.path(), 3, "horizon = 40");
+    let cfg_text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("horizon = 10\n", "");
+    std::fs::write(&cfg, cfg_text).unwrap();
+    let child = {
+        let mut c = up(&["--workers", "2", "--no-eval"]);
+        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        c.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    wait_for_metrics(&run, 1, Duration::from_secs(120));
+    let run_s = run.display().to_string();
+    let pid = find_pid(&["worker", &run_s, "--worker-id 0"]).expect("worker 0 is running");
+    kill9(pid);
+    let out = finish(child, Duration::from_secs(240));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains(&format!("worker 0 (pid {pid}) died")),
+        "{stderr}"
+    );
+    let m = metrics(&run);
+    assert_eq!(
+        m.iter()
+            .map(|l| l["iteration"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
+        vec![0, 1, 2]
+    );
+    assert!(m.last().unwrap()["worker_restarts"].as_u64().unwrap() >= 1);
+    let restarts: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("restarts.json")).unwrap()).unwrap();
+    assert_eq!(restarts[0]["pid"], pid as u64);
+}
+
+#[test]
+fn a_killed_learner_resumes_from_its_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 3, "");
+    let child = {
+        let mut c = up(&["--workers", "2", "--no-eval"]);
+        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        c.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    wait_for_metrics(&run, 1, Duration::from_secs(120));
+    let run_s = run.display().to_string();
+    let pid = find_pid(&["learner", &run_s]).expect("the learner is running");
+    kill9(pid);
+    let out = finish(child, Duration::from_secs(60));
+    assert!(!out.status.success(), "up must fail when its learner dies");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--resume"), "{stderr}");
+    let done_before = metrics(&run).len();
+    assert!((1..3).contains(&done_before));
+    run_ok({
+        let mut c = up(&["--workers", "2", "--no-eval", "--resume"]);
+        c.arg(&run);
+        c
+    });
+    let m = metrics(&run);
+    let iters: Vec<u64> = m.iter().map(|l| l["iteration"].as_u64().unwrap()).collect();
+    assert_eq!(
+        iters,
+        vec![0, 1, 2],
+        "resumed run continues where the checkpoint left off"
+    );
+    // A resumed run reproduces the uninterrupted one.
+    let straight = tmp.path().join("straight");
+    run_ok({
+        let mut c = up(&["--workers", "2", "--no-eval"]);
+        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&straight);
+        c
+    });
+    assert_eq!(reports(&m), reports(&metrics(&straight)));
+}
+
+#[test]
+fn bad_configuration_is_rejected_with_its_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("bad.toml");
+    std::fs::write(&cfg, "iterations = 2\nhorizon = -3\n").unwrap();
+    let out = up(&["--workers", "1"])
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(tmp.path().join("r"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("bad.toml") && stderr.contains("horizon"),
+        "{stderr}"
+    );
+    assert!(
+        !tmp.path().join("r").join("run.json").exists(),
+        "nothing half-written"
+    );
+}
