@@ -223,12 +223,18 @@ pub fn scale_prior(prior: &mut NiwPrior, strength: f64) {
     prior.phi *= faer::Scale(prior.m);
 }
 
+/// Groups whose priors [`ScaledPriors`] builds together (one pass over the GMM's moments).
+const PRIOR_CHUNK: usize = 8;
+
 /// The NIW priors of each run of `group_len` rows of `pts` under a GMM, scaled by `strength`;
-/// none while the GMM is unfitted. One buffer is reused for every group.
+/// none while the GMM is unfitted. Built [`PRIOR_CHUNK`] groups at a time into reused buffers,
+/// so consecutive groups should be asked for in order.
 pub struct ScaledPriors<'a> {
     batch: Option<GroupedInference<'a>>,
     strength: f64,
-    buf: NiwPrior,
+    bufs: Vec<NiwPrior>,
+    /// First group held in `bufs`.
+    start: Option<usize>,
 }
 
 impl<'a> ScaledPriors<'a> {
@@ -243,19 +249,32 @@ impl<'a> ScaledPriors<'a> {
         } else {
             None
         };
+        let chunk = batch
+            .as_ref()
+            .map_or(0, |b| b.num_groups().min(PRIOR_CHUNK));
+        let bufs = (0..chunk).map(|_| NiwPrior::zeros(gmm.dim())).collect();
         Ok(Self {
             batch,
             strength,
-            buf: NiwPrior::zeros(gmm.dim()),
+            bufs,
+            start: None,
         })
     }
 
     /// The prior of group `g`, or None without a fitted GMM.
     pub fn get(&mut self, g: usize) -> Option<&NiwPrior> {
         let batch = self.batch.as_ref()?;
-        batch.prior_into(g, &mut self.buf);
-        scale_prior(&mut self.buf, self.strength);
-        Some(&self.buf)
+        let chunk = self.bufs.len();
+        if self.start.is_none_or(|s| g < s || g >= s + chunk) {
+            let start = (g / chunk) * chunk;
+            let len = chunk.min(batch.num_groups() - start);
+            batch.priors_into(start, &mut self.bufs[..len]);
+            self.bufs[..len]
+                .iter_mut()
+                .for_each(|p| scale_prior(p, self.strength));
+            self.start = Some(start);
+        }
+        Some(&self.bufs[g - self.start.expect("chunk computed")])
     }
 }
 
@@ -612,6 +631,37 @@ mod tests {
         assert!(err < 0.1, "F error with prior {err}");
         for s in &dynamics.dyn_covar[..11] {
             assert!((0..dx).all(|i| s[(i, i)] > 0.0) && (s - s.transpose()).norm_max() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn chunked_grouped_priors_equal_one_inference_per_step() {
+        let sys = SyntheticLinearSystem::random(3, 2, 0.05, 20);
+        let batch = sys.sample_conditions(2, 6, 12, 0.5, 21);
+        let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 22);
+        prior.update(&refs(&batch)).unwrap();
+        let (n, steps) = (6, 11);
+        let pts = Mat::from_fn(n * steps, 8, |r, j| {
+            let (x, u) = &batch[0][r % n];
+            let mut row = Col::zeros(8);
+            write_transition(x.as_ref(), u.as_ref(), r / n, row.as_mut());
+            row[j]
+        });
+        let mut priors = ScaledPriors::new(prior.gmm(), pts.as_ref(), n, 2.0).unwrap();
+        let mut prior2 = prior.clone();
+        prior2.config.strength = 2.0;
+        for t in [0, 3, 10, 9, 1] {
+            let one = prior2.eval(pts.as_ref().subrows(t * n, n)).unwrap();
+            let grouped = priors.get(t).unwrap();
+            assert!(
+                (&one.mu0 - &grouped.mu0).norm_max() < 1e-12,
+                "μ0 at t = {t}"
+            );
+            assert!(
+                (&one.phi - &grouped.phi).norm_max() < 1e-10 * one.phi.norm_max(),
+                "Φ at t = {t}"
+            );
+            assert_eq!((one.m, one.n0), (grouped.m, grouped.n0));
         }
     }
 

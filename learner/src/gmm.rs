@@ -46,6 +46,8 @@ const REBOOT_MASS_TIMES_K: f64 = 1e-4;
 const CONVERGENCE_REL_TOL: f64 = 1e-5;
 const SCATTER_WEIGHT_FLOOR: f64 = 1e-16;
 const MOMENT_WEIGHT_FLOOR: f64 = 1e-12;
+/// Columns of Φ accumulated together from every cluster (a cache-sized tile).
+const MOMENT_TILE_COLS: usize = 16;
 /// Points per block in the E- and M-steps: a D × block scratch stays in cache.
 const BLOCK: usize = 256;
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -252,36 +254,55 @@ impl GroupedInference<'_> {
     /// Writes group `g`'s prior into `out` (dimension D): μ0 = Σ_k w_k μ_k and
     /// Φ = Σ_k w_k (Σ_k + (μ_k − c)(μ_k − c)ᵀ) − (μ0 − c)(μ0 − c)ᵀ, the mixture covariance.
     pub fn prior_into(&self, g: usize, out: &mut NiwPrior) {
+        self.priors_into(g, std::slice::from_mut(out));
+    }
+
+    /// [`GroupedInference::prior_into`] for groups `g0..g0 + out.len()` at once: column by
+    /// column, so each cluster's second moment is read from memory once for all of them.
+    pub fn priors_into(&self, g0: usize, out: &mut [NiwPrior]) {
         let (gmm, d) = (self.gmm, self.gmm.dim());
-        let w = self.weights.col(g);
-        out.mu0.fill(0.0);
-        for (c, &wk) in gmm.clusters.iter().zip(w.iter()) {
-            out.mu0 += faer::Scale(wk) * &c.mean;
+        let w = |k: usize, i: usize| self.weights[(k, g0 + i)];
+        let active: Vec<usize> = (0..gmm.k)
+            .filter(|&k| (0..out.len()).any(|i| w(k, i) >= MOMENT_WEIGHT_FLOOR))
+            .collect();
+        for (i, o) in out.iter_mut().enumerate() {
+            o.mu0.fill(0.0);
+            for (k, c) in gmm.clusters.iter().enumerate() {
+                o.mu0 += faer::Scale(w(k, i)) * &c.mean;
+            }
+            o.phi.fill(0.0);
         }
-        out.phi.fill(0.0);
-        for (k, &wk) in w
-            .iter()
-            .enumerate()
-            .filter(|(_, w)| **w >= MOMENT_WEIGHT_FLOOR)
-        {
-            let second = gmm.second.col_as_slice(k);
-            for j in 0..d {
-                let (phi, s) = (out.phi.col_as_slice_mut(j), &second[j * d..(j + 1) * d]);
-                phi.iter_mut().zip(s).for_each(|(p, s)| *p += wk * s);
+        // Tiles of columns keep each cluster's slice contiguous and in cache for all groups.
+        for j0 in (0..d).step_by(MOMENT_TILE_COLS) {
+            let cols = j0..(j0 + MOMENT_TILE_COLS).min(d);
+            for &k in &active {
+                let tile = &gmm.second.col_as_slice(k)[j0 * d..cols.end * d];
+                for (i, o) in out.iter_mut().enumerate() {
+                    let wk = w(k, i);
+                    if wk < MOMENT_WEIGHT_FLOOR {
+                        continue;
+                    }
+                    for (j, s) in cols.clone().zip(tile.chunks_exact(d)) {
+                        let phi = o.phi.col_as_slice_mut(j);
+                        phi.iter_mut().zip(s).for_each(|(p, s)| *p += wk * s);
+                    }
+                }
             }
         }
-        let dev = Col::<f64>::from_fn(d, |i| out.mu0[i] - gmm.centre[i]);
-        let dev = dev.as_mat();
-        matmul(
-            out.phi.as_mut(),
-            Accum::Add,
-            dev,
-            dev.transpose(),
-            -1.0,
-            Par::Seq,
-        );
         let n = gmm.n_fit as f64;
-        (out.m, out.n0) = (1.0, (n - 2.0 - d as f64) / n);
+        for o in out.iter_mut() {
+            let dev = Col::<f64>::from_fn(d, |i| o.mu0[i] - gmm.centre[i]);
+            let dev = dev.as_mat();
+            matmul(
+                o.phi.as_mut(),
+                Accum::Add,
+                dev,
+                dev.transpose(),
+                -1.0,
+                Par::Seq,
+            );
+            (o.m, o.n0) = (1.0, (n - 2.0 - d as f64) / n);
+        }
     }
 }
 
