@@ -171,7 +171,7 @@ impl TrainingSet {
         for (l, s) in layers.iter().enumerate().rev() {
             // dL/dy starts in delta[0]; each layer back-propagates into the other buffer.
             let [d0, d1] = &mut ws.delta;
-            let (delta, delta_prev) = if (layers.len() - 1 - l) % 2 == 0 {
+            let (delta, delta_prev) = if (layers.len() - 1 - l).is_multiple_of(2) {
                 (&*d0, d1)
             } else {
                 (&*d1, d0)
