@@ -1,0 +1,491 @@
+//! The emulated TT-4: the rapier simulator behind the robot link protocol, with the hardware
+//! faults of [`crate::faults`].
+//!
+//! Every cycle (`period` of wall time; the simulator always advances `sim.control_period_s`), the
+//! robot applies the newest command that has arrived, steps the simulator, and sends a sensor
+//! frame to its gateway: the six rod-axis IMU readings exactly as [`tt4_shared::obs`] defines
+//! `acc6`, the encoders, status and battery. The robot pairs with the first address that sends it
+//! a valid frame and answers only that one; another address takes over once the paired gateway
+//! has been silent for [`REPAIR_SILENCE_CYCLES`] cycles (a restarted gateway). Like the gateway,
+//! it drops malformed, bad-CRC, wrong-version and replayed frames and counts them.
+
+use crate::faults::{DelayLine, FaultConfig, MotorFaults};
+use crate::latency::{LatencyLog, LatencySummary};
+use crate::protocol::{
+    self, DecodeError, Frame, GatewayFrame, Header, MAX_FRAME_LEN, SensorFrame, status,
+};
+use crate::signal::StopSignal;
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::io::ErrorKind;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use tt4_shared::geometry;
+use tt4_shared::obs::ObservationSpace;
+use tt4_shared::params::SimConfig;
+use tt4_shared::sim::Simulator;
+use tt4_shared::sim::start::HEADING;
+use tt4_shared::state::{ACTION_DIM, RODS};
+
+/// Silence (cycles) after which another gateway may pair.
+pub const REPAIR_SILENCE_CYCLES: u64 = 10;
+/// Battery model: full voltage, discharge per hour of robot time, warning level (V).
+const BATTERY_FULL_V: f64 = 12.6;
+const BATTERY_DRAIN_V_PER_H: f64 = 1.0;
+const BATTERY_LOW_V: f64 = 11.1;
+
+/// Settings of one emulated robot.
+#[derive(Clone, Debug)]
+pub struct EmulatorConfig {
+    pub listen: SocketAddr,
+    /// Wall time of one cycle; faster than `sim.control_period_s` runs the robot sped up.
+    pub period: Duration,
+    /// Closed base face to start on.
+    pub base: usize,
+    pub faults: FaultConfig,
+    pub sim: SimConfig,
+    /// Stop after this many cycles.
+    pub max_cycles: Option<u64>,
+}
+
+/// Live controls of a running emulator (other threads, tests).
+#[derive(Debug, Default)]
+pub struct EmulatorControl {
+    /// While set, the robot sends nothing (a dead radio); it still listens.
+    pub radio_cut: AtomicBool,
+    cycles: AtomicU64,
+}
+
+impl EmulatorControl {
+    /// Cycles completed so far.
+    pub fn cycles(&self) -> u64 {
+        self.cycles.load(Ordering::Relaxed)
+    }
+}
+
+/// What the robot is doing with its motors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotorMode {
+    Commanded,
+    Relaxed,
+    Stopped,
+}
+
+/// A change in the robot's link or motor mode, with the cycle it happened on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct LinkEvent {
+    pub cycle: u64,
+    pub what: LinkEventKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkEventKind {
+    Paired,
+    Mode(MotorMode),
+    RadioCut,
+    RadioRestored,
+}
+
+/// Frames the robot rejected.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct RobotRejects {
+    pub malformed: u64,
+    pub bad_crc: u64,
+    pub wrong_version: u64,
+    pub replayed: u64,
+    pub foreign: u64,
+}
+
+/// What an emulator run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct EmulatorReport {
+    pub cycles: u64,
+    pub sim_time_s: f64,
+    /// CoM displacement along the start heading (m).
+    pub distance_m: f64,
+    /// Closed faces stood on, in order, without repeats in a row.
+    pub faces: Vec<usize>,
+    pub invalid: Option<String>,
+    pub faults: FaultConfig,
+    pub sensor_frames_sent: u64,
+    pub sensor_frames_lost: u64,
+    pub commands: u64,
+    pub relax: u64,
+    pub stop: u64,
+    pub gateway_frames_lost: u64,
+    pub rejected: RobotRejects,
+    /// Sensor frame → command applied, on the robot's clock (both ways' latency and the gateway).
+    pub loop_latency: LatencySummary,
+    pub events: Vec<LinkEvent>,
+    pub final_mode: MotorMode,
+}
+
+/// A datagram in flight.
+type Datagram = (SocketAddr, usize, [u8; MAX_FRAME_LEN]);
+
+/// Most link events kept (they are transitions, so a run rarely has more than a few).
+const MAX_EVENTS: usize = 4096;
+
+/// One emulated robot.
+pub struct Emulator {
+    config: EmulatorConfig,
+    socket: UdpSocket,
+    control: Arc<EmulatorControl>,
+    sim: Simulator,
+    acc6: ObservationSpace,
+    motors: MotorFaults,
+    rng: ChaCha8Rng,
+    nominal_m: f64,
+    /// Motor targets in encoder coordinates (m).
+    motor_target: [f64; ACTION_DIM],
+    mode: MotorMode,
+    peer: Option<(SocketAddr, u64)>,
+    last_seq: Option<u32>,
+    inbound: DelayLine<Datagram>,
+    outbound: DelayLine<(usize, [u8; MAX_FRAME_LEN])>,
+    epoch: Instant,
+    next_seq: u32,
+    cycle: u64,
+    start_com: [f64; 3],
+    report: EmulatorReport,
+    latency: LatencyLog,
+}
+
+impl Emulator {
+    /// Builds the robot settled on `config.base` (with its asymmetry) and binds the socket.
+    pub fn bind(config: EmulatorConfig) -> Result<Self> {
+        config.faults.validate().map_err(anyhow::Error::msg)?;
+        let nominal_m = config.sim.robot.nominal_rest_length_m();
+        let motors = MotorFaults::draw(&config.faults, nominal_m);
+        // The simulator's motors must allow the fastest emulated motor; each motor is then
+        // slowed to its own speed by the targets it is given.
+        let mut sim_config = config.sim.clone();
+        sim_config.robot.motor_speed_m_per_s *= motors.max_speed_factor();
+        let mut sim = Simulator::settled_on(&sim_config, config.base)?;
+        if config.faults.asymmetry > 0.0 {
+            let physical: [f64; ACTION_DIM] =
+                std::array::from_fn(|i| nominal_m + motors.offset_m[i]);
+            sim.set_rest_lengths(&physical);
+            let steps = (config.sim.sim.settle_s / config.sim.sim.control_period_s).ceil() as usize;
+            for _ in 0..steps {
+                sim.step_control(&physical);
+            }
+            sim.clear_accelerations();
+        }
+        let socket = UdpSocket::bind(config.listen)
+            .with_context(|| format!("binding the emulated robot to {}", config.listen))?;
+        let start_com = sim.com();
+        let faces = vec![sim.ground_face()];
+        let rng = ChaCha8Rng::seed_from_u64(config.faults.seed);
+        let report = EmulatorReport {
+            cycles: 0,
+            sim_time_s: 0.0,
+            distance_m: 0.0,
+            faces,
+            invalid: sim.invalid().map(|i| i.describe().to_string()),
+            faults: config.faults,
+            sensor_frames_sent: 0,
+            sensor_frames_lost: 0,
+            commands: 0,
+            relax: 0,
+            stop: 0,
+            gateway_frames_lost: 0,
+            rejected: RobotRejects::default(),
+            loop_latency: LatencySummary::default(),
+            events: Vec::new(),
+            final_mode: MotorMode::Relaxed,
+        };
+        Ok(Self {
+            socket,
+            control: Arc::new(EmulatorControl::default()),
+            sim,
+            acc6: ObservationSpace::parse("acc6")?,
+            motors,
+            rng,
+            nominal_m,
+            motor_target: [nominal_m; ACTION_DIM],
+            mode: MotorMode::Relaxed,
+            peer: None,
+            last_seq: None,
+            inbound: DelayLine::with_capacity(1024),
+            outbound: DelayLine::with_capacity(1024),
+            epoch: Instant::now(),
+            next_seq: 1,
+            cycle: 0,
+            start_com,
+            report,
+            latency: LatencyLog::with_capacity(1 << 14),
+            config,
+        })
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    pub fn control(&self) -> Arc<EmulatorControl> {
+        self.control.clone()
+    }
+
+    /// The simulator (tests compare its state with what the frames say).
+    pub fn sim(&self) -> &Simulator {
+        &self.sim
+    }
+
+    /// Runs cycles until `stop` or `max_cycles`; returns the report.
+    pub fn run(&mut self, stop: &StopSignal) -> Result<EmulatorReport> {
+        let mut next = Instant::now() + self.config.period;
+        let mut radio_was_cut = false;
+        while !stop.requested() && self.config.max_cycles.is_none_or(|m| self.cycle < m) {
+            self.serve_until(next)?;
+            let cut = self.control.radio_cut.load(Ordering::Relaxed);
+            if cut != radio_was_cut {
+                let what = if cut {
+                    LinkEventKind::RadioCut
+                } else {
+                    LinkEventKind::RadioRestored
+                };
+                self.event(what);
+                radio_was_cut = cut;
+            }
+            self.cycle_once(cut);
+            next += self.config.period;
+            let now = Instant::now();
+            if next < now {
+                // Overrun: skip ahead rather than burst to catch up.
+                next = now + self.config.period;
+            }
+        }
+        Ok(self.report())
+    }
+
+    /// The report so far.
+    pub fn report(&self) -> EmulatorReport {
+        let mut r = self.report.clone();
+        r.cycles = self.cycle;
+        r.sim_time_s = self.sim.time_s();
+        let d = [0, 1, 2].map(|k| self.sim.com()[k] - self.start_com[k]);
+        r.distance_m = d[0] * HEADING[0] + d[1] * HEADING[1] + d[2] * HEADING[2];
+        r.invalid = self.sim.invalid().map(|i| i.describe().to_string());
+        r.loop_latency = self.latency.summary();
+        r.final_mode = self.mode;
+        r
+    }
+
+    /// Receives, delays and delivers datagrams until `until`.
+    fn serve_until(&mut self, until: Instant) -> Result<()> {
+        let mut buf = [0u8; MAX_FRAME_LEN + 1];
+        loop {
+            let now = Instant::now();
+            self.flush_due(now);
+            if now >= until {
+                return Ok(());
+            }
+            let wake = [self.inbound.next_due(), self.outbound.next_due()]
+                .into_iter()
+                .flatten()
+                .fold(until, Instant::min);
+            if wake <= now {
+                continue;
+            }
+            self.socket.set_read_timeout(Some(wake - now))?;
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, from)) => {
+                    if n > MAX_FRAME_LEN {
+                        self.report.rejected.malformed += 1;
+                    } else if self.lost() {
+                        self.report.gateway_frames_lost += 1;
+                    } else {
+                        let mut d = [0u8; MAX_FRAME_LEN];
+                        d[..n].copy_from_slice(&buf[..n]);
+                        self.inbound.push(now + self.latency_delay(), (from, n, d));
+                    }
+                }
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if e.kind() == ErrorKind::ConnectionRefused => {}
+                Err(e) => return Err(e).context("emulated robot: receiving"),
+            }
+        }
+    }
+
+    fn latency_delay(&self) -> Duration {
+        Duration::from_secs_f64(self.config.faults.latency_ms / 1e3)
+    }
+
+    fn lost(&mut self) -> bool {
+        self.config.faults.drop > 0.0 && self.rng.random_bool(self.config.faults.drop)
+    }
+
+    fn flush_due(&mut self, now: Instant) {
+        while let Some((n, bytes)) = self.outbound.pop_due(now) {
+            if let Some((peer, _)) = self.peer
+                && self.socket.send_to(&bytes[..n], peer).is_ok()
+            {
+                self.report.sensor_frames_sent += 1;
+            }
+        }
+        while let Some((from, n, bytes)) = self.inbound.pop_due(now) {
+            self.deliver(from, &bytes[..n]);
+        }
+    }
+
+    /// The robot's firmware receiving one datagram.
+    fn deliver(&mut self, from: SocketAddr, bytes: &[u8]) {
+        let frame = match protocol::decode(bytes) {
+            Ok(Frame::Gateway(g)) => g,
+            Ok(Frame::Sensor(_)) => return self.report.rejected.malformed += 1,
+            Err(DecodeError::BadCrc) => return self.report.rejected.bad_crc += 1,
+            Err(DecodeError::WrongVersion(_)) => return self.report.rejected.wrong_version += 1,
+            Err(_) => return self.report.rejected.malformed += 1,
+        };
+        match self.peer {
+            Some((p, _)) if p == from => {}
+            Some((_, last)) if self.cycle.saturating_sub(last) < REPAIR_SILENCE_CYCLES => {
+                return self.report.rejected.foreign += 1;
+            }
+            _ => {
+                self.last_seq = None;
+                self.event(LinkEventKind::Paired);
+            }
+        }
+        let header = frame.header();
+        if self.last_seq.is_some_and(|s| header.seq <= s) {
+            return self.report.rejected.replayed += 1;
+        }
+        self.last_seq = Some(header.seq);
+        self.peer = Some((from, self.cycle));
+        let mode = match frame {
+            GatewayFrame::Command { targets, .. } => {
+                self.report.commands += 1;
+                for (m, &t) in self.motor_target.iter_mut().zip(&targets) {
+                    *m = t as f64;
+                }
+                MotorMode::Commanded
+            }
+            GatewayFrame::Relax { .. } => {
+                self.report.relax += 1;
+                self.motor_target = [self.nominal_m; ACTION_DIM];
+                MotorMode::Relaxed
+            }
+            GatewayFrame::Stop { .. } => {
+                self.report.stop += 1;
+                let rest = *self.sim.rest_lengths();
+                for (i, m) in self.motor_target.iter_mut().enumerate() {
+                    *m = rest[i] - self.motors.offset_m[i];
+                }
+                MotorMode::Stopped
+            }
+        };
+        if header.timestamp_us > 0 {
+            let now_us = self.robot_time_us() as f64;
+            self.latency.record_us(now_us - header.timestamp_us as f64);
+        }
+        if mode != self.mode {
+            self.mode = mode;
+            self.event(LinkEventKind::Mode(mode));
+        }
+    }
+
+    fn event(&mut self, what: LinkEventKind) {
+        if self.report.events.len() < MAX_EVENTS {
+            self.report.events.push(LinkEvent {
+                cycle: self.cycle,
+                what,
+            });
+        }
+    }
+
+    fn robot_time_us(&self) -> u64 {
+        self.epoch.elapsed().as_micros() as u64
+    }
+
+    /// One control cycle: move the motors, step the simulator, send the sensor frame.
+    fn cycle_once(&mut self, radio_cut: bool) {
+        if self.sim.invalid().is_none() {
+            let nominal_speed = self.config.sim.robot.motor_speed_m_per_s;
+            let period = self.config.sim.sim.control_period_s;
+            let rest = *self.sim.rest_lengths();
+            let targets: [f64; ACTION_DIM] = std::array::from_fn(|i| {
+                let want = self.motor_target[i] + self.motors.offset_m[i];
+                let reach = nominal_speed * self.motors.speed_factor[i] * period;
+                rest[i] + (want - rest[i]).clamp(-reach, reach)
+            });
+            self.sim.step_control(&targets);
+            let face = self.sim.ground_face();
+            if geometry::is_closed(face) && self.report.faces.last() != Some(&face) {
+                self.report.faces.push(face);
+            }
+        }
+        self.cycle += 1;
+        self.control.cycles.store(self.cycle, Ordering::Relaxed);
+        let frame = self.sensor_frame();
+        if radio_cut || self.peer.is_none() {
+            return;
+        }
+        if self.lost() {
+            self.report.sensor_frames_lost += 1;
+            return;
+        }
+        let mut bytes = [0u8; MAX_FRAME_LEN];
+        let n = frame.encode(&mut bytes);
+        self.outbound
+            .push(Instant::now() + self.latency_delay(), (n, bytes));
+        self.flush_due(Instant::now());
+    }
+
+    /// What the robot's sensors read now (the next frame: takes a sequence number).
+    fn sensor_frame(&mut self) -> SensorFrame {
+        let (acc, encoders) = read_sensors(&self.sim, &self.acc6, &self.motors.offset_m);
+        let battery = BATTERY_FULL_V - BATTERY_DRAIN_V_PER_H * self.sim.time_s() / 3600.0;
+        let mut flags = status::EMULATED;
+        flags |= match self.mode {
+            MotorMode::Relaxed => status::RELAXED,
+            MotorMode::Stopped => status::STOPPED,
+            MotorMode::Commanded => 0,
+        };
+        if battery < BATTERY_LOW_V {
+            flags |= status::BATTERY_LOW;
+        }
+        if self.sim.invalid().is_some() {
+            flags |= status::SIM_INVALID;
+        }
+        let header = Header {
+            seq: self.next_seq,
+            timestamp_us: self.robot_time_us().max(1),
+        };
+        self.next_seq = self.next_seq.wrapping_add(1);
+        SensorFrame {
+            header,
+            acc,
+            encoders,
+            status: flags,
+            battery_v: battery as f32,
+        }
+    }
+}
+
+/// The IMU readings (`acc6` of `acc6_space`, m/s²) and encoder positions (m) of `sim`, whose
+/// physical rest lengths exceed the encoders by `offset_m`.
+pub fn read_sensors(
+    sim: &Simulator,
+    acc6_space: &ObservationSpace,
+    offset_m: &[f64; ACTION_DIM],
+) -> ([f32; RODS], [f32; ACTION_DIM]) {
+    assert_eq!(
+        acc6_space.name(),
+        "acc6",
+        "the robot's IMUs are the acc6 space"
+    );
+    let mut acc = [0.0; RODS];
+    acc6_space.observe(sim, &mut acc);
+    let rest = sim.rest_lengths();
+    let encoders = std::array::from_fn(|i| (rest[i] - offset_m[i]) as f32);
+    (acc.map(|a| a as f32), encoders)
+}

@@ -1,0 +1,403 @@
+//! `--follow RUN_DIR`: the gateway attached to a running cluster over iceoryx2. It switches to
+//! each new global policy version between cycles and publishes what the robot did back to the
+//! cluster as trajectories, for logging.
+//!
+//! The iceoryx2 ports live in a thread of their own, so a full learner queue (the trajectory
+//! channel back-pressures) never delays a command: the control loop hands each cycle over a
+//! bounded channel (dropping and counting rows if it is full) and takes new policies from a
+//! latest-wins slot. That thread's node does not handle signals; the control loop owns Ctrl-C.
+//!
+//! # Hardware trajectories
+//! Published on the ordinary trajectory channel, told apart by `worker_id` =
+//! [`GATEWAY_WORKER_ID`] and `condition` = [`HARDWARE_CONDITION`]. The robot does not measure
+//! the 96-d state, so they must never reach the C-step or S-step. Rows are fresh-frame cycles of
+//! one policy version; a trajectory ends when it reaches the horizon (valid), when the policy
+//! changes (valid), when the link is lost or the gateway stops ([`ValidityReason::Aborted`]).
+//! - O: the observation the policy saw; U: the command sent (after the clamp); cost: NaN.
+//! - X: node positions and velocities are not observed (NaN), except that the first columns carry
+//!   the cycle's timing ([`x_col`]); `x[72..96]` are the encoder rest lengths (m), as in the state.
+
+use crate::gateway::{CycleHook, CycleKind, CycleRecord, Gateway};
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+use std::ffi::OsString;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use tt4_shared::ipc::{
+    IpcConfig, IpcNode, PolicySubscriber, RunDomain, TrajectoryHeader, TrajectoryPublisher,
+    ValidityReason, now_unix_ns,
+};
+use tt4_shared::state::{ACTION_DIM, REST_OFFSET, STATE_DIM};
+
+/// `worker_id` of trajectories recorded on the robot.
+pub const GATEWAY_WORKER_ID: u32 = u32::MAX;
+/// `condition` of trajectories recorded on the robot (no simulated start state).
+pub const HARDWARE_CONDITION: u32 = u32::MAX;
+/// Default rows per trajectory: the paper's 5 s episode.
+pub const DEFAULT_HORIZON: usize = 50;
+
+/// Columns of X that carry timing in a hardware trajectory.
+pub mod x_col {
+    /// Robot clock at sampling (s).
+    pub const ROBOT_TIME_S: usize = 0;
+    /// Gateway wall clock when the frame arrived (s since the Unix epoch).
+    pub const RECEIVED_UNIX_S: usize = 1;
+    /// Frame received → command sent (s).
+    pub const CYCLE_LATENCY_S: usize = 2;
+    /// Sequence number of the sensor frame.
+    pub const SENSOR_SEQ: usize = 3;
+    /// Status bits of the sensor frame.
+    pub const STATUS: usize = 4;
+    /// Battery voltage (V).
+    pub const BATTERY_V: usize = 5;
+}
+
+/// Largest observation a row carries (the trajectory channel's dO limit).
+const MAX_OBS: usize = 60;
+/// Rows the control loop may queue for the IPC thread (25 s at 10 Hz).
+const ROW_QUEUE: usize = 256;
+
+/// What `run.json` of a cluster run says (other fields are ignored).
+#[derive(Clone, Debug, Deserialize)]
+pub struct RunInfo {
+    pub ipc_prefix: String,
+    pub obs_space: String,
+    pub hidden: Vec<usize>,
+    #[serde(default)]
+    pub run_id: Option<u64>,
+    /// The run's QoS sizes, if not the defaults (every process must use the same).
+    #[serde(default)]
+    pub ipc: Option<IpcConfig>,
+}
+
+impl RunInfo {
+    pub fn load(run_dir: &Path) -> Result<Self> {
+        let path = run_dir.join("run.json");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}: invalid run file", path.display()))
+    }
+
+    /// The run's iceoryx2 domain, without signal handling (the control loop owns signals).
+    pub fn domain(&self) -> Result<RunDomain> {
+        let domain = match self.run_id {
+            Some(id) => {
+                let d = RunDomain::from_run_id(id);
+                if d.prefix() != self.ipc_prefix {
+                    bail!(
+                        "run.json: ipc_prefix {:?} is not run {id}'s",
+                        self.ipc_prefix
+                    );
+                }
+                d
+            }
+            None => RunDomain::from_prefix(&self.ipc_prefix)?,
+        };
+        let ipc = IpcConfig {
+            handle_termination: false,
+            ..self.ipc.unwrap_or_default()
+        };
+        Ok(domain.with_ipc_config(ipc)?)
+    }
+}
+
+/// The arguments `tt4-cluster up --gateway URL` passes to its own executable to start the
+/// gateway as one more supervised process following the run in `run_dir`.
+pub fn supervised_gateway_args(robot_url: &str, run_dir: &Path) -> Vec<OsString> {
+    vec![
+        "gateway".into(),
+        "--robot".into(),
+        robot_url.into(),
+        "--follow".into(),
+        run_dir.as_os_str().to_owned(),
+    ]
+}
+
+/// One cycle handed to the IPC thread.
+#[derive(Clone, Copy)]
+struct Row {
+    kind: CycleKind,
+    policy_version: u64,
+    iteration: u32,
+    obs: [f64; MAX_OBS],
+    u: [f32; ACTION_DIM],
+    encoders: [f32; ACTION_DIM],
+    timing: [f64; 6],
+}
+
+/// The newest policy the IPC thread received.
+struct PolicySlot {
+    version: u64,
+    iteration: u32,
+    params: Vec<f32>,
+}
+
+/// Counters of the follow mode.
+#[derive(Debug, Default)]
+pub struct FollowStatus {
+    pub policies_received: AtomicU64,
+    pub trajectories_sent: AtomicU64,
+    pub rows_dropped: AtomicU64,
+}
+
+/// The control loop's end of the follow mode.
+pub struct Follower {
+    rows: SyncSender<Row>,
+    slot: Arc<Mutex<Option<PolicySlot>>>,
+    stop: Arc<AtomicBool>,
+    status: Arc<FollowStatus>,
+    thread: Option<JoinHandle<Result<()>>>,
+    dim_o: usize,
+    iteration: u32,
+}
+
+impl Follower {
+    /// Starts the IPC thread for the run in `run_dir`; `horizon` rows per trajectory.
+    pub fn start(run: &RunInfo, dim_o: usize, horizon: usize) -> Result<Self> {
+        if dim_o > MAX_OBS {
+            bail!(
+                "observation of {dim_o} values: the trajectory channel carries at most {MAX_OBS}"
+            );
+        }
+        let domain = run.domain()?;
+        let (tx, rx) = sync_channel(ROW_QUEUE);
+        let slot = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let status = Arc::new(FollowStatus::default());
+        let (ready_tx, ready_rx) = sync_channel(1);
+        let thread = {
+            let (slot, stop, status) = (slot.clone(), stop.clone(), status.clone());
+            std::thread::Builder::new()
+                .name("gateway-ipc".into())
+                .spawn(move || {
+                    let io = Ipc::open(&domain, dim_o, horizon);
+                    let mut io = match io {
+                        Ok(io) => {
+                            let _ = ready_tx.send(Ok(()));
+                            io
+                        }
+                        Err(e) => {
+                            let _ = ready_tx.send(Err(format!("{e:#}")));
+                            return Err(e);
+                        }
+                    };
+                    io.serve(rx, &slot, &stop, &status)
+                })?
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => bail!("following the run: {e}"),
+            Err(_) => bail!("following the run: the IPC thread died"),
+        }
+        Ok(Self {
+            rows: tx,
+            slot,
+            stop,
+            status,
+            thread: Some(thread),
+            dim_o,
+            iteration: 0,
+        })
+    }
+
+    pub fn status(&self) -> &FollowStatus {
+        &self.status
+    }
+
+    /// Stops the IPC thread after it published what it holds.
+    pub fn finish(mut self) -> Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => bail!("the gateway's IPC thread panicked"),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Follower {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl CycleHook for Follower {
+    fn between_cycles(&mut self, gateway: &mut Gateway) -> Result<()> {
+        // try_lock: never wait on the IPC thread; a busy slot is taken next cycle.
+        let taken = match self.slot.try_lock() {
+            Ok(mut s) => s.take(),
+            Err(_) => None,
+        };
+        if let Some(p) = taken {
+            if gateway.pilot_mut().policy_version() == Some(p.version) {
+                return Ok(());
+            }
+            self.iteration = p.iteration;
+            gateway.update_policy(p.version, &p.params)?;
+        }
+        Ok(())
+    }
+
+    fn record(&mut self, r: &CycleRecord<'_>) {
+        let Some(version) = r.policy_version else {
+            return;
+        };
+        let mut row = Row {
+            kind: r.kind,
+            policy_version: version,
+            iteration: self.iteration,
+            obs: [f64::NAN; MAX_OBS],
+            u: *r.command,
+            encoders: [f32::NAN; ACTION_DIM],
+            timing: [f64::NAN; 6],
+        };
+        if let Some(f) = r.frame {
+            row.obs[..self.dim_o].copy_from_slice(r.obs);
+            row.encoders = f.encoders;
+            row.timing[x_col::ROBOT_TIME_S] = f.header.timestamp_us as f64 * 1e-6;
+            row.timing[x_col::RECEIVED_UNIX_S] = now_unix_ns() as f64 * 1e-9;
+            row.timing[x_col::CYCLE_LATENCY_S] = r.latency.map_or(f64::NAN, |d| d.as_secs_f64());
+            row.timing[x_col::SENSOR_SEQ] = f.header.seq as f64;
+            row.timing[x_col::STATUS] = f.status as f64;
+            row.timing[x_col::BATTERY_V] = f.battery_v as f64;
+        }
+        match self.rows.try_send(row) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.status.rows_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// The IPC thread's ports and the trajectory being assembled. Ports drop before the node.
+struct Ipc {
+    policy: PolicySubscriber,
+    trajectories: TrajectoryPublisher,
+    _node: IpcNode,
+    horizon: usize,
+    dim_o: usize,
+    rows: Vec<Row>,
+    sample: u32,
+}
+
+impl Ipc {
+    fn open(domain: &RunDomain, dim_o: usize, horizon: usize) -> Result<Self> {
+        let node = domain.create_node("tt4-gateway")?;
+        let policy = PolicySubscriber::new(&node, domain)?;
+        let trajectories = TrajectoryPublisher::new(&node, domain, horizon, dim_o)?;
+        Ok(Self {
+            policy,
+            trajectories,
+            _node: node,
+            horizon,
+            dim_o,
+            rows: Vec::with_capacity(horizon),
+            sample: 0,
+        })
+    }
+
+    fn serve(
+        &mut self,
+        rows: Receiver<Row>,
+        slot: &Mutex<Option<PolicySlot>>,
+        stop: &AtomicBool,
+        status: &FollowStatus,
+    ) -> Result<()> {
+        loop {
+            let stopping = stop.load(Ordering::Relaxed);
+            // Sleeps on the policy event, so rows wait at most this long.
+            if let Some(p) = self
+                .policy
+                .receive_latest_timeout(Duration::from_millis(20))?
+            {
+                let update = PolicySlot {
+                    version: p.version(),
+                    iteration: p.header().iteration,
+                    params: p.params().to_vec(),
+                };
+                *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(update);
+                status.policies_received.fetch_add(1, Ordering::Relaxed);
+            }
+            while let Ok(row) = rows.try_recv() {
+                self.push(row, status);
+            }
+            if stopping {
+                self.flush(ValidityReason::Aborted, status);
+                return Ok(());
+            }
+        }
+    }
+
+    fn push(&mut self, row: Row, status: &FollowStatus) {
+        match row.kind {
+            CycleKind::Command | CycleKind::PilotRelax => {
+                if self
+                    .rows
+                    .last()
+                    .is_some_and(|last| last.policy_version != row.policy_version)
+                {
+                    self.flush(ValidityReason::Ok, status);
+                }
+                self.rows.push(row);
+                if self.rows.len() == self.horizon {
+                    self.flush(ValidityReason::Ok, status);
+                }
+            }
+            // A hold repeats a command without a new measurement: not a row.
+            CycleKind::Hold => {}
+            CycleKind::LinkLost => self.flush(ValidityReason::Aborted, status),
+        }
+    }
+
+    /// Publishes the rows held as one trajectory; failures are logged, never fatal.
+    fn flush(&mut self, reason: ValidityReason, status: &FollowStatus) {
+        let Some(first) = self.rows.first() else {
+            return;
+        };
+        let header = TrajectoryHeader {
+            policy_version: first.policy_version,
+            iteration: first.iteration,
+            condition: HARDWARE_CONDITION,
+            sample: self.sample,
+            worker_id: GATEWAY_WORKER_ID,
+            horizon: self.rows.len() as u32,
+            ..TrajectoryHeader::default()
+        };
+        let sent = self.trajectories.loan(header).and_then(|mut loan| {
+            loan.set_validity(reason);
+            let v = loan.views_mut();
+            let d = self.dim_o;
+            for (t, row) in self.rows.iter().enumerate() {
+                let x = &mut v.x[t * STATE_DIM..(t + 1) * STATE_DIM];
+                x[..row.timing.len()].copy_from_slice(&row.timing);
+                for (xi, &e) in x[REST_OFFSET..].iter_mut().zip(&row.encoders) {
+                    *xi = e as f64;
+                }
+                for (ui, &c) in v.u[t * ACTION_DIM..(t + 1) * ACTION_DIM]
+                    .iter_mut()
+                    .zip(&row.u)
+                {
+                    *ui = c as f64;
+                }
+                v.o[t * d..(t + 1) * d].copy_from_slice(&row.obs[..d]);
+            }
+            loan.send()
+        });
+        match sent {
+            Ok(_) => {
+                status.trajectories_sent.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => tracing::warn!("publishing a hardware trajectory: {e}"),
+        }
+        self.sample = self.sample.wrapping_add(1);
+        self.rows.clear();
+    }
+}

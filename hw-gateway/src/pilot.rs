@@ -1,0 +1,225 @@
+//! What drives the robot from a sensor frame: the [`Pilot`] interface, the observation built from
+//! the frame, and the global MLP policy as a pilot (from a file, or following the cluster).
+//!
+//! The gateway has no 96-d state, only the frame: so a pilot sees the frame and the observation,
+//! and only the observation blocks the robot can measure exist here: `acc6`, `acc3` (the rod-axis
+//! specific force, identical to [`tt4_shared::obs`]) and `motors` (the encoders).
+
+use crate::protocol::SensorFrame;
+use anyhow::{Context, Result, bail};
+use safetensors::SafeTensors;
+use std::path::Path;
+use tt4_shared::mlp::{CheckpointExpectation, MlpPolicy, MlpScratch};
+use tt4_shared::obs::{ObsBlock, ObservationSpace};
+use tt4_shared::state::{ACTION_DIM, CABLES};
+
+/// What a pilot wants this cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Decision {
+    /// Send the targets it wrote (after the safety clamp).
+    Command,
+    /// It cannot act (e.g. no policy yet): RELAX the robot.
+    Relax,
+}
+
+/// A controller running on sensor frames at the cycle rate.
+pub trait Pilot: Send {
+    /// A short name for reports.
+    fn name(&self) -> &str;
+    /// The observation space the gateway builds for [`Pilot::act`].
+    fn obs_space(&self) -> &ObservationSpace;
+    /// Forgets internal state: called when the link comes back after a RELAX.
+    fn reset(&mut self) {}
+    /// Writes raw motor targets (rest lengths, m) for cycle `t` (counted since the link came up).
+    fn act(
+        &mut self,
+        t: u64,
+        frame: &SensorFrame,
+        obs: &[f64],
+        u: &mut [f64; ACTION_DIM],
+    ) -> Decision;
+    /// The policy version it runs, if it runs a policy.
+    fn policy_version(&self) -> Option<u64> {
+        None
+    }
+    /// Replaces the policy parameters (flat layout of [`MlpPolicy::flat_params`]).
+    fn update_policy(&mut self, version: u64, _params: &[f32]) -> Result<()> {
+        bail!(
+            "pilot {} runs no policy (version {version} offered)",
+            self.name()
+        )
+    }
+}
+
+/// Builds an observation from a sensor frame.
+#[derive(Clone, Debug)]
+pub struct ObsBuilder {
+    space: ObservationSpace,
+}
+
+/// Rods of the `acc3` block ([`tt4_shared::obs`]: one rod of each orthogonal pair).
+const ACC3_RODS: [usize; 3] = [0, 2, 4];
+
+impl ObsBuilder {
+    /// Fails for spaces with a block the robot does not measure.
+    pub fn new(space: ObservationSpace) -> Result<Self> {
+        for b in space.blocks() {
+            if !matches!(
+                b,
+                ObsBlock::Acc6 { gravity: true }
+                    | ObsBlock::Acc3 { gravity: true }
+                    | ObsBlock::Motors
+            ) {
+                bail!(
+                    "observation space {:?}: the robot measures only acc6, acc3 and motors \
+                     (block {b:?} needs the simulator's state)",
+                    space.name()
+                );
+            }
+        }
+        Ok(Self { space })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.space.dim()
+    }
+
+    pub fn space(&self) -> &ObservationSpace {
+        &self.space
+    }
+
+    /// Writes the observation of `frame` into `out` (length [`Self::dim`]).
+    pub fn build(&self, frame: &SensorFrame, out: &mut [f64]) {
+        assert_eq!(out.len(), self.dim(), "observation buffer");
+        let mut i = 0;
+        for &b in self.space.blocks() {
+            match b {
+                ObsBlock::Acc6 { .. } => {
+                    for &a in &frame.acc {
+                        out[i] = a as f64;
+                        i += 1;
+                    }
+                }
+                ObsBlock::Acc3 { .. } => {
+                    for r in ACC3_RODS {
+                        out[i] = frame.acc[r] as f64;
+                        i += 1;
+                    }
+                }
+                ObsBlock::Motors => {
+                    for (o, &e) in out[i..i + CABLES].iter_mut().zip(&frame.encoders) {
+                        *o = e as f64;
+                    }
+                    i += CABLES;
+                }
+                _ => unreachable!("rejected by ObsBuilder::new"),
+            }
+        }
+    }
+}
+
+/// The global policy's mean action f_θ(o), as on evaluation.
+pub struct PolicyPilot {
+    space: ObservationSpace,
+    policy: MlpPolicy,
+    scratch: MlpScratch,
+    /// None until the first version arrives (following a run that has not published yet).
+    version: Option<u64>,
+}
+
+impl PolicyPilot {
+    /// A pilot running `policy` (from a file: version 0).
+    pub fn new(policy: MlpPolicy) -> Result<Self> {
+        let space = ObservationSpace::parse(policy.obs_space())?;
+        check_dims(&policy, &space)?;
+        let scratch = MlpScratch::new(&policy, 1);
+        Ok(Self {
+            space,
+            policy,
+            scratch,
+            version: Some(0),
+        })
+    }
+
+    /// A pilot for the run's architecture that RELAXes until [`Pilot::update_policy`].
+    pub fn awaiting(obs_space: &str, hidden: &[usize]) -> Result<Self> {
+        let space = ObservationSpace::parse(obs_space)?;
+        let policy = MlpPolicy::new(obs_space, space.dim(), hidden, ACTION_DIM, 0);
+        let mut pilot = Self::new(policy)?;
+        pilot.version = None;
+        Ok(pilot)
+    }
+
+    pub fn policy(&self) -> &MlpPolicy {
+        &self.policy
+    }
+}
+
+fn check_dims(policy: &MlpPolicy, space: &ObservationSpace) -> Result<()> {
+    if policy.obs_dim() != space.dim() || policy.action_dim() != ACTION_DIM {
+        bail!(
+            "policy reads {} values and writes {}, but {:?} has {} and the robot {ACTION_DIM}",
+            policy.obs_dim(),
+            policy.action_dim(),
+            space.name(),
+            space.dim()
+        );
+    }
+    Ok(())
+}
+
+impl Pilot for PolicyPilot {
+    fn name(&self) -> &str {
+        "policy"
+    }
+
+    fn obs_space(&self) -> &ObservationSpace {
+        &self.space
+    }
+
+    fn act(
+        &mut self,
+        _t: u64,
+        _frame: &SensorFrame,
+        obs: &[f64],
+        u: &mut [f64; ACTION_DIM],
+    ) -> Decision {
+        if self.version.is_none() {
+            return Decision::Relax;
+        }
+        self.policy.forward(obs, &mut self.scratch, u);
+        Decision::Command
+    }
+
+    fn policy_version(&self) -> Option<u64> {
+        self.version
+    }
+
+    fn update_policy(&mut self, version: u64, params: &[f32]) -> Result<()> {
+        self.policy
+            .load_flat(params)
+            .with_context(|| format!("policy version {version}"))?;
+        self.version = Some(version);
+        Ok(())
+    }
+}
+
+/// Loads a saved policy whose metadata names its observation space (as `tt4-cluster eval`).
+pub fn load_policy_file(path: &Path) -> Result<MlpPolicy> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .with_context(|| format!("{}: not a safetensors file", path.display()))?;
+    let obs_space = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("obs_space").cloned())
+        .with_context(|| format!("{}: metadata field `obs_space` is missing", path.display()))?;
+    let space = ObservationSpace::parse(&obs_space)
+        .with_context(|| format!("{}: metadata field `obs_space`", path.display()))?;
+    let expected = CheckpointExpectation {
+        obs_space,
+        obs_dim: space.dim(),
+        action_dim: ACTION_DIM,
+    };
+    Ok(MlpPolicy::load(path, &expected)?)
+}
