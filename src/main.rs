@@ -40,6 +40,9 @@ enum Command {
     /// (internal) A worker process of a run.
     #[command(hide = true)]
     Worker(cli::cluster::WorkerArgs),
+    /// The paper's studies: observation spaces, and PIGPS vs MDGPS on rough terrain.
+    #[command(subcommand)]
+    Study(cli::study::StudyCommand),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(cli::bench::BenchCommand),
@@ -60,6 +63,7 @@ fn main() -> ExitCode {
         Command::HandTable(a) => cli::sim::hand_table(a),
         Command::Bench(b) => cli::bench::run(b),
         Command::Up(a) => cli::up::up(a),
+        Command::Study(s) => cli::study::study(s),
         Command::Learner(a) => cli::cluster::learner(a),
         Command::Worker(a) => cli::cluster::worker(a),
     };

@@ -8,26 +8,39 @@ fn tmp_path(path: &Path) -> std::path::PathBuf {
     path.with_extension(format!("tmp.{}.png", std::process::id()))
 }
 
-/// Training cost per iteration.
-pub fn training_cost(path: &Path, costs: &[(usize, f64)]) -> Result<()> {
+/// One curve of [`cost_curves`]: a name and (iteration, mean, std) points.
+pub type Curve = (String, Vec<(usize, f64, f64)>);
+
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+/// Training cost per iteration: one line per curve, with a ±std band when std > 0.
+pub fn cost_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
     let tmp = tmp_path(path);
     {
-        let root = BitMapBackend::new(&tmp, (800, 480)).into_drawing_area();
+        let root = BitMapBackend::new(&tmp, (900, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-        let (lo, hi) = costs
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &(_, c)| {
-                (l.min(c), h.max(c))
-            });
+        let pts = curves.iter().flat_map(|c| c.1.iter());
+        let (lo, hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &(_, m, s)| {
+            (l.min(m - s), h.max(m + s))
+        });
         let (lo, hi) = if lo.is_finite() {
             (lo, hi.max(lo + 1e-9))
         } else {
             (0.0, 1.0)
         };
         let pad = 0.05 * (hi - lo);
-        let n = costs.len().max(2);
+        let n = curves.iter().map(|c| c.1.len()).max().unwrap_or(0).max(2);
         let mut chart = ChartBuilder::on(&root)
-            .caption("Training cost per iteration", ("sans-serif", 24))
+            .caption(title, ("sans-serif", 24))
             .margin(16)
             .x_label_area_size(40)
             .y_label_area_size(70)
@@ -39,19 +52,40 @@ pub fn training_cost(path: &Path, costs: &[(usize, f64)]) -> Result<()> {
             .y_desc("mean cost of a rollout")
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .draw_series(LineSeries::new(
-                costs.iter().map(|&(i, c)| (i, c)),
-                BLUE.stroke_width(2),
-            ))
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .draw_series(
-                costs
+        for (i, (name, points)) in curves.iter().enumerate() {
+            let colour = PALETTE[i % PALETTE.len()];
+            if points.iter().any(|p| p.2 > 0.0) {
+                let band: Vec<(usize, f64)> = points
                     .iter()
-                    .map(|&(i, c)| Circle::new((i, c), 4, BLUE.filled())),
-            )
-            .map_err(|e| anyhow!("{e}"))?;
+                    .map(|&(x, m, s)| (x, m + s))
+                    .chain(points.iter().rev().map(|&(x, m, s)| (x, m - s)))
+                    .collect();
+                chart
+                    .draw_series(std::iter::once(Polygon::new(
+                        band,
+                        colour.mix(0.15).filled(),
+                    )))
+                    .map_err(|e| anyhow!("{e}"))?;
+            }
+            chart
+                .draw_series(LineSeries::new(
+                    points.iter().map(|&(x, m, _)| (x, m)),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|e| anyhow!("{e}"))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+        }
+        if curves.len() > 1 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| anyhow!("{e}"))?;
+        }
         root.present().map_err(|e| anyhow!("{e}"))?;
     }
     std::fs::rename(&tmp, path)?;
@@ -59,7 +93,7 @@ pub fn training_cost(path: &Path, costs: &[(usize, f64)]) -> Result<()> {
 }
 
 /// Mean distance per controller with ±std whiskers.
-pub fn distance_bars(path: &Path, bars: &[(&str, f64, f64)], seconds: f64) -> Result<()> {
+pub fn distance_bars(path: &Path, bars: &[(String, f64, f64)], seconds: f64) -> Result<()> {
     let tmp = tmp_path(path);
     {
         let root = BitMapBackend::new(&tmp, (800, 480)).into_drawing_area();
@@ -76,7 +110,7 @@ pub fn distance_bars(path: &Path, bars: &[(&str, f64, f64)], seconds: f64) -> Re
             .y_label_area_size(60)
             .build_cartesian_2d((0..bars.len()).into_segmented(), lo..hi)
             .map_err(|e| anyhow!("{e}"))?;
-        let names: Vec<String> = bars.iter().map(|b| b.0.to_string()).collect();
+        let names: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
         chart
             .configure_mesh()
             .disable_x_mesh()
@@ -87,10 +121,9 @@ pub fn distance_bars(path: &Path, bars: &[(&str, f64, f64)], seconds: f64) -> Re
             .y_desc("distance along the heading (m)")
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
-        let colours = [BLUE, RGBColor(230, 140, 20), RGBColor(120, 120, 120)];
         chart
             .draw_series(bars.iter().enumerate().map(|(i, b)| {
-                let c = colours[i % colours.len()];
+                let c = PALETTE[i % PALETTE.len()];
                 Rectangle::new(
                     [
                         (SegmentValue::Exact(i), 0.0),

@@ -73,20 +73,32 @@ pub fn evaluate_and_write(
     let json = serde_json::to_string_pretty(&results)?;
     write_atomic(&run_dir.path().join("results.json"), json.as_bytes())?;
     let costs = training_costs(run_dir);
-    plots::training_cost(&run_dir.path().join("training_cost.png"), &costs)?;
+    let curve = (
+        "training cost".to_string(),
+        costs.iter().map(|&(i, c)| (i, c, 0.0)).collect(),
+    );
+    plots::cost_curves(
+        &run_dir.path().join("training_cost.png"),
+        "Training cost per iteration",
+        &[curve],
+    )?;
     let c = &results.controllers;
     let bars = [
         (
-            "MDGPS policy",
+            "MDGPS policy".to_string(),
             c.policy.mean_distance_m,
             c.policy.std_distance_m,
         ),
         (
-            "hand-engineered",
+            "hand-engineered".to_string(),
             c.hand.mean_distance_m,
             c.hand.std_distance_m,
         ),
-        ("LQR", c.lqr.mean_distance_m, c.lqr.std_distance_m),
+        (
+            "LQR".to_string(),
+            c.lqr.mean_distance_m,
+            c.lqr.std_distance_m,
+        ),
     ];
     plots::distance_bars(&run_dir.path().join("distance.png"), &bars, seconds)?;
     let fmt_ratio = |r: Option<f64>| {

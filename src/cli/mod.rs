@@ -2,6 +2,7 @@
 pub mod bench;
 pub mod cluster;
 pub mod sim;
+pub mod study;
 pub mod up;
 
 use anyhow::Result;

@@ -1,0 +1,247 @@
+//! `study obs` and `study terrain`: the paper's comparisons (Figs. 5–7 and 9), each one command.
+//! Every (variant, seed) trains MDGPS (or PIGPS) in process, then its global policy rolls for a
+//! short evaluation from each of the six belt bases; the table and plots give mean ± std over seeds.
+
+use crate::plots::{self, Curve};
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use serde::Serialize;
+use std::path::PathBuf;
+use tt4_learner::inprocess;
+use tt4_shared::config::{Algorithm, TrainConfig};
+use tt4_shared::params::TerrainKind;
+use tt4_shared::run::write_atomic;
+
+/// The observation spaces the paper compares.
+pub const PAPER_SPACES: [&str; 8] = [
+    "acc12",
+    "acc3",
+    "acc6",
+    "acc12-nograv",
+    "gravity",
+    "rods",
+    "motors",
+    "rods+motors",
+];
+
+#[derive(Subcommand)]
+pub enum StudyCommand {
+    /// MDGPS with each observation space (Figs. 5–7).
+    Obs(StudyArgs),
+    /// PIGPS vs MDGPS on rough terrain (Fig. 9).
+    Terrain(StudyArgs),
+}
+
+#[derive(Args)]
+pub struct StudyArgs {
+    /// Seeds per variant (0..K).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Training iterations (default: the configuration's).
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Only these variants (comma separated): observation spaces, or mdgps,pigps.
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+    /// Base training configuration (TOML).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seconds of the evaluation rollout from each base.
+    #[arg(long, default_value_t = 5.0)]
+    eval_seconds: f64,
+    /// Output directory.
+    #[arg(long, default_value = "study")]
+    out: PathBuf,
+}
+
+#[derive(Serialize)]
+pub struct VariantResult {
+    pub variant: String,
+    /// Per seed: mean cost per iteration.
+    pub costs: Vec<Vec<f64>>,
+    /// Per seed: mean distance (m) over the six bases in `eval_seconds`.
+    pub distance_m: Vec<f64>,
+    pub mean_distance_m: f64,
+    pub std_distance_m: f64,
+    pub final_cost_mean: f64,
+    pub wall_s: f64,
+}
+
+#[derive(Serialize)]
+pub struct StudyReport {
+    pub study: String,
+    pub seeds: u64,
+    pub iterations: usize,
+    pub eval_seconds: f64,
+    pub variants: Vec<VariantResult>,
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+fn run_variant(
+    name: &str,
+    config: &TrainConfig,
+    seeds: u64,
+    eval_seconds: f64,
+) -> Result<VariantResult> {
+    let t0 = std::time::Instant::now();
+    let mut costs = Vec::new();
+    let mut distance = Vec::new();
+    for seed in 0..seeds {
+        let mut c = config.clone();
+        c.seed = seed;
+        c.validate().with_context(|| format!("variant {name}"))?;
+        let mut curve = Vec::new();
+        let result = inprocess::train_in_process(&c, |s, _| {
+            curve.push(s.report.mean_cost);
+            eprintln!(
+                "  {name} seed {seed} iteration {}: cost {:.3}",
+                s.report.iteration, s.report.mean_cost
+            );
+            Ok(())
+        })?;
+        let rolls =
+            inprocess::evaluate_policy(&c, result.learner.policy(), &c.conditions, eval_seconds)?;
+        let d = rolls.iter().map(|r| r.distance_m).sum::<f64>() / rolls.len().max(1) as f64;
+        eprintln!("  {name} seed {seed}: {d:.3} m in {eval_seconds} s");
+        costs.push(curve);
+        distance.push(d);
+    }
+    let (m, s) = mean_std(&distance);
+    let finals: Vec<f64> = costs.iter().filter_map(|c| c.last().copied()).collect();
+    Ok(VariantResult {
+        variant: name.to_string(),
+        costs,
+        mean_distance_m: m,
+        std_distance_m: s,
+        distance_m: distance,
+        final_cost_mean: mean_std(&finals).0,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+pub fn study(cmd: StudyCommand) -> Result<()> {
+    let (kind, args) = match cmd {
+        StudyCommand::Obs(a) => ("obs", a),
+        StudyCommand::Terrain(a) => ("terrain", a),
+    };
+    if args.seeds == 0 {
+        bail!("--seeds = 0: must be at least 1");
+    }
+    let mut base = match &args.config {
+        Some(p) => TrainConfig::from_toml_file(p)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(i) = args.iterations {
+        base.iterations = i;
+    }
+    let mut variants: Vec<(String, TrainConfig)> = Vec::new();
+    if kind == "obs" {
+        let names: Vec<String> = if args.only.is_empty() {
+            PAPER_SPACES.iter().map(|s| s.to_string()).collect()
+        } else {
+            args.only.clone()
+        };
+        for n in names {
+            let mut c = base.clone();
+            c.obs_space = n.clone();
+            variants.push((n, c));
+        }
+    } else {
+        let names: Vec<String> = if args.only.is_empty() {
+            vec!["mdgps".into(), "pigps".into()]
+        } else {
+            args.only.clone()
+        };
+        for n in names {
+            let mut c = base.clone();
+            c.sim.sim.terrain.kind = TerrainKind::Rough;
+            c.algorithm = match n.as_str() {
+                "mdgps" => Algorithm::Mdgps,
+                "pigps" => Algorithm::Pigps,
+                other => bail!("--only {other}: the terrain study compares mdgps and pigps"),
+            };
+            variants.push((n, c));
+        }
+    }
+    for (n, c) in &variants {
+        c.validate().with_context(|| format!("variant {n}"))?;
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let mut results = Vec::new();
+    for (name, config) in &variants {
+        eprintln!(
+            "study {kind}: {name} ({} seeds × {} iterations)",
+            args.seeds, config.iterations
+        );
+        results.push(run_variant(name, config, args.seeds, args.eval_seconds)?);
+    }
+    let report = StudyReport {
+        study: kind.into(),
+        seeds: args.seeds,
+        iterations: base.iterations,
+        eval_seconds: args.eval_seconds,
+        variants: results,
+    };
+    write_outputs(&args.out, &report)
+}
+
+fn write_outputs(out: &std::path::Path, r: &StudyReport) -> Result<()> {
+    let stem = format!("study-{}", r.study);
+    write_atomic(
+        &out.join(format!("{stem}.json")),
+        serde_json::to_string_pretty(r)?.as_bytes(),
+    )?;
+    let curves: Vec<Curve> = r
+        .variants
+        .iter()
+        .map(|v| {
+            let n = v.costs.iter().map(|c| c.len()).min().unwrap_or(0);
+            let pts = (0..n)
+                .map(|i| {
+                    let (m, s) = mean_std(&v.costs.iter().map(|c| c[i]).collect::<Vec<_>>());
+                    (i, m, s)
+                })
+                .collect();
+            (v.variant.clone(), pts)
+        })
+        .collect();
+    plots::cost_curves(
+        &out.join(format!("{stem}-cost.png")),
+        "Training cost per iteration (mean ± std over seeds)",
+        &curves,
+    )?;
+    let bars: Vec<(String, f64, f64)> = r
+        .variants
+        .iter()
+        .map(|v| (v.variant.clone(), v.mean_distance_m, v.std_distance_m))
+        .collect();
+    plots::distance_bars(
+        &out.join(format!("{stem}-distance.png")),
+        &bars,
+        r.eval_seconds,
+    )?;
+    let mut md = format!(
+        "# Study: {}\n\n{} seeds × {} iterations; distance of the global policy in {} s, mean over the six belt bases.\n\n\
+         | variant | distance (m), mean ± std over seeds | final training cost | wall (s) |\n|---|---|---|---|\n",
+        r.study, r.seeds, r.iterations, r.eval_seconds
+    );
+    for v in &r.variants {
+        md += &format!(
+            "| {} | {:.3} ± {:.3} | {:.3} | {:.0} |\n",
+            v.variant, v.mean_distance_m, v.std_distance_m, v.final_cost_mean, v.wall_s
+        );
+    }
+    md += &format!("\n![cost]({stem}-cost.png)\n![distance]({stem}-distance.png)\n");
+    write_atomic(&out.join(format!("{stem}.md")), md.as_bytes())?;
+    print!("{md}");
+    Ok(())
+}
