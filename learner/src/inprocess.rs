@@ -1,1 +1,292 @@
-//! (in progress)
+//! Sampling and training in one process: every condition's rollouts run with rayon on settled
+//! copies of its start state, invalid rollouts are dropped and counted, and [`Mdgps::iterate`]
+//! learns from the rest. Used by unit tests, tuning (`examples/train.rs`) and `tt4-cluster study`;
+//! the multiprocess cluster runs the same iteration on samples gathered over shared memory.
+
+use crate::mdgps::{IterationReport, Mdgps, start_state, step_cost};
+use anyhow::Result;
+use rayon::prelude::*;
+use serde::Serialize;
+use tt4_shared::config::TrainConfig;
+use tt4_shared::controller::Controller;
+use tt4_shared::controller::policy::{LinearGaussianController, PolicyController};
+use tt4_shared::cost::StepCost;
+use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::obs::ObservationSpace;
+use tt4_shared::rollout::{
+    self, RolloutOptions, RolloutSummary, SampleId, Trajectory, TrajectoryView,
+};
+use tt4_shared::sim::Simulator;
+
+/// One iteration as seen in-process: the learner's report and what the rollouts did.
+#[derive(Clone, Debug, Serialize)]
+pub struct IterationSummary {
+    pub report: IterationReport,
+    /// Mean CoM displacement along the heading of the iteration's valid rollouts, per condition (m).
+    pub distance_m: Vec<f64>,
+}
+
+/// The outcome of [`train_in_process`].
+pub struct TrainResult {
+    pub iterations: Vec<IterationSummary>,
+    /// The learner after the last iteration (policy, local controllers, …).
+    pub learner: Mdgps,
+}
+
+/// Draws every sample of one iteration for `learner`'s current sampling plan.
+pub struct Sampler {
+    starts: Vec<Simulator>,
+    obs: ObservationSpace,
+    cost: StepCost,
+    opts: RolloutOptions,
+}
+
+/// The samples of one iteration: `valid[m]` are condition m's valid trajectories.
+pub struct IterationSamples {
+    pub valid: Vec<Vec<Trajectory>>,
+    pub rejected: usize,
+    pub distance_m: Vec<f64>,
+}
+
+impl Sampler {
+    pub fn new(config: &TrainConfig) -> Result<Self> {
+        let starts = (0..config.conditions.len())
+            .into_par_iter()
+            .map(|m| start_state(config, m))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            starts,
+            obs: config.observation_space()?,
+            cost: step_cost(config),
+            opts: RolloutOptions {
+                steps: config.horizon,
+                obs_noise_std: config.obs_noise_std,
+            },
+        })
+    }
+
+    /// Runs `samples_per_condition` rollouts of every condition with the plan's controller,
+    /// seeded by (run seed, iteration, condition, sample), all in parallel.
+    pub fn sample(&self, learner: &Mdgps) -> IterationSamples {
+        let config = learner.config();
+        let plan = learner.sampling_plan();
+        let (m_, n) = (self.starts.len(), config.samples_per_condition);
+        let jobs: Vec<(usize, usize)> = (0..m_).flat_map(|m| (0..n).map(move |i| (m, i))).collect();
+        let results: Vec<(usize, Trajectory, RolloutSummary)> = jobs
+            .into_par_iter()
+            .map(|(m, i)| {
+                let mut controller: Box<dyn Controller> = if plan.on_policy {
+                    let policy = learner.policy().clone();
+                    Box::new(PolicyController::with_noise(policy, plan.noise_scale))
+                } else {
+                    let law = learner.local_controller(m).clone();
+                    Box::new(LinearGaussianController { law })
+                };
+                let id = SampleId {
+                    run_seed: config.seed,
+                    iteration: plan.iteration as u64,
+                    condition: m as u64,
+                    sample: i as u64,
+                };
+                let mut traj = Trajectory::zeros(self.opts.steps, self.obs.dim());
+                let summary = rollout::sample_into(
+                    &self.starts[m],
+                    controller.as_mut(),
+                    &self.obs,
+                    &self.cost,
+                    self.opts,
+                    id,
+                    traj.buffers(),
+                );
+                (m, traj, summary)
+            })
+            .collect();
+        let mut valid: Vec<Vec<Trajectory>> = (0..m_).map(|_| Vec::with_capacity(n)).collect();
+        let mut distance = vec![0.0; m_];
+        let mut rejected = 0;
+        for (m, traj, summary) in results {
+            if summary.invalid.is_some() {
+                rejected += 1;
+                continue;
+            }
+            distance[m] += summary.distance_m;
+            valid[m].push(traj);
+        }
+        for (d, v) in distance.iter_mut().zip(&valid) {
+            *d /= v.len().max(1) as f64;
+        }
+        IterationSamples {
+            valid,
+            rejected,
+            distance_m: distance,
+        }
+    }
+}
+
+/// Trains a fresh learner for `config.iterations` iterations, calling `on_iteration` after each.
+pub fn train_in_process(
+    config: &TrainConfig,
+    on_iteration: impl FnMut(&IterationSummary, &Mdgps) -> Result<()>,
+) -> Result<TrainResult> {
+    continue_in_process(Mdgps::new(config)?, on_iteration)
+}
+
+/// Continues `learner` (e.g. loaded from a checkpoint) up to its configuration's iteration count.
+pub fn continue_in_process(
+    mut learner: Mdgps,
+    mut on_iteration: impl FnMut(&IterationSummary, &Mdgps) -> Result<()>,
+) -> Result<TrainResult> {
+    let sampler = Sampler::new(learner.config())?;
+    let mut iterations = Vec::new();
+    while learner.iteration() < learner.config().iterations {
+        let samples = sampler.sample(&learner);
+        let views: Vec<Vec<&dyn TrajectoryView>> = samples
+            .valid
+            .iter()
+            .map(|v| v.iter().map(|t| t as &dyn TrajectoryView).collect())
+            .collect();
+        let report = learner.iterate(&views, samples.rejected)?;
+        let summary = IterationSummary {
+            report,
+            distance_m: samples.distance_m,
+        };
+        on_iteration(&summary, &learner)?;
+        iterations.push(summary);
+    }
+    Ok(TrainResult {
+        iterations,
+        learner,
+    })
+}
+
+/// Runs `policy` with its mean action for `seconds` from each of `bases` (settled, heading +x),
+/// in parallel: the evaluation of the paper's 60 s headline.
+pub fn evaluate_policy(
+    config: &TrainConfig,
+    policy: &MlpPolicy,
+    bases: &[usize],
+    seconds: f64,
+) -> Result<Vec<RolloutSummary>> {
+    let obs = config.observation_space()?;
+    let cost = step_cost(config);
+    let opts = RolloutOptions {
+        steps: (seconds / config.sim.sim.control_period_s).round() as usize,
+        obs_noise_std: 0.0,
+    };
+    bases
+        .par_iter()
+        .map(|&base| {
+            let mut sim = Simulator::settled_on(&config.sim, base)?;
+            let mut controller = PolicyController::new(policy.clone());
+            let mut rng = tt4_shared::seed::rollout_rng(config.seed, u64::MAX, base as u64, 0);
+            Ok(rollout::run(
+                &mut sim,
+                &mut controller,
+                &obs,
+                &cost,
+                opts,
+                &mut rng,
+                None,
+            ))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// 2 conditions × 3 samples × T = 10, a small network and short S-steps.
+    pub(crate) fn tiny_config() -> TrainConfig {
+        let mut c = TrainConfig {
+            iterations: 2,
+            horizon: 10,
+            samples_per_condition: 3,
+            conditions: vec![0, 5],
+            hidden: vec![16, 16],
+            ..TrainConfig::default()
+        };
+        c.s_step.iterations = 200;
+        c.dynamics.prior.max_clusters = 4;
+        c.policy_prior.max_clusters = 4;
+        c
+    }
+
+    /// Large enough for both GMM priors to be fitted (more points than their dimension + 2).
+    pub(crate) fn small_config() -> TrainConfig {
+        TrainConfig {
+            horizon: 20,
+            samples_per_condition: 8,
+            ..tiny_config()
+        }
+    }
+
+    fn deterministic_part(r: &IterationReport) -> String {
+        let mut r = r.clone();
+        r.seconds = Default::default();
+        serde_json::to_string(&r).unwrap()
+    }
+
+    #[test]
+    fn two_iterations_on_a_tiny_problem_report_finite_costs() {
+        let config = tiny_config();
+        let mut seen = 0;
+        let result = train_in_process(&config, |s, learner| {
+            seen += 1;
+            assert_eq!(learner.iteration(), s.report.iteration + 1);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(seen, 2);
+        let reports: Vec<_> = result.iterations.iter().map(|s| &s.report).collect();
+        assert!(!reports[0].on_policy && reports[1].on_policy);
+        for r in reports {
+            assert_eq!(r.cost.len(), 2);
+            assert!(r.cost.iter().all(|c| c.is_finite()) && r.mean_cost.is_finite());
+            assert!(
+                r.kl.iter()
+                    .all(|k| k.is_some_and(|k| k.is_finite() && k >= 0.0))
+            );
+            assert!(r.eta.iter().all(|e| e.is_finite() && *e > 0.0));
+            assert!(r.s_step_loss.is_finite() && r.s_step_loss <= r.s_step_loss_start);
+            assert_eq!(r.samples_used + r.samples_rejected, 6);
+        }
+        assert_eq!(result.learner.policy().iteration, 2);
+    }
+
+    #[test]
+    fn the_same_config_gives_identical_reports() {
+        let config = small_config();
+        let run = || {
+            let r = train_in_process(&config, |_, _| Ok(())).unwrap();
+            let reports: Vec<String> = r
+                .iterations
+                .iter()
+                .map(|s| deterministic_part(&s.report))
+                .collect();
+            (reports, r.learner.policy().flat_params().to_vec())
+        };
+        let (a, b) = (run(), run());
+        assert_eq!(a.0, b.0);
+        assert_eq!(a.1, b.1, "final policy parameters");
+        let mut other = config.clone();
+        other.seed = 1;
+        let c = train_in_process(&other, |_, _| Ok(())).unwrap();
+        assert_ne!(
+            deterministic_part(&c.iterations[0].report),
+            a.0[0],
+            "the seed matters"
+        );
+    }
+
+    #[test]
+    fn pigps_runs_without_dynamics() {
+        let mut config = tiny_config();
+        config.algorithm = tt4_shared::config::Algorithm::Pigps;
+        let r = train_in_process(&config, |_, _| Ok(())).unwrap();
+        for s in &r.iterations {
+            assert!(s.report.kl.iter().all(Option::is_none));
+            assert!(s.report.mean_cost.is_finite() && s.report.s_step_loss.is_finite());
+        }
+    }
+}

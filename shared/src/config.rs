@@ -252,6 +252,8 @@ pub struct TrainConfig {
     pub cost: CostParams,
     pub sim: SimConfig,
     pub dynamics: DynamicsParams,
+    /// The policy-linearisation prior, one GMM over every condition's current samples; its
+    /// `max_samples` (default 100) counts trajectories over all conditions.
     pub policy_prior: PriorParams,
     pub c_step: CStepParams,
     pub s_step: SStepParams,
@@ -276,7 +278,10 @@ impl Default for TrainConfig {
             cost: CostParams::default(),
             sim: SimConfig::default(),
             dynamics: DynamicsParams::default(),
-            policy_prior: PriorParams::default(),
+            policy_prior: PriorParams {
+                max_samples: 100,
+                ..PriorParams::default()
+            },
             c_step: CStepParams::default(),
             s_step: SStepParams::default(),
             pi2: Pi2Params::default(),
