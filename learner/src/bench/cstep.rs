@@ -192,11 +192,7 @@ pub fn run(config: &CStepBenchConfig) -> CStepBenchReport {
     let (nx, nu, horizon) = (config.dim_x, config.dim_u, config.horizon);
     let repeats = config.repeats.max(1);
     let penalty = KlPenalty::new(&target);
-    let aug = Augmentation {
-        penalty: &penalty,
-        eta: 1.0,
-        max_ent: 0.0,
-    };
+    let aug = Augmentation::new(&penalty, 1.0, 0.0);
     let mut ws = LqgWorkspace::new(nx, nu);
     let mut out = target.clone();
     let mut pass_ms = Vec::with_capacity(repeats);
