@@ -144,7 +144,9 @@ impl Default for DynamicsBenchConfig {
     }
 }
 
-/// Timings (s) and the reference ratios (reference time / ours; > 1 means faster).
+/// Wall times (s, minimum over the repeats), the process CPU time of the same runs (s, all
+/// threads, from /proc/self/stat: 10 ms resolution; robust to other load on a shared machine) and
+/// the reference ratios (reference wall time / ours; > 1 means faster).
 #[derive(Clone, Debug, Serialize)]
 pub struct DynamicsBenchReport {
     pub config: DynamicsBenchConfig,
@@ -155,17 +157,22 @@ pub struct DynamicsBenchReport {
     pub gmm_clusters: usize,
     /// First update of a fresh prior on all conditions' samples (initialisation + EM).
     pub gmm_update_all_cold_s: f64,
+    pub gmm_update_all_cold_cpu_s: f64,
     pub gmm_update_all_cold_em: EmReport,
     /// The next update with a new batch of samples of all conditions (warm start).
     pub gmm_update_all_warm_s: f64,
+    pub gmm_update_all_warm_cpu_s: f64,
     pub gmm_update_all_warm_em: EmReport,
     /// A fresh prior on one condition's samples: the reference's per-condition workload.
     pub gmm_update_one_condition_s: f64,
+    pub gmm_update_one_condition_cpu_s: f64,
     pub gmm_update_one_condition_em: EmReport,
     /// Dynamics fits of all conditions (rayon over conditions) with the warm prior.
     pub dynamics_fit_all_s: f64,
+    pub dynamics_fit_all_cpu_s: f64,
     /// One condition's dynamics fit, sequential on one thread.
     pub dynamics_fit_one_condition_s: f64,
+    pub dynamics_fit_one_condition_cpu_s: f64,
     /// Sanity: mean relative error of F_t for condition 0.
     pub fm_relative_error: f64,
     pub reference_gmm_update_per_condition_s: f64,
@@ -178,17 +185,37 @@ pub struct DynamicsBenchReport {
     pub speedup_dynamics_one_condition: f64,
 }
 
-/// Minimum wall time over `repeats` runs of `f`, with the last result.
-fn time_min<R>(repeats: usize, mut f: impl FnMut() -> R) -> (f64, R) {
-    let mut best = f64::INFINITY;
-    let mut out = None;
+/// User + system CPU time of this process (s), or NaN where /proc/self/stat is unavailable.
+fn process_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th, in
+    // clock ticks (USER_HZ, 100 on Linux).
+    let fields: Vec<&str> = stat
+        .rsplit(')')
+        .next()
+        .unwrap_or("")
+        .split_whitespace()
+        .collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Minimum wall and CPU time over `repeats` runs of `f`, with the last result.
+fn time_min<R>(repeats: usize, mut f: impl FnMut() -> R) -> (f64, f64, R) {
+    let (mut wall, mut cpu, mut out) = (f64::INFINITY, f64::INFINITY, None);
     for _ in 0..repeats.max(1) {
-        let start = Instant::now();
-        let r = f();
-        best = best.min(start.elapsed().as_secs_f64());
-        out = Some(r);
+        let (start, cpu0) = (Instant::now(), process_cpu_s());
+        out = Some(f());
+        wall = wall.min(start.elapsed().as_secs_f64());
+        // Whole ticks: round away the binary fractions of 0.01 s.
+        cpu = cpu.min(((process_cpu_s() - cpu0) * 100.0).round() / 100.0);
     }
-    (best, out.expect("at least one run"))
+    (wall, cpu, out.expect("at least one run"))
 }
 
 fn sample_refs(batch: &[Vec<(Mat<f64>, Mat<f64>)>]) -> Vec<SampleRef<'_>> {
@@ -213,17 +240,17 @@ pub fn run(config: &DynamicsBenchConfig) -> DynamicsBenchReport {
     let (first_refs, second_refs) = (sample_refs(&first), sample_refs(&second));
     let prior_cfg = DynamicsPriorConfig::default();
 
-    let (cold_s, (cold_em, _)) = time_min(c.repeats, || {
+    let (cold_s, cold_cpu, (cold_em, _)) = time_min(c.repeats, || {
         let mut prior = DynamicsPrior::new(prior_cfg, c.seed);
         (prior.update(&first_refs).expect("cold GMM update"), prior)
     });
     let mut prior = DynamicsPrior::new(prior_cfg, c.seed);
     prior.update(&first_refs).expect("cold GMM update");
-    let (warm_s, (warm_em, prior)) = time_min(c.repeats, || {
+    let (warm_s, warm_cpu, (warm_em, prior)) = time_min(c.repeats, || {
         let mut p = prior.clone();
         (p.update(&second_refs).expect("warm GMM update"), p)
     });
-    let (one_s, one_em) = time_min(c.repeats, || {
+    let (one_s, one_cpu, one_em) = time_min(c.repeats, || {
         let mut p = DynamicsPrior::new(prior_cfg, c.seed);
         p.update(&first_refs[..c.samples_per_condition])
             .expect("one-condition GMM update")
@@ -242,10 +269,10 @@ pub fn run(config: &DynamicsBenchConfig) -> DynamicsBenchReport {
         .zip(&us)
         .map(|(x, u)| ConditionSamples { x, u })
         .collect();
-    let (all_s, fits) = time_min(c.repeats, || {
+    let (all_s, all_cpu, fits) = time_min(c.repeats, || {
         fit_dynamics_conditions(&conds, &prior, REGULARISATION).expect("dynamics fit")
     });
-    let (fit_one_s, _) = time_min(c.repeats, || {
+    let (fit_one_s, fit_one_cpu, _) = time_min(c.repeats, || {
         fit_dynamics(&xs[0], &us[0], &prior, 0, REGULARISATION).expect("dynamics fit")
     });
 
@@ -261,13 +288,18 @@ pub fn run(config: &DynamicsBenchConfig) -> DynamicsBenchReport {
         gmm_dim: gmm.dim(),
         gmm_clusters: gmm.num_clusters(),
         gmm_update_all_cold_s: cold_s,
+        gmm_update_all_cold_cpu_s: cold_cpu,
         gmm_update_all_cold_em: cold_em,
         gmm_update_all_warm_s: warm_s,
+        gmm_update_all_warm_cpu_s: warm_cpu,
         gmm_update_all_warm_em: warm_em,
         gmm_update_one_condition_s: one_s,
+        gmm_update_one_condition_cpu_s: one_cpu,
         gmm_update_one_condition_em: one_em,
         dynamics_fit_all_s: all_s,
+        dynamics_fit_all_cpu_s: all_cpu,
         dynamics_fit_one_condition_s: fit_one_s,
+        dynamics_fit_one_condition_cpu_s: fit_one_cpu,
         fm_relative_error: relative_fm_error(&fits[0], sys.fm().as_ref()),
         reference_gmm_update_per_condition_s: REFERENCE_GMM_UPDATE_PER_CONDITION_S,
         reference_dynamics_fit_per_condition_s: REFERENCE_DYNAMICS_FIT_PER_CONDITION_S,
@@ -298,6 +330,10 @@ mod tests {
         assert_eq!((r.gmm_dim, r.gmm_points), (14, 2 * 20 * 7));
         assert!(r.fm_relative_error < 0.1, "F error {}", r.fm_relative_error);
         assert!(r.speedup_dynamics_all.is_finite() && r.gmm_update_all_warm_em.iterations > 0);
+        assert!(
+            r.dynamics_fit_all_cpu_s >= 0.0,
+            "CPU time from /proc/self/stat"
+        );
         serde_json::to_string(&r).expect("report serialises");
     }
 }
