@@ -14,7 +14,9 @@
 //! - **Reboot**: kept. A cluster whose mass drops below 1e-4/K gets uniform weights (the global
 //!   moments) but keeps its tiny mass, so the reboot cannot make the next log-likelihood drop.
 //! - **N for the prior**: the reference records N only at initialisation; we record it at every
-//!   update, so `n0 = (N − 2 − D)/N` reflects the data the mixture was last fitted to.
+//!   update, so `n0 = (N − 2 − D)/N` reflects the data the mixture was last fitted to. It is
+//!   floored at 0: with N < D + 2 points the reference's negative n0 can make the posterior
+//!   covariance of a small batch indefinite.
 //! - **Moments**: Φ = Σ_k w_k (Σ_k + (μ_k − μ̄)(μ_k − μ̄)ᵀ), equal in exact arithmetic to the
 //!   reference's `(μ_k − μ̄)μ_kᵀ` form, accumulated from second moments about the mixture mean.
 //!   Clusters with mean responsibility below 1e-12 are skipped (a relative change below 1e-10),
@@ -301,7 +303,7 @@ impl GroupedInference<'_> {
                 -1.0,
                 Par::Seq,
             );
-            (o.m, o.n0) = (1.0, (n - 2.0 - d as f64) / n);
+            (o.m, o.n0) = (1.0, ((n - 2.0 - d as f64) / n).max(0.0));
         }
     }
 }
@@ -442,7 +444,7 @@ impl Gmm {
     }
 
     /// The NIW prior for the batch `pts` (rows = points): the mixture's moments weighted by the
-    /// mean posterior responsibilities of the points, with m = 1 and n0 = (N − 2 − D)/N.
+    /// mean posterior responsibilities of the points, with m = 1 and n0 = max(0, (N − 2 − D)/N).
     pub fn inference(&self, pts: MatRef<'_, f64>) -> Result<NiwPrior, GmmError> {
         let mut prior = NiwPrior::zeros(self.dim());
         self.inference_grouped(pts, pts.nrows())?
@@ -917,6 +919,14 @@ mod tests {
             assert!((prior.mu0[0] - mu).abs() < 1e-12 && (prior.phi[(0, 0)] - phi).abs() < 1e-12);
             assert!((prior.n0 - 7.0 / 10.0).abs() < 1e-15);
         }
+        // Fitted to N = 2 < D + 2 points: n0 = −1/2 is floored at 0.
+        let few = mixture_1d(&[-5.0, 5.0], &[1.0, 4.0], &[0.5, 0.5], 2);
+        assert_eq!(
+            few.inference(Mat::from_fn(1, 1, |_, _| 0.0).as_ref())
+                .unwrap()
+                .n0,
+            0.0
+        );
     }
 
     #[test]
