@@ -108,7 +108,7 @@ pub fn distance_bars(path: &Path, bars: &[(String, f64, f64)], seconds: f64) -> 
             .margin(16)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d((0..bars.len()).into_segmented(), lo..hi)
+            .build_cartesian_2d((0..bars.len().saturating_sub(1)).into_segmented(), lo..hi)
             .map_err(|e| anyhow!("{e}"))?;
         let names: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
         chart
@@ -124,13 +124,15 @@ pub fn distance_bars(path: &Path, bars: &[(String, f64, f64)], seconds: f64) -> 
         chart
             .draw_series(bars.iter().enumerate().map(|(i, b)| {
                 let c = PALETTE[i % PALETTE.len()];
-                Rectangle::new(
+                let mut bar = Rectangle::new(
                     [
                         (SegmentValue::Exact(i), 0.0),
                         (SegmentValue::Exact(i + 1), b.1),
                     ],
                     c.mix(0.8).filled(),
-                )
+                );
+                bar.set_margin(0, 0, 24, 24);
+                bar
             }))
             .map_err(|e| anyhow!("{e}"))?;
         chart
