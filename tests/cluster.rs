@@ -283,3 +283,38 @@ fn bad_configuration_is_rejected_with_its_name() {
         "nothing half-written"
     );
 }
+
+#[test]
+fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    // A tight strain limit: the most strained exploratory rollouts are flagged by the simulator
+    // (a real blow-up check, not an injected fault), the rest train as usual.
+    let cfg = tiny_config(tmp.path(), 2, "[sim.sim]\nmax_cable_strain = 0.16");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("horizon = 10", "horizon = 20")
+        .replace("samples_per_condition = 3", "samples_per_condition = 8");
+    std::fs::write(&cfg, text).unwrap();
+    run_ok({
+        let mut c = up(&["--workers", "2", "--no-eval"]);
+        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        c
+    });
+    let m = metrics(&run);
+    assert_eq!(m.len(), 2);
+    let mut rejected = 0;
+    for line in &m {
+        let r = line["rollouts_rejected"].as_u64().unwrap();
+        assert_eq!(line["report"]["samples_rejected"].as_u64().unwrap(), r);
+        assert_eq!(
+            line["report"]["samples_used"].as_u64().unwrap() + r,
+            16,
+            "used + rejected = all"
+        );
+        rejected += r;
+    }
+    assert!(rejected > 0, "the strain limit flags some rollouts");
+    let log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
+    assert!(log.contains("rollout rejected"), "rejections are logged");
+}

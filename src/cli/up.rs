@@ -261,6 +261,11 @@ fn train(
                     run_dir.path().display()
                 );
             }
+            Event::Exited { role, status, .. } if status.success() => {
+                // A clean exit: the learner's shutdown reached this worker before the learner's
+                // own exit reached us. Not a crash.
+                sup.exited(role);
+            }
             Event::Exited { role, pid, status } => {
                 sup.exited(role);
                 let why = supervisor::describe(&status);
