@@ -149,13 +149,14 @@ impl RobotLink {
     }
 
     /// Waits until `deadline` for a valid sensor frame; once one arrives, also takes whatever
-    /// else is already queued and returns the newest valid frame.
+    /// else is already queued and returns the newest valid frame. A deadline already past still
+    /// takes what is queued.
     pub fn receive_newest(&mut self, deadline: Instant) -> io::Result<Option<Received>> {
         let mut newest = None;
         while newest.is_none() {
             let now = Instant::now();
             if now >= deadline {
-                return Ok(None);
+                return Ok(self.drain_into(None));
             }
             self.socket.set_read_timeout(Some(deadline - now))?;
             match self.socket.recv_from(&mut self.recv_buf) {
