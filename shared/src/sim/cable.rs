@@ -79,9 +79,12 @@ mod tests {
         // Speed limit: 0.15 m/s · 1 ms.
         assert!((c.advance_motor(0.6, 0.0, 0.6) - 0.59985).abs() < 1e-12);
         // Tension cap: the target is raised so k (l − target) ≤ T_max.
-        let l = 3.0;
+        // (a 2.3 m cable: its capped target 0.358 m lies inside the window).
+        let l = 2.3;
         let capped = l - 1000.0 / 515.0;
-        assert!(c.advance_motor(capped, 0.0, l) >= capped - 1e-12);
+        assert!((0.01..0.70).contains(&capped));
+        assert!((c.advance_motor(capped, 0.0, l) - capped).abs() < 1e-12);
+        assert!((c.advance_motor(capped + 0.01, 0.0, l) - (capped + 0.01 - 0.00015)).abs() < 1e-12);
         // Window.
         assert_eq!(c.advance_motor(0.0101, 0.0, 0.3), 0.01);
         assert_eq!(c.advance_motor(0.6999, 5.0, 0.3), 0.70);

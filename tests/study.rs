@@ -1,0 +1,50 @@
+//! A small `study obs` (1 seed, 2 iterations, 2 observation spaces) as real processes: the table,
+//! JSON and plots it promises.
+
+use std::process::Command;
+
+#[test]
+fn small_observation_study_writes_its_table_and_plots() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "iterations = 2\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nhidden = [32, 32]\n",
+    )
+    .unwrap();
+    let out_dir = tmp.path().join("study");
+    let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
+        .args(["study", "obs", "--seeds", "1", "--only", "acc3,rods", "--eval-seconds", "2"])
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("study-obs.json")).unwrap()).unwrap();
+    let variants = report["variants"].as_array().unwrap();
+    assert_eq!(variants.len(), 2);
+    for (v, name) in variants.iter().zip(["acc3", "rods"]) {
+        assert_eq!(v["variant"], name);
+        assert_eq!(v["costs"][0].as_array().unwrap().len(), 2, "one cost per iteration");
+        assert!(v["mean_distance_m"].as_f64().unwrap().is_finite());
+    }
+    let table = std::fs::read_to_string(out_dir.join("study-obs.md")).unwrap();
+    assert!(table.contains("| acc3 |") && table.contains("| rods |"), "{table}");
+    for png in ["study-obs-cost.png", "study-obs-distance.png"] {
+        assert_eq!(&std::fs::read(out_dir.join(png)).unwrap()[..4], b"\x89PNG");
+    }
+    // An unknown observation space is rejected by name.
+    let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
+        .args(["study", "obs", "--seeds", "1", "--only", "sonar"])
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(tmp.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sonar"));
+}
