@@ -5,17 +5,15 @@ use anyhow::{Result, bail};
 use clap::Args;
 use std::path::PathBuf;
 
+/// What `sim` and `eval` share: the controller, the rollout and the world.
 #[derive(Args)]
-pub struct SimArgs {
+pub struct RunArgs {
     /// Controller: hand or lqr.
     #[arg(long, default_value = "hand")]
     controller: String,
     /// A saved policy (safetensors) instead of --controller.
     #[arg(long)]
     policy: Option<PathBuf>,
-    /// Closed base face to start on (0, 2, 5, 7, 8, 10, 13, 15).
-    #[arg(long, default_value_t = 0)]
-    base: usize,
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
     /// flat or rough.
@@ -31,22 +29,38 @@ pub struct SimArgs {
     json: bool,
 }
 
+impl RunArgs {
+    /// Checks the flags and resolves the controller and the simulator configuration.
+    fn resolve(&self) -> Result<(ControllerSpec, tt4_shared::params::SimConfig)> {
+        if !(self.seconds.is_finite() && self.seconds > 0.0) {
+            bail!("--seconds = {}: must be a number > 0", self.seconds);
+        }
+        let spec = match &self.policy {
+            Some(p) => ControllerSpec::Policy(p.clone()),
+            None => ControllerSpec::parse(&self.controller)?,
+        };
+        let config = super::sim_config(
+            self.config.as_deref(),
+            self.terrain.as_deref(),
+            Some(self.seed),
+        )?;
+        Ok((spec, config))
+    }
+}
+
+#[derive(Args)]
+pub struct SimArgs {
+    /// Closed base face to start on (0, 2, 5, 7, 8, 10, 13, 15).
+    #[arg(long, default_value_t = 0)]
+    base: usize,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
 #[derive(Args)]
 pub struct EvalArgs {
-    #[arg(long, default_value = "hand")]
-    controller: String,
-    #[arg(long)]
-    policy: Option<PathBuf>,
-    #[arg(long, default_value_t = 60.0)]
-    seconds: f64,
-    #[arg(long)]
-    terrain: Option<String>,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    #[arg(long)]
-    config: Option<PathBuf>,
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 #[derive(Args)]
@@ -57,30 +71,14 @@ pub struct HandTableArgs {
     json: bool,
 }
 
-fn spec(controller: &str, policy: Option<PathBuf>) -> Result<ControllerSpec> {
-    match policy {
-        Some(p) => Ok(ControllerSpec::Policy(p)),
-        None => ControllerSpec::parse(controller),
-    }
-}
-
-fn check_seconds(seconds: f64) -> Result<()> {
-    if !(seconds.is_finite() && seconds > 0.0) {
-        bail!("--seconds = {seconds}: must be a number > 0");
-    }
-    Ok(())
-}
-
 pub fn sim(a: SimArgs) -> Result<()> {
-    check_seconds(a.seconds)?;
-    let spec = spec(&a.controller, a.policy)?;
-    let config = super::sim_config(a.config.as_deref(), a.terrain.as_deref(), Some(a.seed))?;
-    let r = eval::run_from_base(&spec, &config, a.base, a.seconds, a.seed)?;
-    if a.json {
+    let (spec, config) = a.run.resolve()?;
+    let r = eval::run_from_base(&spec, &config, a.base, a.run.seconds, a.run.seed)?;
+    if a.run.json {
         super::print_json(&serde_json::json!({
             "controller": spec.label(),
             "base": a.base,
-            "seconds": a.seconds,
+            "seconds": a.run.seconds,
             "distance_m": r.distance_m,
             "transitions": r.transitions(),
             "faces": r.faces,
@@ -92,7 +90,7 @@ pub fn sim(a: SimArgs) -> Result<()> {
             "{} from base {} for {} s: {:.3} m along the heading, {} face transitions",
             spec.label(),
             a.base,
-            a.seconds,
+            a.run.seconds,
             r.distance_m,
             r.transitions()
         );
@@ -109,11 +107,9 @@ pub fn sim(a: SimArgs) -> Result<()> {
 }
 
 pub fn eval(a: EvalArgs) -> Result<()> {
-    check_seconds(a.seconds)?;
-    let spec = spec(&a.controller, a.policy)?;
-    let config = super::sim_config(a.config.as_deref(), a.terrain.as_deref(), Some(a.seed))?;
-    let report = eval::evaluate(&spec, &config, a.seconds, a.seed)?;
-    if a.json {
+    let (spec, config) = a.run.resolve()?;
+    let report = eval::evaluate(&spec, &config, a.run.seconds, a.run.seed)?;
+    if a.run.json {
         super::print_json(&report)
     } else {
         print!("{}", report.table());
