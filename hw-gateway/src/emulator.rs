@@ -129,6 +129,10 @@ pub struct EmulatorReport {
 /// A datagram in flight.
 type Datagram = (SocketAddr, usize, [u8; MAX_FRAME_LEN]);
 
+/// How long before a due time the emulator stops trusting socket timeouts, and its poll step.
+const PRECISE_WINDOW: Duration = Duration::from_millis(5);
+const PRECISE_POLL: Duration = Duration::from_micros(200);
+
 /// Most link events kept (they are transitions, so a run rarely has more than a few).
 const MAX_EVENTS: usize = 4096;
 
@@ -279,6 +283,10 @@ impl Emulator {
     }
 
     /// Receives, delays and delivers datagrams until `until`.
+    ///
+    /// A socket timeout only wakes on the kernel's tick (several ms late), so the last
+    /// [`PRECISE_WINDOW`] before each due time is waited out in short sleeps between
+    /// non-blocking reads: emulated latencies and cycles stay accurate to a fraction of a ms.
     fn serve_until(&mut self, until: Instant) -> Result<()> {
         let mut buf = [0u8; MAX_FRAME_LEN + 1];
         loop {
@@ -294,24 +302,39 @@ impl Emulator {
             if wake <= now {
                 continue;
             }
-            self.socket.set_read_timeout(Some(wake - now))?;
+            let wait = wake - now;
+            let precise = wait <= PRECISE_WINDOW;
+            if precise {
+                self.socket.set_nonblocking(true)?;
+            } else {
+                self.socket.set_nonblocking(false)?;
+                self.socket.set_read_timeout(Some(wait - PRECISE_WINDOW))?;
+            }
             match self.socket.recv_from(&mut buf) {
-                Ok((n, from)) => {
-                    if n > MAX_FRAME_LEN {
-                        self.report.rejected.malformed += 1;
-                    } else if self.lost() {
-                        self.report.gateway_frames_lost += 1;
-                    } else {
-                        let mut d = [0u8; MAX_FRAME_LEN];
-                        d[..n].copy_from_slice(&buf[..n]);
-                        self.inbound.push(now + self.latency_delay(), (from, n, d));
+                Ok((n, from)) => self.arrived(&buf[..n], from),
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                    if precise {
+                        std::thread::sleep(wait.min(PRECISE_POLL));
                     }
                 }
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
                 Err(e) if e.kind() == ErrorKind::ConnectionRefused => {}
                 Err(e) => return Err(e).context("emulated robot: receiving"),
             }
+        }
+    }
+
+    /// A datagram reached the robot's antenna: lose it, or deliver it after the latency.
+    fn arrived(&mut self, bytes: &[u8], from: SocketAddr) {
+        if bytes.len() > MAX_FRAME_LEN {
+            self.report.rejected.malformed += 1;
+        } else if self.lost() {
+            self.report.gateway_frames_lost += 1;
+        } else {
+            let mut d = [0u8; MAX_FRAME_LEN];
+            d[..bytes.len()].copy_from_slice(bytes);
+            let due = Instant::now() + self.latency_delay();
+            self.inbound.push(due, (from, bytes.len(), d));
         }
     }
 

@@ -17,9 +17,13 @@
 //! - X: node positions and velocities are not observed (NaN), except that the first columns carry
 //!   the cycle's timing ([`x_col`]); `x[72..96]` are the encoder rest lengths (m), as in the state.
 
-use crate::gateway::{CycleHook, CycleKind, CycleRecord, Gateway};
+use crate::gateway::{
+    self, CycleHook, CycleKind, CycleRecord, Gateway, GatewayConfig, GatewayReport,
+};
+use crate::pilot::{Pilot, PolicyPilot};
+use crate::signal::StopSignal;
 use anyhow::{Context, Result, bail};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::ffi::OsString;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -103,6 +107,47 @@ impl RunInfo {
         };
         Ok(domain.with_ipc_config(ipc)?)
     }
+}
+
+/// What a follow run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct FollowReport {
+    pub gateway: GatewayReport,
+    pub policies_received: u64,
+    pub trajectories_sent: u64,
+    /// Cycles not logged because the IPC thread fell behind.
+    pub rows_dropped: u64,
+}
+
+/// Runs the gateway on the policy of the cluster run in `run_dir` until `stop` (or
+/// `max_cycles`), publishing `horizon`-row trajectories back to it.
+pub fn follow(
+    mut config: GatewayConfig,
+    run_dir: &Path,
+    horizon: usize,
+    stop: &StopSignal,
+    max_cycles: Option<u64>,
+) -> Result<FollowReport> {
+    let run = RunInfo::load(run_dir)?;
+    let pilot = PolicyPilot::awaiting(&run.obs_space, &run.hidden)?;
+    let dim_o = pilot.obs_space().dim();
+    if config.log_every == 0 {
+        config.log_every = 600;
+    }
+    let mut gateway = Gateway::new(config, Box::new(pilot))?;
+    let mut follower = Follower::start(&run, dim_o, horizon)?;
+    let status = follower.status();
+    tracing::info!(prefix = %run.ipc_prefix, obs = %run.obs_space, "following the cluster run");
+    let result = gateway::run(&mut gateway, stop, Some(&mut follower), max_cycles);
+    let finished = follower.finish();
+    let gateway = result?;
+    finished?;
+    Ok(FollowReport {
+        gateway,
+        policies_received: status.policies_received.load(Ordering::Relaxed),
+        trajectories_sent: status.trajectories_sent.load(Ordering::Relaxed),
+        rows_dropped: status.rows_dropped.load(Ordering::Relaxed),
+    })
 }
 
 /// The arguments `tt4-cluster up --gateway URL` passes to its own executable to start the
@@ -204,8 +249,9 @@ impl Follower {
         })
     }
 
-    pub fn status(&self) -> &FollowStatus {
-        &self.status
+    /// The counters, shared with the IPC thread.
+    pub fn status(&self) -> Arc<FollowStatus> {
+        self.status.clone()
     }
 
     /// Stops the IPC thread after it published what it holds.

@@ -223,3 +223,73 @@ pub fn load_policy_file(path: &Path) -> Result<MlpPolicy> {
     };
     Ok(MlpPolicy::load(path, &expected)?)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::emulator::read_sensors;
+    use crate::protocol::Header;
+    use tt4_shared::params::SimConfig;
+    use tt4_shared::sim::Simulator;
+
+    #[test]
+    fn frame_observations_equal_the_simulators_for_every_measurable_space() {
+        let config = SimConfig::default();
+        let mut sim = Simulator::settled_on(&config, 5).unwrap();
+        let mut u = [config.robot.nominal_rest_length_m(); ACTION_DIM];
+        u[3] = 0.3;
+        for _ in 0..5 {
+            sim.step_control(&u);
+        }
+        let acc6 = ObservationSpace::parse("acc6").unwrap();
+        let (acc, encoders) = read_sensors(&sim, &acc6, &[0.0; ACTION_DIM]);
+        let frame = SensorFrame {
+            header: Header::default(),
+            acc,
+            encoders,
+            status: 0,
+            battery_v: 12.0,
+        };
+        for name in ["acc6", "acc3", "motors", "acc6+motors", "motors+acc3"] {
+            let space = ObservationSpace::parse(name).unwrap();
+            let mut want = vec![0.0; space.dim()];
+            space.observe(&sim, &mut want);
+            let builder = ObsBuilder::new(space).unwrap();
+            let mut got = vec![0.0; builder.dim()];
+            builder.build(&frame, &mut got);
+            for (g, w) in got.iter().zip(&want) {
+                // The frame carries f32.
+                assert!(
+                    (g - w).abs() <= 1e-6 * w.abs().max(1.0),
+                    "{name}: {got:?} vs {want:?}"
+                );
+            }
+        }
+        for name in ["rods", "gravity", "acc12", "acc6-nograv"] {
+            let err = ObsBuilder::new(ObservationSpace::parse(name).unwrap()).unwrap_err();
+            assert!(err.to_string().contains("measures only"), "{name}: {err}");
+        }
+    }
+
+    #[test]
+    fn an_awaiting_policy_pilot_relaxes_until_its_first_version() {
+        let mut p = PolicyPilot::awaiting("acc6", &[8]).unwrap();
+        let frame = SensorFrame {
+            header: Header::default(),
+            acc: [0.0; 6],
+            encoders: [0.6; ACTION_DIM],
+            status: 0,
+            battery_v: 12.0,
+        };
+        let mut u = [0.0; ACTION_DIM];
+        assert_eq!(p.act(0, &frame, &[0.0; 6], &mut u), Decision::Relax);
+        let source = MlpPolicy::new("acc6", 6, &[8], ACTION_DIM, 4);
+        assert!(p.update_policy(1, &source.flat_params()[1..]).is_err());
+        p.update_policy(7, source.flat_params()).unwrap();
+        assert_eq!(p.policy_version(), Some(7));
+        assert_eq!(p.act(1, &frame, &[0.0; 6], &mut u), Decision::Command);
+        let mut want = [0.0; ACTION_DIM];
+        source.forward(&[0.0; 6], &mut MlpScratch::new(&source, 1), &mut want);
+        assert_eq!(u, want);
+    }
+}

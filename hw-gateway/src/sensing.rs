@@ -98,3 +98,47 @@ fn unit3(a: [f64; 3]) -> [f64; 3] {
 fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tt4_shared::geometry::CLOSED_FACES;
+    use tt4_shared::obs::ObservationSpace;
+    use tt4_shared::sim::Simulator;
+
+    #[test]
+    fn every_face_has_its_own_signature() {
+        let s = FaceSignatures::new(&SimConfig::default());
+        for f in 0..FACES {
+            let e = s.classify(&s.at_rest(f));
+            assert_eq!(e.face, f);
+            assert!((e.cosine - 1.0).abs() < 1e-12 && (e.norm_ratio - 1.0).abs() < 1e-12);
+            for g in 0..FACES {
+                let c: f64 = s.unit[f].iter().zip(&s.unit[g]).map(|(a, b)| a * b).sum();
+                assert!(g == f || c < 0.9, "faces {f} and {g}: cosine {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_settled_robot_is_classified_on_its_base_face_at_rest() {
+        let config = SimConfig::default();
+        let s = FaceSignatures::new(&config);
+        let acc6 = ObservationSpace::parse("acc6").unwrap();
+        for &base in &CLOSED_FACES {
+            let mut sim = Simulator::settled_on(&config, base).unwrap();
+            // One control step at nominal gives the accelerometers a full averaging window.
+            let nominal = [config.robot.nominal_rest_length_m(); 24];
+            sim.step_control(&nominal);
+            let mut o = [0.0; RODS];
+            acc6.observe(&sim, &mut o);
+            let e = s.classify(&o);
+            assert_eq!(e.face, base, "{e:?}");
+            // The hand gait's "at rest" thresholds.
+            assert!(
+                e.cosine > 0.995 && (e.norm_ratio - 1.0).abs() < 0.05,
+                "{e:?}"
+            );
+        }
+    }
+}

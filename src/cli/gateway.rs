@@ -1,0 +1,226 @@
+//! `gateway` (the link to the TT-4, or its emulator) and `emulate-robot` (the simulator behind
+//! the robot protocol, `docs/robot-protocol.md`).
+
+use anyhow::{Result, bail};
+use clap::{ArgGroup, Args};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+use tt4_hw_gateway::emulator::{Emulator, EmulatorConfig};
+use tt4_hw_gateway::faults::FaultConfig;
+use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON};
+use tt4_hw_gateway::gateway::{self, CycleHook, Gateway, GatewayConfig, parse_robot_url};
+use tt4_hw_gateway::hand::SensorHand;
+use tt4_hw_gateway::pilot::{Pilot, PolicyPilot, load_policy_file};
+use tt4_hw_gateway::signal::StopSignal;
+
+#[derive(Args)]
+#[command(group(ArgGroup::new("pilot").required(true).args(["policy", "follow", "controller"])))]
+pub struct GatewayArgs {
+    /// The robot, udp://HOST:PORT.
+    #[arg(long)]
+    robot: String,
+    /// Local address to bind (default: port 0 on loopback for a loopback robot, else on all).
+    #[arg(long)]
+    bind: Option<SocketAddr>,
+    /// A saved global policy (safetensors).
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// Follow the cluster run in this directory (its run.json) over iceoryx2.
+    #[arg(long)]
+    follow: Option<PathBuf>,
+    /// A built-in controller: hand (the punctuated-rolling gait from sensor frames).
+    #[arg(long)]
+    controller: Option<String>,
+    /// Control period (ms); default: the simulator's control period (100 ms, 10 Hz).
+    #[arg(long)]
+    period_ms: Option<f64>,
+    /// RELAX after this many cycles in a row without a valid sensor frame.
+    #[arg(long, default_value_t = 3)]
+    relax_after: u32,
+    /// --follow: control cycles per published trajectory.
+    #[arg(long, default_value_t = DEFAULT_HORIZON)]
+    horizon: usize,
+    /// Stop after this many cycles (default: until Ctrl-C).
+    #[arg(long)]
+    cycles: Option<u64>,
+    /// Robot parameters ([robot]: rest-length window, motor speed; [sim]: control period).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the final report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct EmulateArgs {
+    /// Address to listen on, e.g. 127.0.0.1:9000.
+    #[arg(long)]
+    listen: SocketAddr,
+    /// One-way delay of every datagram, both ways (ms).
+    #[arg(long, default_value_t = 0.0)]
+    latency_ms: f64,
+    /// Probability that a datagram is lost, each way.
+    #[arg(long, default_value_t = 0.0)]
+    drop: f64,
+    /// Motor speeds spread uniformly in [1 − S, 1 + S] times nominal.
+    #[arg(long, default_value_t = 0.0)]
+    motor_spread: f64,
+    /// Cable rest lengths off their encoders by up to ± A · nominal.
+    #[arg(long, default_value_t = 0.0)]
+    asymmetry: f64,
+    /// Seed of the motor draws and of the losses.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Closed base face to start on (0, 2, 5, 7, 8, 10, 13, 15).
+    #[arg(long, default_value_t = 0)]
+    base: usize,
+    /// Wall time of one cycle (ms); default: the control period (real time).
+    #[arg(long)]
+    period_ms: Option<f64>,
+    /// Stop after this much robot time (s; default: until Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Parameter overrides ([robot], [sim], [sim.terrain]).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+fn period(ms: Option<f64>, control_period_s: f64) -> Result<Duration> {
+    let s = ms.map_or(control_period_s, |ms| ms / 1e3);
+    if !(s.is_finite() && s > 0.0 && s <= 10.0) {
+        bail!("--period-ms = {}: must be in (0, 10000]", s * 1e3);
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+pub fn gateway(a: GatewayArgs) -> Result<()> {
+    let sim = super::sim_config(a.config.as_deref(), None, None)?;
+    let robot = parse_robot_url(&a.robot)?;
+    let mut config = GatewayConfig::new(robot, &sim);
+    if let Some(bind) = a.bind {
+        config.bind = bind;
+    }
+    config.period = period(a.period_ms, sim.sim.control_period_s)?;
+    config.max_age = 2 * config.period;
+    config.relax_after = a.relax_after;
+    let (stop, _) = StopSignal::with_termination().map_err(anyhow::Error::msg)?;
+    if let Some(run_dir) = &a.follow {
+        let r = follow::follow(config, run_dir, a.horizon, &stop, a.cycles)?;
+        return if a.json {
+            super::print_json(&r)
+        } else {
+            print_gateway(&r.gateway);
+            println!(
+                "policies received {}, trajectories published {}, rows dropped {}",
+                r.policies_received, r.trajectories_sent, r.rows_dropped
+            );
+            Ok(())
+        };
+    }
+    let pilot: Box<dyn Pilot> = match (&a.policy, a.controller.as_deref()) {
+        (Some(path), _) => Box::new(PolicyPilot::new(load_policy_file(path)?)?),
+        (None, Some("hand")) => Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
+        (None, Some(other)) => bail!("unknown controller {other:?}; known: hand"),
+        (None, None) => unreachable!("clap requires one pilot"),
+    };
+    let mut gw = Gateway::new(config, pilot)?;
+    tracing::info!(robot = %robot, local = %gw.local_addr()?, "gateway running; Ctrl-C RELAXes the robot and exits");
+    let r = gateway::run(&mut gw, &stop, None::<&mut dyn CycleHook>, a.cycles)?;
+    if a.json {
+        super::print_json(&r)
+    } else {
+        print_gateway(&r);
+        Ok(())
+    }
+}
+
+fn print_gateway(r: &gateway::GatewayReport) {
+    let s = &r.stats;
+    println!(
+        "{} on {} ({}): {} cycles, {} commands, {} holds, {} RELAX, link up {}×, lost {}×",
+        r.pilot,
+        r.robot,
+        r.obs_space,
+        s.cycles,
+        s.commands,
+        s.holds,
+        s.relax,
+        s.link_up,
+        s.link_lost
+    );
+    let l = &r.link;
+    println!(
+        "frames accepted {}, dropped {} (foreign {}, malformed {}, bad CRC {}, wrong version {}, replayed {}, stale {})",
+        l.accepted,
+        l.dropped(),
+        l.foreign,
+        l.malformed,
+        l.bad_crc,
+        l.wrong_version,
+        l.replayed,
+        l.stale
+    );
+    let c = &r.cycle_latency;
+    println!(
+        "cycle latency (frame received → command sent): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+        c.p50_us, c.p99_us, c.max_us
+    );
+}
+
+pub fn emulate_robot(a: EmulateArgs) -> Result<()> {
+    let sim = super::sim_config(a.config.as_deref(), None, None)?;
+    let control = sim.sim.control_period_s;
+    let max_cycles = match a.seconds {
+        Some(s) if s.is_finite() && s > 0.0 => Some((s / control).round() as u64),
+        Some(s) => bail!("--seconds = {s}: must be a number > 0"),
+        None => None,
+    };
+    let mut emulator = Emulator::bind(EmulatorConfig {
+        listen: a.listen,
+        period: period(a.period_ms, control)?,
+        base: a.base,
+        faults: FaultConfig {
+            latency_ms: a.latency_ms,
+            drop: a.drop,
+            motor_spread: a.motor_spread,
+            asymmetry: a.asymmetry,
+            seed: a.seed,
+        },
+        sim,
+        max_cycles,
+    })?;
+    let (stop, _) = StopSignal::with_termination().map_err(anyhow::Error::msg)?;
+    tracing::info!(listen = %emulator.local_addr()?, "emulated TT-4 running; Ctrl-C stops it");
+    let r = emulator.run(&stop)?;
+    if a.json {
+        return super::print_json(&r);
+    }
+    println!(
+        "{} cycles ({:.1} s): {:.3} m along the heading, faces {:?}{}",
+        r.cycles,
+        r.sim_time_s,
+        r.distance_m,
+        r.faces,
+        r.invalid
+            .as_ref()
+            .map_or(String::new(), |i| format!(", invalid: {i}"))
+    );
+    println!(
+        "sensor frames sent {} (lost {}); commands {}, RELAX {}, STOP {} (lost {}); rejected {:?}",
+        r.sensor_frames_sent,
+        r.sensor_frames_lost,
+        r.commands,
+        r.relax,
+        r.stop,
+        r.gateway_frames_lost,
+        r.rejected
+    );
+    println!(
+        "loop latency (frame stamped → command applied): p50 {:.1} µs, p99 {:.1} µs",
+        r.loop_latency.p50_us, r.loop_latency.p99_us
+    );
+    Ok(())
+}
