@@ -66,6 +66,7 @@ fn commands_stay_within_limits(pilot: Box<dyn Pilot>) {
     // The start-up RELAX.
     gw.borrow_mut().cycle(&mut |_| {});
     robot.borrow().recv();
+    let checked = std::cell::Cell::new(0);
     let mut runner = TestRunner::new(Config {
         cases: 300,
         ..Config::default()
@@ -94,9 +95,11 @@ fn commands_stay_within_limits(pilot: Box<dyn Pilot>) {
                     encoders[i]
                 );
             }
+            checked.set(checked.get() + 1);
             Ok(())
         })
         .unwrap();
+    assert_eq!(checked.get(), 300);
 }
 
 #[test]
