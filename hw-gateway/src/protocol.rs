@@ -374,6 +374,26 @@ mod tests {
     }
 
     #[test]
+    fn the_crc_and_the_example_frame_of_the_spec_match() {
+        // docs/robot-protocol.md: CRC-32/ISO-HDLC (zlib) and its RELAX example.
+        assert_eq!(crc32fast::hash(b"123456789"), 0xCBF4_3926);
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        let relax = GatewayFrame::Relax {
+            header: Header {
+                seq: 1,
+                timestamp_us: 0,
+            },
+            answers: 0,
+        };
+        let n = relax.encode(&mut buf);
+        let hex: Vec<String> = buf[..n].iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(
+            hex.join(" "),
+            "54 54 34 4c 01 03 00 00 01 00 00 00 00 00 00 00 00 00 00 00 00 00 00 00 d8 c8 ee 41"
+        );
+    }
+
+    #[test]
     fn every_corruption_is_named() {
         let mut buf = [0u8; MAX_FRAME_LEN];
         let n = sensor().encode(&mut buf);

@@ -8,6 +8,14 @@
 //! a valid frame and answers only that one; another address takes over once the paired gateway
 //! has been silent for [`REPAIR_SILENCE_CYCLES`] cycles (a restarted gateway). Like the gateway,
 //! it drops malformed, bad-CRC, wrong-version and replayed frames and counts them.
+//!
+//! Submodule `report`: live controls, link events and the report.
+
+mod report;
+
+pub use report::{
+    EmulatorControl, EmulatorReport, LinkEvent, LinkEventKind, MotorMode, RobotRejects,
+};
 
 use crate::faults::{DelayLine, FaultConfig, MotorFaults};
 use crate::latency::{LatencyLog, LatencySummary};
@@ -18,11 +26,10 @@ use crate::signal::StopSignal;
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use tt4_shared::geometry;
 use tt4_shared::obs::ObservationSpace;
@@ -50,80 +57,6 @@ pub struct EmulatorConfig {
     pub sim: SimConfig,
     /// Stop after this many cycles.
     pub max_cycles: Option<u64>,
-}
-
-/// Live controls of a running emulator (other threads, tests).
-#[derive(Debug, Default)]
-pub struct EmulatorControl {
-    /// While set, the robot sends nothing (a dead radio); it still listens.
-    pub radio_cut: AtomicBool,
-    cycles: AtomicU64,
-}
-
-impl EmulatorControl {
-    /// Cycles completed so far.
-    pub fn cycles(&self) -> u64 {
-        self.cycles.load(Ordering::Relaxed)
-    }
-}
-
-/// What the robot is doing with its motors.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum MotorMode {
-    Commanded,
-    Relaxed,
-    Stopped,
-}
-
-/// A change in the robot's link or motor mode, with the cycle it happened on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-pub struct LinkEvent {
-    pub cycle: u64,
-    pub what: LinkEventKind,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LinkEventKind {
-    Paired,
-    Mode(MotorMode),
-    RadioCut,
-    RadioRestored,
-}
-
-/// Frames the robot rejected.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
-pub struct RobotRejects {
-    pub malformed: u64,
-    pub bad_crc: u64,
-    pub wrong_version: u64,
-    pub replayed: u64,
-    pub foreign: u64,
-}
-
-/// What an emulator run did.
-#[derive(Clone, Debug, Serialize)]
-pub struct EmulatorReport {
-    pub cycles: u64,
-    pub sim_time_s: f64,
-    /// CoM displacement along the start heading (m).
-    pub distance_m: f64,
-    /// Closed faces stood on, in order, without repeats in a row.
-    pub faces: Vec<usize>,
-    pub invalid: Option<String>,
-    pub faults: FaultConfig,
-    pub sensor_frames_sent: u64,
-    pub sensor_frames_lost: u64,
-    pub commands: u64,
-    pub relax: u64,
-    pub stop: u64,
-    pub gateway_frames_lost: u64,
-    pub rejected: RobotRejects,
-    /// Sensor frame → command applied, on the robot's clock (both ways' latency and the gateway).
-    pub loop_latency: LatencySummary,
-    pub events: Vec<LinkEvent>,
-    pub final_mode: MotorMode,
 }
 
 /// A datagram in flight.
