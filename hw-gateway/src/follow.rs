@@ -122,7 +122,7 @@ pub struct FollowReport {
 /// Runs the gateway on the policy of the cluster run in `run_dir` until `stop` (or
 /// `max_cycles`), publishing `horizon`-row trajectories back to it.
 pub fn follow(
-    mut config: GatewayConfig,
+    config: GatewayConfig,
     run_dir: &Path,
     horizon: usize,
     stop: &StopSignal,
@@ -131,9 +131,6 @@ pub fn follow(
     let run = RunInfo::load(run_dir)?;
     let pilot = PolicyPilot::awaiting(&run.obs_space, &run.hidden)?;
     let dim_o = pilot.obs_space().dim();
-    if config.log_every == 0 {
-        config.log_every = 600;
-    }
     let mut gateway = Gateway::new(config, Box::new(pilot))?;
     let mut follower = Follower::start(&run, dim_o, horizon)?;
     let status = follower.status();
@@ -445,5 +442,51 @@ impl Ipc {
         }
         self.sample = self.sample.wrapping_add(1);
         self.rows.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_files_need_the_prefix_space_and_architecture_and_may_add_anything() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |text: &str| std::fs::write(dir.path().join("run.json"), text).unwrap();
+        write(r#"{"ipc_prefix": "tt4_x_", "obs_space": "acc6", "hidden": [128, 128], "seed": 3}"#);
+        let run = RunInfo::load(dir.path()).unwrap();
+        assert_eq!(
+            (run.obs_space.as_str(), run.hidden.as_slice()),
+            ("acc6", &[128, 128][..])
+        );
+        assert_eq!(run.domain().unwrap().prefix(), "tt4_x_");
+        assert!(!run.domain().unwrap().ipc().handle_termination);
+        write(
+            r#"{"ipc_prefix": "tt4_0000000000000007_", "obs_space": "acc6", "hidden": [],
+                  "run_id": 7, "ipc": {"max_workers": 6}}"#,
+        );
+        let d = RunInfo::load(dir.path()).unwrap().domain().unwrap();
+        assert_eq!((d.run_id(), d.ipc().max_workers), (7, 6));
+        write(r#"{"ipc_prefix": "tt4_other_", "obs_space": "acc6", "hidden": [], "run_id": 7}"#);
+        assert!(RunInfo::load(dir.path()).unwrap().domain().is_err());
+        write(r#"{"obs_space": "acc6", "hidden": []}"#);
+        let e = RunInfo::load(dir.path()).unwrap_err();
+        assert!(format!("{e:#}").contains("ipc_prefix"), "{e:#}");
+    }
+
+    #[test]
+    fn the_supervisor_starts_the_gateway_following_its_run() {
+        let args = supervised_gateway_args("udp://10.0.0.7:9000", Path::new("/runs/a"));
+        let args: Vec<&str> = args.iter().map(|a| a.to_str().unwrap()).collect();
+        assert_eq!(
+            args,
+            [
+                "gateway",
+                "--robot",
+                "udp://10.0.0.7:9000",
+                "--follow",
+                "/runs/a"
+            ]
+        );
     }
 }

@@ -178,7 +178,12 @@ impl Gateway {
             last_answered: None,
             watchdog: Watchdog::new(config.relax_after),
             // Due at once: the first cycle RELAXes and so announces the gateway to the robot.
-            last_cycle: (Instant::now() - config.period, false),
+            last_cycle: (
+                Instant::now()
+                    .checked_sub(config.period)
+                    .unwrap_or_else(Instant::now),
+                false,
+            ),
             t: 0,
             stats: GatewayStats::default(),
             latency: LatencyLog::with_capacity(1 << 16),
@@ -395,4 +400,28 @@ pub fn run(
     }
     gateway.shutdown();
     result.map(|()| gateway.report())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robot_urls_parse_and_bind_to_the_matching_interface() {
+        let a = parse_robot_url("udp://127.0.0.1:9000").unwrap();
+        assert_eq!(a, SocketAddr::from(([127, 0, 0, 1], 9000)));
+        assert_eq!(parse_robot_url("127.0.0.2:9").unwrap().port(), 9);
+        assert!(
+            parse_robot_url("localhost:9000")
+                .unwrap()
+                .ip()
+                .is_loopback()
+        );
+        for bad in ["tcp://127.0.0.1:9000", "udp://127.0.0.1", "udp://", "9000"] {
+            assert!(parse_robot_url(bad).is_err(), "{bad}");
+        }
+        assert_eq!(default_bind(a), SocketAddr::from(([127, 0, 0, 1], 0)));
+        let lan = SocketAddr::from(([192, 168, 1, 20], 9000));
+        assert_eq!(default_bind(lan), SocketAddr::from(([0, 0, 0, 0], 0)));
+    }
 }

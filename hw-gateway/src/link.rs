@@ -16,6 +16,7 @@ use crate::protocol::{self, DecodeError, Frame, GatewayFrame, Header, MAX_FRAME_
 use std::io::{self, ErrorKind};
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
+use tt4_shared::state::ACTION_DIM;
 
 /// How fast the clock-offset estimate may rise (µs per µs): 1000 ppm, 20× a typical crystal.
 pub const CLOCK_DRIFT_ALLOWANCE: f64 = 1e-3;
@@ -246,7 +247,7 @@ impl RobotLink {
     }
 
     /// Sends a command answering `answers` (the sensor header it was computed from).
-    pub fn send_command(&mut self, answers: Option<Header>, targets: &[f32; 24]) {
+    pub fn send_command(&mut self, answers: Option<Header>, targets: &[f32; ACTION_DIM]) {
         let (answers, timestamp_us) = answered(answers);
         let header = self.next_header(timestamp_us);
         self.send(GatewayFrame::Command {
