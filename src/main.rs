@@ -46,6 +46,10 @@ enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(cli::bench::BenchCommand),
+    /// Drive the TT-4 (or its emulator) over UDP with a policy, a run's policy, or the hand gait.
+    Gateway(cli::gateway::GatewayArgs),
+    /// The simulator behind the robot protocol, with latency, loss and motor faults.
+    EmulateRobot(cli::gateway::EmulateArgs),
 }
 
 fn main() -> ExitCode {
@@ -66,6 +70,8 @@ fn main() -> ExitCode {
         Command::Study(s) => cli::study::study(s),
         Command::Learner(a) => cli::cluster::learner(a),
         Command::Worker(a) => cli::cluster::worker(a),
+        Command::Gateway(a) => cli::gateway::gateway(a),
+        Command::EmulateRobot(a) => cli::gateway::emulate_robot(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
