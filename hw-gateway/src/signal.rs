@@ -4,6 +4,7 @@
 //! process-local node (no shared memory, no files). iceoryx2 hands each signal out once, so one
 //! [`StopSignal`] per process should own the termination check; it remembers what it saw.
 
+use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeBuilder, NodeWaitFailure};
 use iceoryx2::prelude::SignalHandlingMode;
 use iceoryx2::service::local;
@@ -33,7 +34,10 @@ impl StopSignal {
 
     /// Also stops on SIGINT (Ctrl-C) or SIGTERM, caught from now on.
     pub fn with_termination() -> Result<(Self, Arc<AtomicBool>), String> {
+        // An explicit default config: the global one would be searched for on disk (and its
+        // absence logged) for a node that never touches the file system.
         let node = NodeBuilder::new()
+            .config(&Config::default())
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<local::Service>()
             .map_err(|e| format!("creating the signal-handling node: {e:?}"))?;
