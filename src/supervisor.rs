@@ -160,6 +160,16 @@ impl Supervisor {
         self.pids.retain(|(r, _)| *r != role);
     }
 
+    /// Asks one child to stop (SIGTERM); its exit arrives as an event.
+    pub fn terminate(&self, role: Role) {
+        for &(r, pid) in &self.pids {
+            if r == role {
+                // SAFETY: kill(2) on a pid we spawned; at worst the process is already gone.
+                unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+            }
+        }
+    }
+
     /// Records a restart in `restarts.json` (read by the learner for its metrics).
     pub fn record_restart(&mut self, role: Role, pid: u32, why: String) -> Result<()> {
         warn!(%role, pid, %why, "died; restarting");

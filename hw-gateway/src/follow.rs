@@ -78,12 +78,26 @@ pub struct RunInfo {
     pub ipc: Option<IpcConfig>,
 }
 
+/// The QoS sizes of a full `RunSpec` (what `up` writes), derived exactly as the learner and the
+/// workers derive them.
+fn spec_ipc(run_dir: &Path) -> Option<IpcConfig> {
+    tt4_shared::run::RunDir::new(run_dir)
+        .read_spec()
+        .ok()
+        .map(|spec| spec.ipc_config())
+}
+
 impl RunInfo {
     pub fn load(run_dir: &Path) -> Result<Self> {
         let path = run_dir.join("run.json");
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("{}: invalid run file", path.display()))
+        let mut info: Self = serde_json::from_str(&text)
+            .with_context(|| format!("{}: invalid run file", path.display()))?;
+        if info.ipc.is_none() {
+            info.ipc = spec_ipc(run_dir);
+        }
+        Ok(info)
     }
 
     /// The run's iceoryx2 domain, without signal handling (the control loop owns signals).

@@ -21,6 +21,18 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Gateway cycle latency (sensor frame in → command out) against the emulated robot on
+    /// loopback, for the hand gait and a 3 × 128 MLP.
+    Gateway {
+        /// Cycles per pilot.
+        #[arg(long, default_value_t = 600)]
+        cycles: u64,
+        /// Cycle period (ms).
+        #[arg(long, default_value_t = 100)]
+        period_ms: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Handoff latency of a 50-step trajectory: iceoryx2 zero copy vs a Unix socket with
     /// serialisation, in one run.
     Ipc {
@@ -67,6 +79,22 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 super::print_json(&report)
             } else {
                 println!("{}", serde_json::to_string_pretty(&report)?);
+                Ok(())
+            }
+        }
+        BenchCommand::Gateway {
+            cycles,
+            period_ms,
+            json,
+        } => {
+            let r = tt4_hw_gateway::bench::run(
+                cycles.max(10),
+                std::time::Duration::from_millis(period_ms.max(1)),
+            )?;
+            if json {
+                super::print_json(&r)
+            } else {
+                println!("{}", serde_json::to_string_pretty(&r)?);
                 Ok(())
             }
         }

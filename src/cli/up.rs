@@ -108,6 +108,13 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
         config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
     }
     config.validate().context("the resolved configuration")?;
+    if let Some(robot) = &args.gateway {
+        tt4_hw_gateway::pilot::ObsBuilder::new(config.observation_space()?).with_context(|| {
+            format!(
+                "--gateway {robot}: the policy's observation space must be one the robot measures"
+            )
+        })?;
+    }
     let run_dir = RunDir::new(
         args.run_dir
             .clone()
@@ -202,13 +209,11 @@ fn train(
         sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
     }
     if let Some(robot) = &args.gateway {
-        let gw = vec![
-            "gateway".to_string(),
-            "--robot".into(),
-            robot.clone(),
-            "--follow".into(),
-            run_dir.path().display().to_string(),
-        ];
+        let gw: Vec<String> =
+            tt4_hw_gateway::follow::supervised_gateway_args(robot, run_dir.path())
+                .into_iter()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect();
         sup.spawn(Role::Gateway, &gw)?;
     }
     let bar = ProgressBar::new(config.iterations as u64);
@@ -217,6 +222,7 @@ fn train(
             .expect("valid template"),
     );
     let max_restarts = 4 * spec.workers + 8;
+    let mut gateway_failures = 0u32;
     loop {
         match sup.next_event() {
             Event::LearnerLine(line) => {
@@ -245,6 +251,9 @@ fn train(
                 sup.exited(Role::Learner);
                 bar.finish_and_clear();
                 if status.success() {
+                    // The gateway follows the run until it ends; the workers leave on the
+                    // learner's shutdown command.
+                    sup.terminate(Role::Gateway);
                     if !sup.wait_all(Duration::from_secs(10)) {
                         warn!("workers did not leave after shutdown; stopping them");
                         sup.stop_all(Duration::from_secs(3));
@@ -266,14 +275,36 @@ fn train(
                 // own exit reached us. Not a crash.
                 sup.exited(role);
             }
+            Event::Exited {
+                role: Role::Gateway,
+                pid,
+                status,
+            } if gateway_failures >= 3 => {
+                sup.exited(Role::Gateway);
+                let why = supervisor::describe(&status);
+                bar.suspend(|| {
+                    eprintln!("gateway (pid {pid}) died again: {why}; training goes on without it (see logs/gateway.log)")
+                });
+            }
             Event::Exited { role, pid, status } => {
                 sup.exited(role);
+                if role == Role::Gateway {
+                    gateway_failures += 1;
+                    // Back off: a robot link that fails at once should not spin.
+                    std::thread::sleep(Duration::from_millis(500 << gateway_failures));
+                }
                 let why = supervisor::describe(&status);
                 bar.suspend(|| eprintln!("{role} (pid {pid}) died: {why}; restarting it"));
                 sup.record_restart(role, pid, why)?;
                 supervisor::check_restart_budget(sup.restarts.len(), max_restarts)?;
-                let args = match role {
-                    Role::Worker(w) => supervisor::worker_args(run_dir.path(), w),
+                let args = match (role, &args.gateway) {
+                    (Role::Worker(w), _) => supervisor::worker_args(run_dir.path(), w),
+                    (Role::Gateway, Some(robot)) => {
+                        tt4_hw_gateway::follow::supervised_gateway_args(robot, run_dir.path())
+                            .into_iter()
+                            .map(|a| a.to_string_lossy().into_owned())
+                            .collect()
+                    }
                     _ => continue,
                 };
                 sup.spawn(role, &args)?;

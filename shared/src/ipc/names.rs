@@ -119,7 +119,8 @@ impl IpcConfig {
 
     pub(crate) fn trajectory_qos(&self) -> PubSubQos {
         PubSubQos {
-            max_publishers: 2 * self.max_workers,
+            // Every worker twice (restarts), plus the hardware gateway and a spare.
+            max_publishers: 2 * self.max_workers + 2,
             max_subscribers: 2,
             max_nodes: self.max_nodes(),
             buffer: self.trajectory_buffer,
@@ -146,7 +147,9 @@ impl IpcConfig {
     pub(crate) fn broadcast_qos(&self, buffer: usize, borrowed: usize) -> PubSubQos {
         PubSubQos {
             max_publishers: 2,
-            max_subscribers: self.max_workers + 2,
+            // Every worker twice (a restarted one before its dead predecessor is cleaned), the
+            // hardware gateway and a spare.
+            max_subscribers: 2 * self.max_workers + 2,
             max_nodes: self.max_nodes(),
             buffer,
             borrowed,
