@@ -318,3 +318,59 @@ fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
     let log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
     assert!(log.contains("rollout rejected"), "rejections are logged");
 }
+
+#[test]
+fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 6, "obs_space = \"acc6+motors\"");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("horizon = 10", "horizon = 30");
+    std::fs::write(&cfg, text).unwrap();
+    let port = 20_000 + std::process::id() % 20_000;
+    let robot = format!("127.0.0.1:{port}");
+    let mut emulator = Command::new(EXE)
+        .args(["emulate-robot", "--listen", &robot])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let out = {
+        let mut c = up(&[
+            "--workers",
+            "2",
+            "--no-eval",
+            "--gateway",
+            &format!("udp://{robot}"),
+        ]);
+        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        c.output().unwrap()
+    };
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let log = std::fs::read_to_string(run.join("logs/gateway.log")).unwrap();
+    let received: u64 = log
+        .lines()
+        .find_map(|l| l.split("policies received ").nth(1))
+        .and_then(|r| r.split(',').next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no follow report in the gateway log:\n{log}"));
+    assert!(received >= 1, "{log}");
+    let commands: u64 = log
+        .lines()
+        .find_map(|l| l.split(" cycles, ").nth(1))
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    assert!(
+        commands > 0,
+        "the robot was commanded by the run's policy:\n{log}"
+    );
+}
