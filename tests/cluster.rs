@@ -156,7 +156,14 @@ fn up_trains_checkpoints_and_reports() {
 #[test]
 fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
     let tmp = tempfile::tempdir().unwrap();
+    // Two of the four conditions "continue from the previous state": their start states run the
+    // current policy first, which every worker must rebuild identically.
     let cfg = tiny_config(tmp.path(), 2, "");
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "conditions = [0, 5]",
+        "conditions = [0, 5, 0, 5]\nwarmup_steps = [0, 0, 10, 10]",
+    );
+    std::fs::write(&cfg, text).unwrap();
     let mut runs = Vec::new();
     for workers in ["1", "2", "6"] {
         let run = tmp.path().join(format!("run{workers}"));

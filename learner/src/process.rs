@@ -94,8 +94,12 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
         let t_iter = Instant::now();
         let k = mdgps.iteration();
         let plan = mdgps.sampling_plan();
-        let mode = if plan.on_policy {
+        // After iteration 0 workers need the policy in either mode: the warm-up of "continue"
+        // conditions runs it.
+        if plan.on_policy || k > 0 {
             policies.publish(plan.policy_version, k as u32, mdgps.policy().flat_params())?;
+        }
+        let mode = if plan.on_policy {
             SamplingMode::OnPolicy
         } else {
             for m in 0..conditions {

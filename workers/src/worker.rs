@@ -35,6 +35,8 @@ const INPUT_TIMEOUT: Duration = Duration::from_secs(60);
 /// process receives SIGTERM/SIGINT.
 pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     let spec = run_dir.read_spec().map_err(anyhow::Error::msg)?;
+    // The training configuration decides the conditions' start states (warm-up steps).
+    let config = tt4_shared::config::TrainConfig::from_toml_file(run_dir.config())?;
     if worker_id >= spec.workers {
         bail!(
             "worker id {worker_id} out of range: the run has {} workers",
@@ -63,7 +65,8 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         0,
     );
     let mut policy_version = None;
-    let mut starts: HashMap<usize, Simulator> = HashMap::new();
+    // Start states per (condition, policy version of its warm-up; None without warm-up).
+    let mut starts: HashMap<(usize, Option<u64>), Simulator> = HashMap::new();
     let mut heartbeat = WorkerStatus {
         worker_id: worker_id as u32,
         state: WorkerState::Idle as u32,
@@ -110,22 +113,25 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         }
         // The iteration's inputs: the global policy of the named version, or local controllers.
         let mut local: HashMap<usize, LinearGaussian> = HashMap::new();
-        match mode {
-            SamplingMode::OnPolicy if policy_version != Some(cmd.policy_version) => {
-                let deadline = Instant::now() + INPUT_TIMEOUT;
-                loop {
-                    if let Some(p) = policies.receive_latest_timeout(Duration::from_millis(200))?
-                        && p.version() == cmd.policy_version
-                    {
-                        policy.load_flat(p.params())?;
-                        policy_version = Some(p.version());
-                        break;
-                    }
-                    if Instant::now() > deadline || termination_requested(&node) {
-                        bail!("policy version {} never arrived", cmd.policy_version);
-                    }
+        // After iteration 0 the warm-up of "continue" conditions runs the global policy, so the
+        // worker needs it whatever it samples from.
+        let needs_policy = mode == SamplingMode::OnPolicy || cmd.iteration > 0;
+        if needs_policy && policy_version != Some(cmd.policy_version) {
+            let deadline = Instant::now() + INPUT_TIMEOUT;
+            loop {
+                if let Some(p) = policies.receive_latest_timeout(Duration::from_millis(200))?
+                    && p.version() == cmd.policy_version
+                {
+                    policy.load_flat(p.params())?;
+                    policy_version = Some(p.version());
+                    break;
+                }
+                if Instant::now() > deadline || termination_requested(&node) {
+                    bail!("policy version {} never arrived", cmd.policy_version);
                 }
             }
+        }
+        match mode {
             SamplingMode::OnPolicy => {}
             SamplingMode::LocalController => {
                 for (m, _) in &items {
@@ -158,6 +164,7 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                 }
             }
         }
+        starts.retain(|(_, version), _| version.is_none_or(|v| v == cmd.policy_version));
         heartbeat.iteration = cmd.iteration;
         heartbeat.rollouts_done = 0;
         heartbeat.state = WorkerState::Sampling as u32;
@@ -166,11 +173,13 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                 info!(worker_id, "stopping on signal");
                 return Ok(());
             }
-            let base = spec.conditions[m];
-            let start = match starts.entry(m) {
+            let warm = cmd.iteration > 0 && tt4_learner::mdgps::warmup_steps(&config, m) > 0;
+            let key = (m, warm.then_some(cmd.policy_version));
+            let start = match starts.entry(key) {
                 std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
                 std::collections::hash_map::Entry::Vacant(e) => {
-                    e.insert(Simulator::settled_on(&spec.sim, base)?)
+                    let warm_policy = (cmd.iteration > 0).then_some(&policy);
+                    e.insert(tt4_learner::mdgps::start_state(&config, m, warm_policy)?)
                 }
             };
             let ctx = RolloutContext {

@@ -42,6 +42,16 @@ fn worker_samples_its_assignment_into_shared_memory() {
     let spec = spec(base.prefix(), 2);
     let run_dir = RunDir::new(tmp.path());
     run_dir.write_spec(&spec).unwrap();
+    let config = tt4_shared::config::TrainConfig {
+        horizon: spec.horizon,
+        samples_per_condition: spec.samples_per_condition,
+        conditions: spec.conditions.clone(),
+        obs_space: spec.obs_space.clone(),
+        hidden: spec.hidden.clone(),
+        seed: spec.seed,
+        ..Default::default()
+    };
+    std::fs::write(run_dir.config(), config.to_toml()).unwrap();
     let domain = spec.domain().unwrap();
     let node = domain.create_node("fake-learner").unwrap();
     let trajectories = TrajectorySubscriber::new(&node, &domain).unwrap();
