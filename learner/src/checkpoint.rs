@@ -16,7 +16,7 @@
 //! random stream are functions of these files and the run seed (see [`crate::mdgps`]), and Adam's
 //! moments live within one S-step, so nothing else needs saving.
 
-use crate::mdgps::{Mdgps, StepMemory, step_cost};
+use crate::mdgps::{Mdgps, StepMemory, TrainingCost};
 use anyhow::{Context, Result, bail, ensure};
 use faer::{Col, Mat};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -295,7 +295,7 @@ impl Mdgps {
         };
         Ok(Self {
             config: config.clone(),
-            cost: step_cost(config),
+            cost: TrainingCost::new(config),
             obs,
             iteration: manifest.iteration,
             policy,

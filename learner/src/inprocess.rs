@@ -3,7 +3,7 @@
 //! learns from the rest. Used by unit tests, tuning (`examples/train.rs`) and `tt4-cluster study`;
 //! the multiprocess cluster runs the same iteration on samples gathered over shared memory.
 
-use crate::mdgps::{IterationReport, Mdgps, start_state, step_cost};
+use crate::mdgps::{IterationReport, Mdgps, start_state, step_cost, warmup_steps};
 use anyhow::Result;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -52,7 +52,7 @@ impl Sampler {
     pub fn new(config: &TrainConfig) -> Result<Self> {
         let starts = (0..config.conditions.len())
             .into_par_iter()
-            .map(|m| start_state(config, m))
+            .map(|m| start_state(config, m, None))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             starts,
@@ -67,9 +67,24 @@ impl Sampler {
 
     /// Runs `samples_per_condition` rollouts of every condition with the plan's controller,
     /// seeded by (run seed, iteration, condition, sample), all in parallel.
-    pub fn sample(&self, learner: &Mdgps) -> IterationSamples {
+    pub fn sample(&mut self, learner: &Mdgps) -> Result<IterationSamples> {
         let config = learner.config();
         let plan = learner.sampling_plan();
+        // Warm-up conditions start where the current policy's mean action takes them.
+        if learner.warmup_policy().is_some() {
+            let fresh = (0..self.starts.len())
+                .into_par_iter()
+                .map(|m| match warmup_steps(config, m) {
+                    0 => Ok(None),
+                    _ => learner.start_state(m).map(Some),
+                })
+                .collect::<Result<Vec<_>>>()?;
+            for (s, f) in self.starts.iter_mut().zip(fresh) {
+                if let Some(f) = f {
+                    *s = f;
+                }
+            }
+        }
         let (m_, n) = (self.starts.len(), config.samples_per_condition);
         let jobs: Vec<(usize, usize)> = (0..m_).flat_map(|m| (0..n).map(move |i| (m, i))).collect();
         let results: Vec<(usize, Trajectory, RolloutSummary)> = jobs
@@ -115,11 +130,11 @@ impl Sampler {
         for (d, v) in distance.iter_mut().zip(&valid) {
             *d /= v.len().max(1) as f64;
         }
-        IterationSamples {
+        Ok(IterationSamples {
             valid,
             rejected,
             distance_m: distance,
-        }
+        })
     }
 }
 
@@ -136,10 +151,10 @@ pub fn continue_in_process(
     mut learner: Mdgps,
     mut on_iteration: impl FnMut(&IterationSummary, &Mdgps) -> Result<()>,
 ) -> Result<TrainResult> {
-    let sampler = Sampler::new(learner.config())?;
+    let mut sampler = Sampler::new(learner.config())?;
     let mut iterations = Vec::new();
     while learner.iteration() < learner.config().iterations {
-        let samples = sampler.sample(&learner);
+        let samples = sampler.sample(&learner)?;
         let views: Vec<Vec<&dyn TrajectoryView>> = samples
             .valid
             .iter()

@@ -32,7 +32,7 @@
 //!   iteration; the S-step's Adam state lives within one S-step, as in `sstep`.
 
 use crate::c_step::{self, CStepConfig, CStepProblem, StepAdjustCosts, StepRule};
-use crate::cost_expansion::{QuadraticCost, Samples, expand_cost};
+use crate::cost_expansion::{LocalCost, PointDerivatives, QuadraticCost, Samples, expand_cost};
 use crate::dynamics::{ConditionSamples, DynamicsPrior, DynamicsPriorConfig, SampleRef};
 use crate::dynamics::{LinearDynamics, fit_dynamics_conditions};
 use crate::pi2::{Pi2Config, Pi2Problem, Pi2Temperature, pi2_update_conditions};
@@ -45,16 +45,18 @@ use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Instant;
 use tt4_shared::config::{self as cfg, Algorithm, InitGait, TrainConfig};
+use tt4_shared::controller::Controller;
 use tt4_shared::controller::hand::HandEngineered;
+use tt4_shared::controller::policy::PolicyController;
 use tt4_shared::cost::StepCost;
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::{MlpPolicy, MlpScratch};
 use tt4_shared::obs::ObservationSpace;
-use tt4_shared::rollout::{self, RolloutOptions, Trajectory, TrajectoryView};
+use tt4_shared::rollout::{self, RolloutOptions, RolloutSummary, Trajectory, TrajectoryView};
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::sim::Simulator;
 use tt4_shared::sim::start::HEADING;
-use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
+use tt4_shared::state::{ACTION_DIM as DU, NODES, STATE_DIM as DX, VEL_OFFSET};
 
 /// What the sampler must run for the next iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -114,7 +116,7 @@ pub struct StepMemory {
 pub struct Mdgps {
     pub(crate) config: TrainConfig,
     pub(crate) obs: ObservationSpace,
-    pub(crate) cost: StepCost,
+    pub(crate) cost: TrainingCost,
     pub(crate) iteration: usize,
     pub(crate) policy: MlpPolicy,
     pub(crate) local: Vec<LinearGaussian>,
@@ -140,10 +142,82 @@ fn prior_is_proper(rows: usize, dim: usize, n: usize, strength: f64) -> bool {
     n as f64 + n0 >= 1.0
 }
 
-/// The settled start state of condition `m` (its base face, belt heading +x).
-pub fn start_state(config: &TrainConfig, m: usize) -> Result<Simulator> {
+/// Control steps that condition `m` runs before its samples start (`warmup_steps`, 0 if absent).
+pub fn warmup_steps(config: &TrainConfig, m: usize) -> usize {
+    config.warmup_steps.get(m).copied().unwrap_or(0)
+}
+
+/// Runs `controller` on `sim` for `steps` control steps without noise; returns the summary and
+/// the applied actions (steps × dU, row-major).
+fn run_open(
+    config: &TrainConfig,
+    sim: &mut Simulator,
+    controller: &mut dyn Controller,
+    steps: usize,
+) -> Result<(RolloutSummary, Vec<f64>)> {
+    let obs = config.observation_space()?;
+    let mut traj = Trajectory::zeros(steps, obs.dim());
+    let opts = RolloutOptions {
+        steps,
+        obs_noise_std: 0.0,
+    };
+    let mut rng = tt4_shared::seed::rollout_rng(config.seed, u64::MAX, 0, 0);
+    let cost = step_cost(config);
+    let summary = rollout::run(
+        sim,
+        controller,
+        &obs,
+        &cost,
+        opts,
+        &mut rng,
+        Some(traj.buffers()),
+    );
+    Ok((summary, traj.u))
+}
+
+/// The start state of condition `m`: its base face settled (belt heading +x), then
+/// [`warmup_steps`] control steps of the hand gait (`policy` None: before the first S-step) or of
+/// the policy's mean action — Zhang et al.'s "continue from the previous state" conditions, made
+/// deterministic so that any process can rebuild them from the policy alone. A warm-up that blows
+/// up falls back to the settled base.
+pub fn start_state(
+    config: &TrainConfig,
+    m: usize,
+    policy: Option<&MlpPolicy>,
+) -> Result<Simulator> {
     let base = *config.conditions.get(m).context("condition index")?;
-    Simulator::settled_on(&config.sim, base).with_context(|| format!("start on base {base}"))
+    let settled = Simulator::settled_on(&config.sim, base)
+        .with_context(|| format!("start on base {base}"))?;
+    let steps = warmup_steps(config, m);
+    if steps == 0 {
+        return Ok(settled);
+    }
+    let mut sim = settled.clone();
+    let summary = match policy {
+        None => {
+            run_open(
+                config,
+                &mut sim,
+                &mut HandEngineered::new(&config.sim),
+                steps,
+            )?
+            .0
+        }
+        Some(p) => {
+            run_open(
+                config,
+                &mut sim,
+                &mut PolicyController::new(p.clone()),
+                steps,
+            )?
+            .0
+        }
+    };
+    Ok(if summary.invalid.is_some() {
+        settled
+    } else {
+        sim
+    })
 }
 
 /// The cost of every condition (the heading is world +x from every base).
@@ -155,35 +229,62 @@ pub fn step_cost(config: &TrainConfig) -> StepCost {
     }
 }
 
-/// The initial local controller of condition `m`: K = 0, k_t = the open-loop gait's actions.
+/// The training cost: the paper's [`StepCost`] plus `lateral_velocity_weight`·(v_com · ŷ)², a
+/// penalty on CoM velocity across the heading (world y) that favours straight rolling: the global
+/// policy cannot observe its heading, so it can only keep it by not turning.
+#[derive(Clone, Debug)]
+pub struct TrainingCost {
+    pub step: StepCost,
+    /// Weight of the squared lateral CoM velocity (cost per (m/s)²).
+    pub lateral_weight: f64,
+}
+
+impl TrainingCost {
+    pub fn new(config: &TrainConfig) -> Self {
+        Self {
+            step: step_cost(config),
+            lateral_weight: config.lateral_velocity_weight,
+        }
+    }
+}
+
+impl LocalCost for TrainingCost {
+    fn expand_at(&self, t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        let l = self.step.expand_at(t, x, u, d);
+        if self.lateral_weight == 0.0 {
+            return l;
+        }
+        // v_y is the mean of the 12 node y-velocities: a linear function e·x with e = 1/12 there.
+        let vy = StepCost::com_velocity(x)[1];
+        let e = 1.0 / NODES as f64;
+        let w = self.lateral_weight;
+        for i in 0..NODES {
+            let a = VEL_OFFSET + 3 * i + 1;
+            d.lx[a] += 2.0 * w * vy * e;
+            for j in 0..NODES {
+                d.lxx[(a, VEL_OFFSET + 3 * j + 1)] += 2.0 * w * e * e;
+            }
+        }
+        l + w * vy * vy
+    }
+}
+
+/// The initial local controller of condition `m`: K = 0, k_t = the open-loop gait's actions
+/// (for the hand gait: its actions after the condition's warm-up, in the same run).
 pub fn initial_controller(config: &TrainConfig, m: usize) -> Result<LinearGaussian> {
     let t_ = config.horizon;
     let nominal = config.sim.robot.nominal_rest_length_m();
     let mut k = vec![nominal; t_ * DU];
     if config.init.gait == InitGait::Hand {
-        let obs = config.observation_space()?;
-        let mut sim = start_state(config, m)?;
-        let mut traj = Trajectory::zeros(t_, obs.dim());
-        let opts = RolloutOptions {
-            steps: t_,
-            obs_noise_std: 0.0,
-        };
-        let mut rng = tt4_shared::seed::rollout_rng(config.seed, 0, m as u64, u64::MAX);
+        let base = config.conditions[m];
+        let mut sim = Simulator::settled_on(&config.sim, base)?;
+        let warmup = warmup_steps(config, m);
         let mut hand = HandEngineered::new(&config.sim);
-        let cost = step_cost(config);
-        let summary = rollout::run(
-            &mut sim,
-            &mut hand,
-            &obs,
-            &cost,
-            opts,
-            &mut rng,
-            Some(traj.buffers()),
-        );
+        let (summary, u) = run_open(config, &mut sim, &mut hand, warmup + t_)?;
         if let Some(why) = summary.invalid {
             bail!("hand gait from condition {m} blew up: {}", why.describe());
         }
-        k.copy_from_slice(&traj.u);
+        k.copy_from_slice(&u[warmup * DU..]);
     }
     let mut lg = LinearGaussian::constant(t_, DX, DU, &k[..DU], config.init.variance_m2);
     for (t, bias) in lg.bias.iter_mut().enumerate() {
@@ -238,7 +339,7 @@ impl Mdgps {
         let seed = rollout_seed(config.seed ^ SEED_POLICY_INIT, 0, 0, 0);
         let policy = MlpPolicy::new(obs.name(), obs.dim(), &config.hidden, DU, seed);
         Ok(Self {
-            cost: step_cost(config),
+            cost: TrainingCost::new(config),
             config: config.clone(),
             obs,
             iteration: 0,
@@ -266,6 +367,17 @@ impl Mdgps {
     }
     pub fn policy(&self) -> &MlpPolicy {
         &self.policy
+    }
+
+    /// The policy that warm-up conditions run before this iteration's samples: none (the hand
+    /// gait) before the first S-step.
+    pub fn warmup_policy(&self) -> Option<&MlpPolicy> {
+        (self.iteration > 0).then_some(&self.policy)
+    }
+
+    /// The start state of condition `m` for this iteration's samples ([`start_state`]).
+    pub fn start_state(&self, m: usize) -> Result<Simulator> {
+        start_state(&self.config, m, self.warmup_policy())
     }
 
     /// What to sample for the next iteration.

@@ -234,6 +234,10 @@ pub struct TrainConfig {
     pub samples_per_condition: usize,
     /// The conditions: one closed base face each (the robot settled on it, belt heading +x).
     pub conditions: Vec<usize>,
+    /// Per condition, control steps run from the settled base before the samples start: the hand
+    /// gait before the first S-step, then the current global policy's mean action (Zhang et al.'s
+    /// "continue from the previous state" conditions). Empty, or shorter than `conditions`, means 0.
+    pub warmup_steps: Vec<usize>,
     /// Observation space of the global policy (see `obs`). `acc12+motors` by default: the
     /// accelerometers measure gravity in each rod's frame (the orientation, hence the base face)
     /// plus the motion, and the motor rest lengths are the gait's phase, which a reactive policy
@@ -250,6 +254,9 @@ pub struct TrainConfig {
     pub obs_noise_std: f64,
     pub init: InitParams,
     pub cost: CostParams,
+    /// Weight of the squared lateral CoM velocity (across the heading) added to the training cost
+    /// (cost per (m/s)²); 0 is the paper's cost.
+    pub lateral_velocity_weight: f64,
     pub sim: SimConfig,
     pub dynamics: DynamicsParams,
     /// The policy-linearisation prior, one GMM over every condition's current samples; its
@@ -269,6 +276,7 @@ impl Default for TrainConfig {
             horizon: 50,
             samples_per_condition: 15,
             conditions: BELT.to_vec(),
+            warmup_steps: Vec::new(),
             obs_space: "acc12+motors".into(),
             hidden: crate::mlp::DEFAULT_HIDDEN.to_vec(),
             sample_on_policy: true,
@@ -276,6 +284,7 @@ impl Default for TrainConfig {
             obs_noise_std: 0.0,
             init: InitParams::default(),
             cost: CostParams::default(),
+            lateral_velocity_weight: 0.0,
             sim: SimConfig::default(),
             dynamics: DynamicsParams::default(),
             policy_prior: PriorParams {
@@ -379,6 +388,16 @@ impl TrainConfig {
                 "every base must be a closed face: one of 0, 2, 5, 7, 8, 10, 13, 15",
             ));
         }
+        if self.warmup_steps.len() > self.conditions.len() {
+            return Err(ParamError::new(
+                "warmup_steps",
+                format!("{:?}", self.warmup_steps),
+                &format!(
+                    "has more entries than the {} conditions",
+                    self.conditions.len()
+                ),
+            ));
+        }
         ObservationSpace::parse(&self.obs_space)
             .map_err(|e| ParamError::new("obs_space", &self.obs_space, &e.why))?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
@@ -396,6 +415,7 @@ impl TrainConfig {
             return Err(ParamError::new("cost.velocity_weight", v, "must be finite"));
         }
         non_negative("cost.action_weight", self.cost.action_weight)?;
+        non_negative("lateral_velocity_weight", self.lateral_velocity_weight)?;
         // SimConfig names its fields from its own root (`sim.dt_s`); here it sits under `sim`.
         self.sim.validate().map_err(|e| ParamError {
             field: format!("sim.{}", e.field),
