@@ -18,6 +18,50 @@ use tt4_shared::rollout::{
 };
 use tt4_shared::sim::Simulator;
 
+/// Temporally correlated exploration: passes `inner` the AR(1) filter n_t = a·n_{t−1} +
+/// √(1 − a²)·ε_t of the rollout's white noise ε (unit variance at every step, correlation time
+/// ≈ 1/(1 − a) control steps). The reference smooths its noise too (a Gaussian filter, σ = 2 steps).
+pub struct SmoothedNoise<C> {
+    pub inner: C,
+    pub a: f64,
+    state: Vec<f64>,
+    started: bool,
+}
+
+impl<C> SmoothedNoise<C> {
+    pub fn new(inner: C, a: f64) -> Self {
+        Self {
+            inner,
+            a,
+            state: Vec::new(),
+            started: false,
+        }
+    }
+}
+
+impl<C: Controller> Controller for SmoothedNoise<C> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn reset(&mut self) {
+        self.started = false;
+        self.inner.reset();
+    }
+    fn act(&mut self, t: usize, x: &[f64], o: &[f64], noise: &[f64], u: &mut [f64]) {
+        if self.started {
+            let b = (1.0 - self.a * self.a).sqrt();
+            for (s, n) in self.state.iter_mut().zip(noise) {
+                *s = self.a * *s + b * n;
+            }
+        } else {
+            self.state.clear();
+            self.state.extend_from_slice(noise);
+            self.started = true;
+        }
+        self.inner.act(t, x, o, &self.state, u);
+    }
+}
+
 /// One iteration as seen in-process: the learner's report and what the rollouts did.
 #[derive(Clone, Debug, Serialize)]
 pub struct IterationSummary {
@@ -90,12 +134,14 @@ impl Sampler {
         let results: Vec<(usize, Trajectory, RolloutSummary)> = jobs
             .into_par_iter()
             .map(|(m, i)| {
+                let a = config.noise_smoothing;
                 let mut controller: Box<dyn Controller> = if plan.on_policy {
                     let policy = learner.policy().clone();
-                    Box::new(PolicyController::with_noise(policy, plan.noise_scale))
+                    let c = PolicyController::with_noise(policy, plan.noise_scale);
+                    Box::new(SmoothedNoise::new(c, a))
                 } else {
                     let law = learner.local_controller(m).clone();
-                    Box::new(LinearGaussianController { law })
+                    Box::new(SmoothedNoise::new(LinearGaussianController { law }, a))
                 };
                 let id = SampleId {
                     run_seed: config.seed,

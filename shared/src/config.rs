@@ -250,6 +250,9 @@ pub struct TrainConfig {
     pub sample_on_policy: bool,
     /// Scale of the global policy's std when sampling on-policy.
     pub policy_noise_scale: f64,
+    /// AR(1) coefficient of the exploration noise per control step: 0 is white noise, a gives a
+    /// correlation time of ≈ 1/(1 − a) steps at the same per-step variance.
+    pub noise_smoothing: f64,
     /// Std of additive Gaussian sensor noise during training rollouts (observation units).
     pub obs_noise_std: f64,
     pub init: InitParams,
@@ -281,6 +284,7 @@ impl Default for TrainConfig {
             hidden: crate::mlp::DEFAULT_HIDDEN.to_vec(),
             sample_on_policy: true,
             policy_noise_scale: 1.0,
+            noise_smoothing: 0.0,
             obs_noise_std: 0.0,
             init: InitParams::default(),
             cost: CostParams::default(),
@@ -409,6 +413,7 @@ impl TrainConfig {
         }
         non_negative("policy_noise_scale", self.policy_noise_scale)?;
         non_negative("obs_noise_std", self.obs_noise_std)?;
+        unit_interval("noise_smoothing", self.noise_smoothing)?;
         positive("init.variance_m2", self.init.variance_m2)?;
         if !self.cost.velocity_weight.is_finite() {
             let v = self.cost.velocity_weight;

@@ -191,9 +191,12 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                     obs_noise_std: spec.obs_noise_std,
                 },
             };
-            let mut controller =
+            let controller =
                 sampling::controller_for(mode, &policy, spec.policy_noise_scale, local.get(&m))
                     .context("no controller for this condition")?;
+            // Exploration noise correlated in time exactly as the in-process sampler draws it.
+            let mut controller =
+                tt4_learner::inprocess::SmoothedNoise::new(controller, config.noise_smoothing);
             let header = TrajectoryHeader {
                 run_id: spec.run_id,
                 policy_version: cmd.policy_version,
@@ -214,7 +217,7 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                 condition: m as u64,
                 sample: s as u64,
             };
-            let summary = sampling::roll_into(&ctx, controller.as_mut(), id, loan.views_mut());
+            let summary = sampling::roll_into(&ctx, &mut controller, id, loan.views_mut());
             if let Some(invalid) = summary.invalid {
                 let reason =
                     ValidityReason::from_code(invalid.code()).unwrap_or(ValidityReason::NonFinite);

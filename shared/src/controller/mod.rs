@@ -35,3 +35,16 @@ impl Controller for Constant {
         u.fill(self.rest_length_m);
     }
 }
+
+/// A boxed controller is a controller (so wrappers can take either).
+impl<C: Controller + ?Sized> Controller for Box<C> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn reset(&mut self) {
+        (**self).reset()
+    }
+    fn act(&mut self, t: usize, x: &[f64], o: &[f64], noise: &[f64], u: &mut [f64]) {
+        (**self).act(t, x, o, noise, u)
+    }
+}
