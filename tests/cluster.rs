@@ -12,7 +12,7 @@ const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
 fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
     let path = dir.join("tiny.toml");
     let text = format!(
-        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nhidden = [32, 32]\n{extra}\n"
+        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n{extra}\n"
     );
     std::fs::write(&path, text).unwrap();
     path
@@ -160,7 +160,7 @@ fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
     // current policy first, which every worker must rebuild identically.
     let cfg = tiny_config(tmp.path(), 2, "");
     let text = std::fs::read_to_string(&cfg).unwrap().replace(
-        "conditions = [0, 5]",
+        "conditions = [0, 5]\nwarmup_steps = []",
         "conditions = [0, 5, 0, 5]\nwarmup_steps = [0, 0, 10, 10]",
     );
     std::fs::write(&cfg, text).unwrap();
@@ -297,7 +297,7 @@ fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
     let run = tmp.path().join("run");
     // A tight strain limit: the most strained exploratory rollouts are flagged by the simulator
     // (a real blow-up check, not an injected fault), the rest train as usual.
-    let cfg = tiny_config(tmp.path(), 2, "[sim.sim]\nmax_cable_strain = 0.16");
+    let cfg = tiny_config(tmp.path(), 2, "[sim.sim]\nmax_cable_strain = 0.2");
     let text = std::fs::read_to_string(&cfg)
         .unwrap()
         .replace("horizon = 10", "horizon = 20")

@@ -9,30 +9,51 @@ fn small_observation_study_writes_its_table_and_plots() {
     let cfg = tmp.path().join("tiny.toml");
     std::fs::write(
         &cfg,
-        "iterations = 2\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nhidden = [32, 32]\n",
+        "iterations = 2\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n",
     )
     .unwrap();
     let out_dir = tmp.path().join("study");
     let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
-        .args(["study", "obs", "--seeds", "1", "--only", "acc3,rods", "--eval-seconds", "2"])
+        .args([
+            "study",
+            "obs",
+            "--seeds",
+            "1",
+            "--only",
+            "acc3,rods",
+            "--eval-seconds",
+            "2",
+        ])
         .arg("--config")
         .arg(&cfg)
         .arg("--out")
         .arg(&out_dir)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("study-obs.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("study-obs.json")).unwrap())
+            .unwrap();
     let variants = report["variants"].as_array().unwrap();
     assert_eq!(variants.len(), 2);
     for (v, name) in variants.iter().zip(["acc3", "rods"]) {
         assert_eq!(v["variant"], name);
-        assert_eq!(v["costs"][0].as_array().unwrap().len(), 2, "one cost per iteration");
+        assert_eq!(
+            v["costs"][0].as_array().unwrap().len(),
+            2,
+            "one cost per iteration"
+        );
         assert!(v["mean_distance_m"].as_f64().unwrap().is_finite());
     }
     let table = std::fs::read_to_string(out_dir.join("study-obs.md")).unwrap();
-    assert!(table.contains("| acc3 |") && table.contains("| rods |"), "{table}");
+    assert!(
+        table.contains("| acc3 |") && table.contains("| rods |"),
+        "{table}"
+    );
     for png in ["study-obs-cost.png", "study-obs-distance.png"] {
         assert_eq!(&std::fs::read(out_dir.join(png)).unwrap()[..4], b"\x89PNG");
     }

@@ -264,6 +264,7 @@ pub(crate) mod tests {
             horizon: 10,
             samples_per_condition: 3,
             conditions: vec![0, 5],
+            warmup_steps: vec![],
             hidden: vec![16, 16],
             ..TrainConfig::default()
         };

@@ -46,6 +46,7 @@ fn worker_samples_its_assignment_into_shared_memory() {
         horizon: spec.horizon,
         samples_per_condition: spec.samples_per_condition,
         conditions: spec.conditions.clone(),
+        warmup_steps: vec![],
         obs_space: spec.obs_space.clone(),
         hidden: spec.hidden.clone(),
         seed: spec.seed,

@@ -23,7 +23,11 @@ impl PolicyController {
     /// A controller sampling with `noise_scale` times the policy's standard deviation.
     pub fn with_noise(policy: MlpPolicy, noise_scale: f64) -> Self {
         let scratch = MlpScratch::new(&policy, 1);
-        let std = policy.variance().iter().map(|&v| (v as f64).sqrt()).collect();
+        let std = policy
+            .variance()
+            .iter()
+            .map(|&v| (v as f64).sqrt())
+            .collect();
         Self {
             policy,
             scratch,
