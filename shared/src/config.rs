@@ -14,7 +14,7 @@
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
 use crate::obs::ObservationSpace;
-use crate::params::{ParamError, SimConfig};
+use crate::params::{ParamError, SimConfig, non_negative, positive};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -336,22 +336,6 @@ pub enum ConfigError {
         #[source]
         source: ParamError,
     },
-}
-
-fn positive(field: &str, v: f64) -> Result<(), ParamError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(ParamError::new(field, v, "must be a finite number > 0"))
-    }
-}
-
-fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(ParamError::new(field, v, "must be a finite number ≥ 0"))
-    }
 }
 
 fn at_least(field: &str, v: usize, min: usize) -> Result<(), ParamError> {

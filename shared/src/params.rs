@@ -223,7 +223,8 @@ impl ParamError {
     }
 }
 
-fn positive(field: &str, v: f64) -> Result<(), ParamError> {
+/// `v` is finite and > 0, else an error naming `field`.
+pub(crate) fn positive(field: &str, v: f64) -> Result<(), ParamError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -231,7 +232,8 @@ fn positive(field: &str, v: f64) -> Result<(), ParamError> {
     }
 }
 
-fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
+/// `v` is finite and ≥ 0, else an error naming `field`.
+pub(crate) fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
