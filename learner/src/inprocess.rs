@@ -2,21 +2,187 @@
 //! copies of its start state, invalid rollouts are dropped and counted, and [`Mdgps::iterate`]
 //! learns from the rest. Used by unit tests, tuning (`examples/train.rs`) and `tt4-cluster study`;
 //! the multiprocess cluster runs the same iteration on samples gathered over shared memory.
+//!
+//! It also defines the conditions themselves, which the workers share: a condition's start state
+//! ([`start_state`], with its warm-up), its initial local controller ([`initial_controller`]), the
+//! cost it is trained on ([`TrainingCost`]) and the exploration noise filter ([`SmoothedNoise`]).
 
-use crate::mdgps::{IterationReport, Mdgps, start_state, step_cost, warmup_steps};
+use crate::cost_expansion::{LocalCost, PointDerivatives};
+use crate::mdgps::{IterationReport, Mdgps};
 use anyhow::Result;
+use anyhow::{Context, bail};
 use rayon::prelude::*;
 use serde::Serialize;
+use tt4_shared::config::InitGait;
 use tt4_shared::config::TrainConfig;
 use tt4_shared::controller::Controller;
+use tt4_shared::controller::hand::HandEngineered;
 use tt4_shared::controller::policy::{LinearGaussianController, PolicyController};
 use tt4_shared::cost::StepCost;
+use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::rollout::{
     self, RolloutOptions, RolloutSummary, SampleId, Trajectory, TrajectoryView,
 };
 use tt4_shared::sim::Simulator;
+use tt4_shared::sim::start::HEADING;
+use tt4_shared::state::{ACTION_DIM as DU, NODES, STATE_DIM as DX, VEL_OFFSET};
+
+// ---- Conditions: start states (with warm-ups), initial local controllers, cost ----
+
+/// Control steps that condition `m` runs before its samples start (`warmup_steps`, 0 if absent).
+pub fn warmup_steps(config: &TrainConfig, m: usize) -> usize {
+    config.warmup_steps.get(m).copied().unwrap_or(0)
+}
+
+/// Runs `controller` on `sim` for `steps` control steps without noise; returns the summary and
+/// the applied actions (steps × dU, row-major).
+fn run_open(
+    config: &TrainConfig,
+    sim: &mut Simulator,
+    controller: &mut dyn Controller,
+    steps: usize,
+) -> Result<(RolloutSummary, Vec<f64>)> {
+    let obs = config.observation_space()?;
+    let mut traj = Trajectory::zeros(steps, obs.dim());
+    let opts = RolloutOptions {
+        steps,
+        obs_noise_std: 0.0,
+    };
+    let mut rng = tt4_shared::seed::rollout_rng(config.seed, u64::MAX, 0, 0);
+    let cost = step_cost(config);
+    let summary = rollout::run(
+        sim,
+        controller,
+        &obs,
+        &cost,
+        opts,
+        &mut rng,
+        Some(traj.buffers()),
+    );
+    Ok((summary, traj.u))
+}
+
+/// The start state of condition `m`: its base face settled (belt heading +x), then
+/// [`warmup_steps`] control steps of the hand gait (`policy` None: before the first S-step) or of
+/// the policy's mean action — Zhang et al.'s "continue from the previous state" conditions, made
+/// deterministic so that any process can rebuild them from the policy alone. A warm-up that blows
+/// up falls back to the settled base.
+pub fn start_state(
+    config: &TrainConfig,
+    m: usize,
+    policy: Option<&MlpPolicy>,
+) -> Result<Simulator> {
+    let base = *config.conditions.get(m).context("condition index")?;
+    let settled = Simulator::settled_on(&config.sim, base)
+        .with_context(|| format!("start on base {base}"))?;
+    let steps = warmup_steps(config, m);
+    if steps == 0 {
+        return Ok(settled);
+    }
+    let mut sim = settled.clone();
+    let summary = match policy {
+        None => {
+            run_open(
+                config,
+                &mut sim,
+                &mut HandEngineered::new(&config.sim),
+                steps,
+            )?
+            .0
+        }
+        Some(p) => {
+            run_open(
+                config,
+                &mut sim,
+                &mut PolicyController::new(p.clone()),
+                steps,
+            )?
+            .0
+        }
+    };
+    Ok(if summary.invalid.is_some() {
+        settled
+    } else {
+        sim
+    })
+}
+
+/// The initial local controller of condition `m`: K = 0, k_t = the open-loop gait's actions
+/// (for the hand gait: its actions after the condition's warm-up, in the same run).
+pub fn initial_controller(config: &TrainConfig, m: usize) -> Result<LinearGaussian> {
+    let t_ = config.horizon;
+    let nominal = config.sim.robot.nominal_rest_length_m();
+    let mut k = vec![nominal; t_ * DU];
+    if config.init.gait == InitGait::Hand {
+        let base = config.conditions[m];
+        let mut sim = Simulator::settled_on(&config.sim, base)?;
+        let warmup = warmup_steps(config, m);
+        let mut hand = HandEngineered::new(&config.sim);
+        let (summary, u) = run_open(config, &mut sim, &mut hand, warmup + t_)?;
+        if let Some(why) = summary.invalid {
+            bail!("hand gait from condition {m} blew up: {}", why.describe());
+        }
+        k.copy_from_slice(&u[warmup * DU..]);
+    }
+    let mut lg = LinearGaussian::constant(t_, DX, DU, &k[..DU], config.init.variance_m2);
+    for (t, bias) in lg.bias.iter_mut().enumerate() {
+        for i in 0..DU {
+            bias[i] = k[t * DU + i];
+        }
+    }
+    Ok(lg)
+}
+
+/// The cost of every condition (the heading is world +x from every base).
+pub fn step_cost(config: &TrainConfig) -> StepCost {
+    StepCost {
+        params: config.cost.clone(),
+        heading: HEADING,
+        u_nominal: config.sim.robot.nominal_rest_length_m(),
+    }
+}
+
+/// The training cost: the paper's [`StepCost`] plus `lateral_velocity_weight`·(v_com · ŷ)², a
+/// penalty on CoM velocity across the heading (world y) that favours straight rolling: the global
+/// policy cannot observe its heading, so it can only keep it by not turning.
+#[derive(Clone, Debug)]
+pub struct TrainingCost {
+    pub step: StepCost,
+    /// Weight of the squared lateral CoM velocity (cost per (m/s)²).
+    pub lateral_weight: f64,
+}
+
+impl TrainingCost {
+    pub fn new(config: &TrainConfig) -> Self {
+        Self {
+            step: step_cost(config),
+            lateral_weight: config.lateral_velocity_weight,
+        }
+    }
+}
+
+impl LocalCost for TrainingCost {
+    fn expand_at(&self, t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        let l = self.step.expand_at(t, x, u, d);
+        if self.lateral_weight == 0.0 {
+            return l;
+        }
+        // v_y is the mean of the 12 node y-velocities: a linear function e·x with e = 1/12 there.
+        let vy = StepCost::com_velocity(x)[1];
+        let e = 1.0 / NODES as f64;
+        let w = self.lateral_weight;
+        for i in 0..NODES {
+            let a = VEL_OFFSET + 3 * i + 1;
+            d.lx[a] += 2.0 * w * vy * e;
+            for j in 0..NODES {
+                d.lxx[(a, VEL_OFFSET + 3 * j + 1)] += 2.0 * w * e * e;
+            }
+        }
+        l + w * vy * vy
+    }
+}
 
 /// Temporally correlated exploration: passes `inner` the AR(1) filter n_t = a·n_{t−1} +
 /// √(1 − a²)·ε_t of the rollout's white noise ε (unit variance at every step, correlation time
@@ -332,7 +498,7 @@ pub(crate) mod tests {
         assert_eq!(a.0, b.0);
         assert_eq!(a.1, b.1, "final policy parameters");
         let mut other = config.clone();
-        other.seed = 1;
+        other.seed = config.seed + 1;
         let c = train_in_process(&other, |_, _| Ok(())).unwrap();
         assert_ne!(
             deterministic_part(&c.iterations[0].report),

@@ -31,32 +31,32 @@
 //! - Every random draw (network init, GMM seeds, S-step shuffles) derives from the run seed and the
 //!   iteration; the S-step's Adam state lives within one S-step, as in `sstep`.
 
-use crate::c_step::{self, CStepConfig, CStepProblem, StepAdjustCosts, StepRule};
-use crate::cost_expansion::{LocalCost, PointDerivatives, QuadraticCost, Samples, expand_cost};
+use crate::c_step::{self, CStepConfig, CStepProblem, StepAdjustCosts};
+use crate::cost_expansion::{QuadraticCost, Samples, expand_cost};
 use crate::dynamics::{ConditionSamples, DynamicsPrior, DynamicsPriorConfig, SampleRef};
 use crate::dynamics::{LinearDynamics, fit_dynamics_conditions};
-use crate::pi2::{Pi2Config, Pi2Problem, Pi2Temperature, pi2_update_conditions};
+use crate::pi2::{Pi2Config, Pi2Problem, pi2_update_conditions};
 use crate::policy_fit::{PolicyPrior, PolicyPriorConfig, fit_policy_linearisation};
 use crate::sstep::{self, SStepConfig, SStepReport};
 use anyhow::{Context, Result, bail};
 use faer::{Mat, MatRef};
 use rayon::prelude::*;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Instant;
-use tt4_shared::config::{self as cfg, Algorithm, InitGait, TrainConfig};
-use tt4_shared::controller::Controller;
-use tt4_shared::controller::hand::HandEngineered;
-use tt4_shared::controller::policy::PolicyController;
-use tt4_shared::cost::StepCost;
+use tt4_shared::config::{Algorithm, TrainConfig};
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::{MlpPolicy, MlpScratch};
 use tt4_shared::obs::ObservationSpace;
-use tt4_shared::rollout::{self, RolloutOptions, RolloutSummary, Trajectory, TrajectoryView};
+use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::sim::Simulator;
-use tt4_shared::sim::start::HEADING;
-use tt4_shared::state::{ACTION_DIM as DU, NODES, STATE_DIM as DX, VEL_OFFSET};
+
+pub use crate::inprocess::{
+    TrainingCost, initial_controller, start_state, step_cost, warmup_steps,
+};
+use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
 
 /// What the sampler must run for the next iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -142,157 +142,24 @@ fn prior_is_proper(rows: usize, dim: usize, n: usize, strength: f64) -> bool {
     n as f64 + n0 >= 1.0
 }
 
-/// Control steps that condition `m` runs before its samples start (`warmup_steps`, 0 if absent).
-pub fn warmup_steps(config: &TrainConfig, m: usize) -> usize {
-    config.warmup_steps.get(m).copied().unwrap_or(0)
+/// The new local controllers of a C-step, with its KL (MDGPS) and convergence per condition.
+#[derive(Default)]
+struct CStepOutcome {
+    controllers: Vec<LinearGaussian>,
+    kl: Vec<Option<f64>>,
+    converged: Vec<bool>,
 }
 
-/// Runs `controller` on `sim` for `steps` control steps without noise; returns the summary and
-/// the applied actions (steps × dU, row-major).
-fn run_open(
-    config: &TrainConfig,
-    sim: &mut Simulator,
-    controller: &mut dyn Controller,
-    steps: usize,
-) -> Result<(RolloutSummary, Vec<f64>)> {
-    let obs = config.observation_space()?;
-    let mut traj = Trajectory::zeros(steps, obs.dim());
-    let opts = RolloutOptions {
-        steps,
-        obs_noise_std: 0.0,
-    };
-    let mut rng = tt4_shared::seed::rollout_rng(config.seed, u64::MAX, 0, 0);
-    let cost = step_cost(config);
-    let summary = rollout::run(
-        sim,
-        controller,
-        &obs,
-        &cost,
-        opts,
-        &mut rng,
-        Some(traj.buffers()),
-    );
-    Ok((summary, traj.u))
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }
 
-/// The start state of condition `m`: its base face settled (belt heading +x), then
-/// [`warmup_steps`] control steps of the hand gait (`policy` None: before the first S-step) or of
-/// the policy's mean action — Zhang et al.'s "continue from the previous state" conditions, made
-/// deterministic so that any process can rebuild them from the policy alone. A warm-up that blows
-/// up falls back to the settled base.
-pub fn start_state(
-    config: &TrainConfig,
-    m: usize,
-    policy: Option<&MlpPolicy>,
-) -> Result<Simulator> {
-    let base = *config.conditions.get(m).context("condition index")?;
-    let settled = Simulator::settled_on(&config.sim, base)
-        .with_context(|| format!("start on base {base}"))?;
-    let steps = warmup_steps(config, m);
-    if steps == 0 {
-        return Ok(settled);
-    }
-    let mut sim = settled.clone();
-    let summary = match policy {
-        None => {
-            run_open(
-                config,
-                &mut sim,
-                &mut HandEngineered::new(&config.sim),
-                steps,
-            )?
-            .0
-        }
-        Some(p) => {
-            run_open(
-                config,
-                &mut sim,
-                &mut PolicyController::new(p.clone()),
-                steps,
-            )?
-            .0
-        }
-    };
-    Ok(if summary.invalid.is_some() {
-        settled
-    } else {
-        sim
-    })
-}
-
-/// The cost of every condition (the heading is world +x from every base).
-pub fn step_cost(config: &TrainConfig) -> StepCost {
-    StepCost {
-        params: config.cost.clone(),
-        heading: HEADING,
-        u_nominal: config.sim.robot.nominal_rest_length_m(),
-    }
-}
-
-/// The training cost: the paper's [`StepCost`] plus `lateral_velocity_weight`·(v_com · ŷ)², a
-/// penalty on CoM velocity across the heading (world y) that favours straight rolling: the global
-/// policy cannot observe its heading, so it can only keep it by not turning.
-#[derive(Clone, Debug)]
-pub struct TrainingCost {
-    pub step: StepCost,
-    /// Weight of the squared lateral CoM velocity (cost per (m/s)²).
-    pub lateral_weight: f64,
-}
-
-impl TrainingCost {
-    pub fn new(config: &TrainConfig) -> Self {
-        Self {
-            step: step_cost(config),
-            lateral_weight: config.lateral_velocity_weight,
-        }
-    }
-}
-
-impl LocalCost for TrainingCost {
-    fn expand_at(&self, t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
-        let l = self.step.expand_at(t, x, u, d);
-        if self.lateral_weight == 0.0 {
-            return l;
-        }
-        // v_y is the mean of the 12 node y-velocities: a linear function e·x with e = 1/12 there.
-        let vy = StepCost::com_velocity(x)[1];
-        let e = 1.0 / NODES as f64;
-        let w = self.lateral_weight;
-        for i in 0..NODES {
-            let a = VEL_OFFSET + 3 * i + 1;
-            d.lx[a] += 2.0 * w * vy * e;
-            for j in 0..NODES {
-                d.lxx[(a, VEL_OFFSET + 3 * j + 1)] += 2.0 * w * e * e;
-            }
-        }
-        l + w * vy * vy
-    }
-}
-
-/// The initial local controller of condition `m`: K = 0, k_t = the open-loop gait's actions
-/// (for the hand gait: its actions after the condition's warm-up, in the same run).
-pub fn initial_controller(config: &TrainConfig, m: usize) -> Result<LinearGaussian> {
-    let t_ = config.horizon;
-    let nominal = config.sim.robot.nominal_rest_length_m();
-    let mut k = vec![nominal; t_ * DU];
-    if config.init.gait == InitGait::Hand {
-        let base = config.conditions[m];
-        let mut sim = Simulator::settled_on(&config.sim, base)?;
-        let warmup = warmup_steps(config, m);
-        let mut hand = HandEngineered::new(&config.sim);
-        let (summary, u) = run_open(config, &mut sim, &mut hand, warmup + t_)?;
-        if let Some(why) = summary.invalid {
-            bail!("hand gait from condition {m} blew up: {}", why.describe());
-        }
-        k.copy_from_slice(&u[warmup * DU..]);
-    }
-    let mut lg = LinearGaussian::constant(t_, DX, DU, &k[..DU], config.init.variance_m2);
-    for (t, bias) in lg.bias.iter_mut().enumerate() {
-        for i in 0..DU {
-            bias[i] = k[t * DU + i];
-        }
-    }
-    Ok(lg)
+/// Runs `f`, adding its wall time (s) to `acc`.
+fn timed<R>(acc: &mut f64, f: impl FnOnce() -> R) -> R {
+    let start = Instant::now();
+    let r = f();
+    *acc += start.elapsed().as_secs_f64();
+    r
 }
 
 /// One condition's samples as contiguous row-major copies (row n·T + t), with the cost model.
@@ -397,118 +264,122 @@ impl Mdgps {
         samples: &[Vec<&dyn TrajectoryView>],
         rejected: usize,
     ) -> Result<IterationReport> {
-        let t_ = self.config.horizon;
         let mdgps = self.config.algorithm == Algorithm::Mdgps;
-        let mut seconds = StepSeconds::default();
-        let clock = Instant::now();
-        let batch = self.evaluate_cost(samples)?;
-        seconds.cost = clock.elapsed().as_secs_f64();
-
-        let clock = Instant::now();
-        let dynamics = if mdgps {
-            Some(self.fit_dynamics(&batch)?)
-        } else {
-            None
-        };
-        seconds.dynamics = clock.elapsed().as_secs_f64();
-
-        let clock = Instant::now();
+        let mut sec = StepSeconds::default();
+        // 1. The cost of the samples and its quadratic model.
+        let batch = timed(&mut sec.cost, || self.evaluate_cost(samples))?;
+        // 2. Dynamics (MDGPS).
+        let fit = || mdgps.then(|| self.fit_dynamics(&batch)).transpose();
+        let dynamics = timed(&mut sec.dynamics, fit)?;
+        // 3. Iteration 0: the policy catches up with the initial controllers.
         if self.iteration == 0 {
             let initial = self.local.clone();
-            self.s_step(&batch, &initial, 0);
+            timed(&mut sec.s_step, || self.s_step(&batch, &initial, 0));
         }
-        seconds.s_step = clock.elapsed().as_secs_f64();
-
-        let clock = Instant::now();
-        let linearised = if mdgps {
-            Some(self.linearise_policy(&batch)?)
-        } else {
-            None
-        };
-        seconds.policy_fit = clock.elapsed().as_secs_f64();
-
-        let clock = Instant::now();
-        let m_ = batch.len();
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        let mc: Vec<f64> = batch.iter().map(|b| b.mc_cost).collect();
-        let mut kl = vec![None; m_];
-        let mut converged = vec![true; m_];
-        let new_local = match (&dynamics, &linearised) {
-            (Some(dynamics), Some(linearised)) => {
-                let laplace: Vec<f64> = (0..m_)
-                    .into_par_iter()
-                    .map(|m| {
-                        c_step::laplace_cost(&linearised[m], &dynamics[m], &batch[m].quadratic)
-                    })
-                    .collect();
-                self.adjust_step(mean(&laplace), mean(&mc));
-                let problems: Vec<CStepProblem> = (0..m_)
-                    .map(|m| CStepProblem {
-                        target: &linearised[m],
-                        dynamics: &dynamics[m],
-                        cost: &batch[m].quadratic,
-                        epsilon: self.c_step_config().epsilon(self.step_mult[m], t_),
-                        eta_init: self.eta[m],
-                    })
-                    .collect();
-                let results = c_step::c_step_conditions(&problems, &self.c_step_config());
-                let mut out = Vec::with_capacity(m_);
-                let mut predicted = Vec::with_capacity(m_);
-                for (m, r) in results.into_iter().enumerate() {
-                    let r = r.with_context(|| format!("C-step of condition {m}"))?;
-                    (self.eta[m], kl[m], converged[m]) = (r.eta, Some(r.kl), r.converged);
-                    predicted.push(r.expected_cost);
-                    out.push(r.controller);
-                }
-                self.memory = Some(StepMemory {
-                    prev_laplace: mean(&laplace),
-                    prev_predicted: mean(&predicted),
-                    prev_mc: mean(&mc),
-                });
-                out
-            }
-            _ => {
-                let problems: Vec<Pi2Problem> = (0..m_)
-                    .map(|m| Pi2Problem {
-                        prev: &self.local[m],
-                        samples: batch[m].samples(t_),
-                        costs: &batch[m].cs,
-                    })
-                    .collect();
-                let results = pi2_update_conditions(&problems, &self.pi2_config());
-                let mut out = Vec::with_capacity(m_);
-                for (m, r) in results.into_iter().enumerate() {
-                    let r = r.with_context(|| format!("PI² update of condition {m}"))?;
-                    self.eta[m] = mean(&r.temperatures);
-                    out.push(r.controller);
-                }
-                out
-            }
-        };
-        seconds.c_step = clock.elapsed().as_secs_f64();
-
-        let clock = Instant::now();
-        let report = self.s_step(&batch, &new_local, 1);
-        seconds.s_step += clock.elapsed().as_secs_f64();
-        self.local = new_local;
+        // 4. The policy linearised around each condition's samples (MDGPS).
+        let lin = || mdgps.then(|| self.linearise_policy(&batch)).transpose();
+        let linearised = timed(&mut sec.policy_fit, lin)?;
+        // 5–6. ε, then the C-step.
+        let c = timed(&mut sec.c_step, || match (&dynamics, &linearised) {
+            (Some(d), Some(l)) => self.c_step_lqg(&batch, d, l),
+            _ => self.c_step_pi2(&batch),
+        })?;
+        // 7. The S-step onto the new local controllers.
+        let s = timed(&mut sec.s_step, || self.s_step(&batch, &c.controllers, 1));
+        self.local = c.controllers;
         let iteration = self.iteration;
         self.iteration += 1;
         self.policy.iteration = self.iteration as u64;
+        let cost: Vec<f64> = batch.iter().map(|b| b.mc_cost).collect();
         Ok(IterationReport {
             iteration,
             on_policy: self.on_policy(iteration),
-            mean_cost: mean(&mc),
-            cost: mc,
-            kl,
+            mean_cost: mean(&cost),
+            cost,
+            kl: c.kl,
             eta: self.eta.clone(),
             step_mult: self.step_mult.clone(),
-            c_step_converged: converged,
-            s_step_loss_start: report.loss_start,
-            s_step_loss: report.loss_end,
+            c_step_converged: c.converged,
+            s_step_loss_start: s.loss_start,
+            s_step_loss: s.loss_end,
             samples_used: batch.iter().map(|b| b.n).sum(),
             samples_rejected: rejected,
-            seconds,
+            seconds: sec,
         })
+    }
+
+    /// Steps 5–6 of MDGPS: the ε rule, then the KL-constrained LQG C-step of every condition.
+    fn c_step_lqg(
+        &mut self,
+        batch: &[ConditionBatch],
+        dynamics: &[LinearDynamics],
+        linearised: &[LinearGaussian],
+    ) -> Result<CStepOutcome> {
+        let m_ = batch.len();
+        let mc: Vec<f64> = batch.iter().map(|b| b.mc_cost).collect();
+        let laplace: Vec<f64> = (0..m_)
+            .into_par_iter()
+            .map(|m| c_step::laplace_cost(&linearised[m], &dynamics[m], &batch[m].quadratic))
+            .collect();
+        self.adjust_step(mean(&laplace), mean(&mc));
+        let config: CStepConfig = kernel_config(&self.config.c_step);
+        let problems: Vec<CStepProblem> = (0..m_)
+            .map(|m| CStepProblem {
+                target: &linearised[m],
+                dynamics: &dynamics[m],
+                cost: &batch[m].quadratic,
+                epsilon: config.epsilon(self.step_mult[m], self.config.horizon),
+                eta_init: self.eta[m],
+            })
+            .collect();
+        let mut out = CStepOutcome::default();
+        let mut predicted = Vec::with_capacity(m_);
+        for (m, r) in c_step::c_step_conditions(&problems, &config)
+            .into_iter()
+            .enumerate()
+        {
+            let r = r.with_context(|| format!("C-step of condition {m}"))?;
+            self.eta[m] = r.eta;
+            out.kl.push(Some(r.kl));
+            out.converged.push(r.converged);
+            predicted.push(r.expected_cost);
+            out.controllers.push(r.controller);
+        }
+        self.memory = Some(StepMemory {
+            prev_laplace: mean(&laplace),
+            prev_predicted: mean(&predicted),
+            prev_mc: mean(&mc),
+        });
+        Ok(out)
+    }
+
+    /// Step 6 of PIGPS: a PI² update of every condition's local controller on the sample costs.
+    fn c_step_pi2(&mut self, batch: &[ConditionBatch]) -> Result<CStepOutcome> {
+        let problems: Vec<Pi2Problem> = (0..batch.len())
+            .map(|m| Pi2Problem {
+                prev: &self.local[m],
+                samples: batch[m].samples(self.config.horizon),
+                costs: &batch[m].cs,
+            })
+            .collect();
+        let config: Pi2Config = kernel_config(&self.config.pi2);
+        let mut out = CStepOutcome::default();
+        for (m, r) in pi2_update_conditions(&problems, &config)
+            .into_iter()
+            .enumerate()
+        {
+            let r = r.with_context(|| format!("PI² update of condition {m}"))?;
+            self.eta[m] = mean(&r.temperatures);
+            out.kl.push(None);
+            out.converged.push(true);
+            out.controllers.push(r.controller);
+        }
+        Ok(out)
+    }
+
+    /// The seed of one random draw of this iteration: (run seed, domain, iteration, index).
+    fn seed(&self, domain: u64, index: u64) -> u64 {
+        rollout_seed(self.config.seed ^ domain, self.iteration as u64, index, 0)
     }
 
     fn on_policy(&self, iteration: usize) -> bool {
@@ -593,13 +464,9 @@ impl Mdgps {
                 })
             })
             .collect();
-        let seed = rollout_seed(
-            self.config.seed ^ SEED_DYNAMICS_PRIOR,
-            self.iteration as u64,
-            0,
-            0,
-        );
-        let mut prior = DynamicsPrior::new(self.dynamics_prior_config(), seed);
+        let seed = self.seed(SEED_DYNAMICS_PRIOR, 0);
+        let config: DynamicsPriorConfig = kernel_config(&self.config.dynamics.prior);
+        let mut prior = DynamicsPrior::new(config, seed);
         let rows: usize = self.window.iter().map(|w| w.len() * (t_ - 1)).sum();
         let fewest = batch.iter().map(|b| b.n).min().unwrap_or(0);
         let strength = self.config.dynamics.prior.strength;
@@ -639,13 +506,8 @@ impl Mdgps {
             .map(|(b, mu)| (0..b.n).map(|i| mu.as_ref().subrows(i * t_, t_)).collect())
             .collect();
         let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.x_refs(t_)).collect();
-        let config = self.policy_prior_config();
-        let seed = rollout_seed(
-            self.config.seed ^ SEED_POLICY_PRIOR,
-            self.iteration as u64,
-            0,
-            0,
-        );
+        let config: PolicyPriorConfig = kernel_config(&self.config.policy_prior);
+        let seed = self.seed(SEED_POLICY_PRIOR, 0);
         let mut prior = PolicyPrior::new(config, seed);
         let (all_x, all_mu) = (xs.concat(), mus.concat());
         let kept = all_x.len().min(config.max_samples);
@@ -674,7 +536,7 @@ impl Mdgps {
             cur_laplace,
             cur_mc,
         };
-        let config = self.c_step_config();
+        let config: CStepConfig = kernel_config(&self.config.c_step);
         for s in &mut self.step_mult {
             *s = c_step::adjust_step_multiplier(*s, &costs, &config);
         }
@@ -711,13 +573,8 @@ impl Mdgps {
                 }
             }
         }
-        let seed = rollout_seed(
-            self.config.seed ^ SEED_S_STEP,
-            self.iteration as u64,
-            pass,
-            0,
-        );
-        let config = self.s_step_config();
+        let seed = self.seed(SEED_S_STEP, pass);
+        let config: SStepConfig = kernel_config(&self.config.s_step);
         sstep::s_step(
             &mut self.policy,
             obs.as_ref(),
@@ -727,82 +584,13 @@ impl Mdgps {
             seed,
         )
     }
-
-    pub(crate) fn c_step_config(&self) -> CStepConfig {
-        c_step_config(&self.config.c_step)
-    }
-    fn s_step_config(&self) -> SStepConfig {
-        s_step_config(&self.config.s_step)
-    }
-    fn pi2_config(&self) -> Pi2Config {
-        pi2_config(&self.config.pi2)
-    }
-    fn dynamics_prior_config(&self) -> DynamicsPriorConfig {
-        let p = &self.config.dynamics.prior;
-        DynamicsPriorConfig {
-            max_samples: p.max_samples,
-            max_clusters: p.max_clusters,
-            min_samples_per_cluster: p.min_samples_per_cluster,
-            strength: p.strength,
-        }
-    }
-    fn policy_prior_config(&self) -> PolicyPriorConfig {
-        let p = &self.config.policy_prior;
-        PolicyPriorConfig {
-            max_samples: p.max_samples,
-            max_clusters: p.max_clusters,
-            min_samples_per_cluster: p.min_samples_per_cluster,
-            strength: p.strength,
-        }
-    }
 }
 
-/// The learner's C-step settings from the configuration's mirror.
-pub fn c_step_config(p: &cfg::CStepParams) -> CStepConfig {
-    CStepConfig {
-        min_eta: p.min_eta,
-        max_eta: p.max_eta,
-        max_iterations: p.max_iterations,
-        kl_tolerance: p.kl_tolerance,
-        eta_failure_delta: p.eta_failure_delta,
-        eta_failure_limit: p.eta_failure_limit,
-        max_ent: p.max_ent,
-        kl_step: p.kl_step,
-        min_step_mult: p.min_step_mult,
-        max_step_mult: p.max_step_mult,
-        min_mult: p.min_mult,
-        max_mult: p.max_mult,
-        step_rule: match p.step_rule {
-            cfg::StepRule::Laplace => StepRule::Laplace,
-            cfg::StepRule::MonteCarlo => StepRule::MonteCarlo,
-        },
-    }
-}
-
-/// The learner's S-step settings from the configuration's mirror.
-pub fn s_step_config(p: &cfg::SStepParams) -> SStepConfig {
-    SStepConfig {
-        iterations: p.iterations,
-        batch_size: p.batch_size,
-        learning_rate: p.learning_rate,
-        beta1: p.beta1,
-        beta2: p.beta2,
-        epsilon: p.epsilon,
-        weight_decay: p.weight_decay,
-        ent_reg: p.ent_reg,
-    }
-}
-
-/// The learner's PI² settings from the configuration's mirror.
-pub fn pi2_config(p: &cfg::Pi2Params) -> Pi2Config {
-    Pi2Config {
-        temperature: match p.temperature {
-            cfg::Pi2Temperature::Fixed(eta) => Pi2Temperature::Fixed(eta),
-            cfg::Pi2Temperature::KlDual => Pi2Temperature::KlDual,
-        },
-        kl_threshold: p.kl_threshold,
-        min_temperature: p.min_temperature,
-        covariance_damping: p.covariance_damping,
-        variance_floor: p.variance_floor,
-    }
+/// A learner settings struct from its mirror in the configuration: the field names are the
+/// same, so a serde round trip converts them (exactly: no floats are printed), and a field the
+/// learner lacks is an error (both sides deny unknown fields).
+pub fn kernel_config<P: Serialize, K: DeserializeOwned>(mirror: &P) -> K {
+    serde_json::to_value(mirror)
+        .and_then(serde_json::from_value)
+        .expect("configuration mirrors match the learner's settings")
 }
