@@ -118,7 +118,11 @@ fn worker_samples_its_assignment_into_shared_memory() {
         law.write_flat(&mut flat);
         let crossed =
             LinearGaussian::from_flat(spec.horizon, STATE_DIM, ACTION_DIM, &flat).unwrap();
-        let mut ctrl = LinearGaussianController { law: crossed };
+        // Exploration noise is time-correlated exactly as the training configuration says.
+        let mut ctrl = tt4_learner::inprocess::SmoothedNoise::new(
+            LinearGaussianController { law: crossed },
+            config.noise_smoothing,
+        );
         let id = SampleId {
             run_seed: 11,
             iteration: 0,
