@@ -1,5 +1,5 @@
-//! Sampling and training in one process: every condition's rollouts run with rayon on settled
-//! copies of its start state, invalid rollouts are dropped and counted, and [`Mdgps::iterate`]
+//! Sampling and training in one process: every condition's rollouts run with rayon on copies of
+//! its start state, invalid rollouts are dropped and counted, and [`Mdgps::iterate`]
 //! learns from the rest. Used by unit tests, tuning (`examples/train.rs`) and `tt4-cluster study`;
 //! the multiprocess cluster runs the same iteration on samples gathered over shared memory.
 //!
@@ -9,12 +9,10 @@
 
 use crate::cost_expansion::{LocalCost, PointDerivatives};
 use crate::mdgps::{IterationReport, Mdgps};
-use anyhow::Result;
-use anyhow::{Context, bail};
+use anyhow::{Context, Result, bail};
 use rayon::prelude::*;
 use serde::Serialize;
-use tt4_shared::config::InitGait;
-use tt4_shared::config::TrainConfig;
+use tt4_shared::config::{InitGait, TrainConfig};
 use tt4_shared::controller::Controller;
 use tt4_shared::controller::hand::HandEngineered;
 use tt4_shared::controller::policy::{LinearGaussianController, PolicyController};

@@ -17,11 +17,13 @@
 //! - **Initial local controllers**: K = 0, k_t = the actions of an open-loop gait from that base
 //!   (by default the hand-engineered punctuated-rolling gait run once for T steps), Σ = init_var·I.
 //!   This is the counterpart of Zhang et al.'s `init_superball` (hand-designed open-loop gaits).
+//!   Warm-up conditions ("continue from the previous state") start after the gait's warm-up, or
+//!   after the current policy's (see [`start_state`]).
 //! - **Priors are refitted from scratch every iteration** (the reference warm-starts its GMMs): the
 //!   dynamics prior on the stored window of the last `max_samples` trajectories per condition, the
-//!   policy prior on the current samples ('replace' mode), each seeded from (run seed, iteration,
-//!   condition). The training state is then exactly what [`crate::checkpoint`] saves — no hidden
-//!   GMM or RNG state — and a resumed run repeats an uninterrupted one bit for bit.
+//!   policy prior on the current samples ('replace' mode), each seeded from (run seed, iteration).
+//!   The training state is then exactly what [`crate::checkpoint`] saves — no hidden GMM or RNG
+//!   state — and a resumed run repeats an uninterrupted one bit for bit.
 //! - **One policy prior for all conditions**, like the dynamics prior: a GMM over [x; π(x)] of
 //!   every condition's current samples (the reference keeps one per condition). With 15 samples
 //!   per condition a per-condition GMM has 750 points for a 120-d mixture; pooled it has 4500.
@@ -52,11 +54,13 @@ use tt4_shared::obs::ObservationSpace;
 use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::sim::Simulator;
+use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
 
+/// The conditions (start states with warm-ups, initial controllers, training cost) live with the
+/// samplers in [`crate::inprocess`]; the workers use them from here too.
 pub use crate::inprocess::{
     TrainingCost, initial_controller, start_state, step_cost, warmup_steps,
 };
-use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
 
 /// What the sampler must run for the next iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]

@@ -238,12 +238,14 @@ pub struct TrainConfig {
     /// gait before the first S-step, then the current global policy's mean action (Zhang et al.'s
     /// "continue from the previous state" conditions). Empty, or shorter than `conditions`, means 0.
     pub warmup_steps: Vec<usize>,
-    /// Observation space of the global policy (see `obs`). `rods+motors` (42-d) by default: of
-    /// the paper's spaces it trained best here (23.4 m in 60 s against 3–9 m for the
-    /// accelerometer spaces in our tuning runs), as in the paper, where rod vectors were best. The
-    /// rod vectors give the orientation, hence the base face, and the motor rest lengths the
-    /// gait's phase, which a reactive policy cannot infer from a robot at rest. The robot itself
-    /// measures only `acc6` and `motors`: policies for the hardware gateway use `acc6+motors`.
+    /// Observation space of the global policy (see `obs`). `rods+motors` (42-d; Zhang et al.'s
+    /// node vectors + motor positions) by default: it trained best here. The rod vectors give the
+    /// orientation — the base face *and the heading* — and the motor rest lengths the gait's
+    /// phase, which a reactive policy cannot infer from a robot at rest. Accelerometers cannot
+    /// sense the heading: their policies learn the same fast rolling (≈ 1 face/s) but their paths
+    /// curl, so displacement along +x was 3–9 m in 60 s (`acc12+motors`, `acc6+motors`), 14.5 m
+    /// once for `acc12+motors` with `lateral_velocity_weight` = 2. The robot itself measures only
+    /// `acc6` and `motors`: policies for the hardware gateway use `acc6+motors`.
     pub obs_space: String,
     /// Hidden layer widths of the MLP (Luo et al.: 3 × 128 ReLU).
     pub hidden: Vec<usize>,
@@ -275,8 +277,8 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             algorithm: Algorithm::Mdgps,
-            // Seeds 0, 1 and 2 of these defaults give 12.7, 23.4 and (see docs/BENCHMARKS.md) m
-            // in 60 s; seed 1 is the default run.
+            // Seeds 0–3 of these defaults give 12.7, 23.4, 12.7 and 20.9 m in 60 s (in-process,
+            // `examples/train.rs`; the hand gait makes 2.98 m); seed 1 is the default run.
             seed: 1,
             iterations: 15,
             horizon: 50,
