@@ -24,6 +24,13 @@ fn up(args: &[&str]) -> Command {
     c
 }
 
+/// `up ARGS --config CFG --run-dir RUN`.
+fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
+    let mut c = up(args);
+    c.arg("--config").arg(cfg).arg("--run-dir").arg(run);
+    c
+}
+
 fn run_ok(mut c: Command) -> Output {
     let out = c.output().expect("spawn tt4-cluster");
     assert!(
@@ -110,11 +117,11 @@ fn up_trains_checkpoints_and_reports() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
     let cfg = tiny_config(tmp.path(), 2, "");
-    let out = run_ok({
-        let mut c = up(&["--workers", "2", "--eval-seconds", "3"]);
-        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
-        c
-    });
+    let out = run_ok(up_with(
+        &cfg,
+        &run,
+        &["--workers", "2", "--eval-seconds", "3"],
+    ));
     let m = metrics(&run);
     assert_eq!(m.len(), 2);
     for (k, line) in m.iter().enumerate() {
@@ -167,11 +174,7 @@ fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
     let mut runs = Vec::new();
     for workers in ["1", "2", "6"] {
         let run = tmp.path().join(format!("run{workers}"));
-        run_ok({
-            let mut c = up(&["--workers", workers, "--no-eval"]);
-            c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
-            c
-        });
+        run_ok(up_with(&cfg, &run, &["--workers", workers, "--no-eval"]));
         let m = metrics(&run);
         assert_eq!(m.len(), 2);
         runs.push(reports(&m));
@@ -191,8 +194,7 @@ fn a_killed_worker_is_restarted_and_the_run_completes() {
         .replace("horizon = 10\n", "");
     std::fs::write(&cfg, cfg_text).unwrap();
     let child = {
-        let mut c = up(&["--workers", "2", "--no-eval"]);
-        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        let mut c = up_with(&cfg, &run, &["--workers", "2", "--no-eval"]);
         c.stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -228,8 +230,7 @@ fn a_killed_learner_resumes_from_its_checkpoint() {
     let run = tmp.path().join("run");
     let cfg = tiny_config(tmp.path(), 3, "");
     let child = {
-        let mut c = up(&["--workers", "2", "--no-eval"]);
-        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
+        let mut c = up_with(&cfg, &run, &["--workers", "2", "--no-eval"]);
         c.stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -259,11 +260,7 @@ fn a_killed_learner_resumes_from_its_checkpoint() {
     );
     // A resumed run reproduces the uninterrupted one.
     let straight = tmp.path().join("straight");
-    run_ok({
-        let mut c = up(&["--workers", "2", "--no-eval"]);
-        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&straight);
-        c
-    });
+    run_ok(up_with(&cfg, &straight, &["--workers", "2", "--no-eval"]));
     assert_eq!(reports(&m), reports(&metrics(&straight)));
 }
 
@@ -303,11 +300,7 @@ fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
         .replace("horizon = 10", "horizon = 20")
         .replace("samples_per_condition = 3", "samples_per_condition = 8");
     std::fs::write(&cfg, text).unwrap();
-    run_ok({
-        let mut c = up(&["--workers", "2", "--no-eval"]);
-        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
-        c
-    });
+    run_ok(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
     let m = metrics(&run);
     assert_eq!(m.len(), 2);
     let mut rejected = 0;
@@ -344,17 +337,14 @@ fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let out = {
-        let mut c = up(&[
-            "--workers",
-            "2",
-            "--no-eval",
-            "--gateway",
-            &format!("udp://{robot}"),
-        ]);
-        c.arg("--config").arg(&cfg).arg("--run-dir").arg(&run);
-        c.output().unwrap()
-    };
+    let gateway = format!("udp://{robot}");
+    let out = up_with(
+        &cfg,
+        &run,
+        &["--workers", "2", "--no-eval", "--gateway", &gateway],
+    )
+    .output()
+    .unwrap();
     let _ = emulator.kill();
     let _ = emulator.wait();
     assert!(
