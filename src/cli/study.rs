@@ -5,7 +5,7 @@
 use crate::plots::{self, Curve};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use tt4_learner::inprocess;
 use tt4_shared::config::{Algorithm, TrainConfig};
@@ -52,11 +52,20 @@ pub struct StudyArgs {
     /// Output directory.
     #[arg(long, default_value = "study")]
     out: PathBuf,
+    /// Keep the variants already in `<out>/study-<kind>.json` whose training configuration,
+    /// seeds and evaluation match; train only the rest. Results are written after every variant,
+    /// so an interrupted study resumes where it stopped.
+    #[arg(long)]
+    resume: bool,
 }
 
-#[derive(Serialize)]
+#[derive(Clone, Serialize, Deserialize)]
 pub struct VariantResult {
     pub variant: String,
+    /// The variant's whole training configuration (TOML, seed of the first run); `--resume`
+    /// reuses a result only if this matches.
+    #[serde(default)]
+    pub config_toml: String,
     /// Per seed: mean cost per iteration.
     pub costs: Vec<Vec<f64>>,
     /// Per seed: mean distance (m) over the six bases in `eval_seconds`.
@@ -67,7 +76,7 @@ pub struct VariantResult {
     pub wall_s: f64,
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, Deserialize)]
 pub struct StudyReport {
     pub study: String,
     pub seeds: u64,
@@ -118,6 +127,7 @@ fn run_variant(
     let finals: Vec<f64> = costs.iter().filter_map(|c| c.last().copied()).collect();
     Ok(VariantResult {
         variant: name.to_string(),
+        config_toml: config_fingerprint(config),
         costs,
         mean_distance_m: m,
         std_distance_m: s,
@@ -176,25 +186,78 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let mut results = Vec::new();
-    for (name, config) in &variants {
-        eprintln!(
-            "study {kind}: {name} ({} seeds × {} iterations)",
-            args.seeds, config.iterations
-        );
-        results.push(run_variant(name, config, args.seeds, args.eval_seconds)?);
-    }
-    let report = StudyReport {
+    let previous = if args.resume {
+        previous_results(&args.out, kind, args.seeds, args.eval_seconds)?
+    } else {
+        Vec::new()
+    };
+    let mut report = StudyReport {
         study: kind.into(),
         seeds: args.seeds,
         iterations: base.iterations,
         eval_seconds: args.eval_seconds,
-        variants: results,
+        variants: Vec::new(),
     };
-    write_outputs(&args.out, &report)
+    for (name, config) in &variants {
+        let done = previous
+            .iter()
+            .find(|v| v.variant == *name && v.config_toml == config_fingerprint(config));
+        let result = match done {
+            Some(v) => {
+                eprintln!("study {kind}: {name} kept from the previous run (--resume)");
+                v.clone()
+            }
+            None => {
+                eprintln!(
+                    "study {kind}: {name} ({} seeds × {} iterations)",
+                    args.seeds, config.iterations
+                );
+                run_variant(name, config, args.seeds, args.eval_seconds)?
+            }
+        };
+        report.variants.push(result);
+        // After every variant, so that an interrupted study keeps what it finished.
+        write_outputs(&args.out, &report, false)?;
+    }
+    write_outputs(&args.out, &report, true)
 }
 
-fn write_outputs(out: &std::path::Path, r: &StudyReport) -> Result<()> {
+/// The configuration a result was trained with, independent of the seed loop.
+fn config_fingerprint(config: &TrainConfig) -> String {
+    let mut c = config.clone();
+    c.seed = 0;
+    c.to_toml()
+}
+
+/// The variants of an earlier run of the same study that `--resume` may keep.
+fn previous_results(
+    out: &std::path::Path,
+    kind: &str,
+    seeds: u64,
+    eval_seconds: f64,
+) -> Result<Vec<VariantResult>> {
+    let path = out.join(format!("study-{kind}.json"));
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).with_context(|| format!("{}: cannot read", path.display())),
+    };
+    let r: StudyReport = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a study report", path.display()))?;
+    if r.seeds != seeds || r.eval_seconds != eval_seconds {
+        eprintln!(
+            "{}: seeds {} / eval {} s differ from this run's {seeds} / {eval_seconds} s; retraining all",
+            path.display(),
+            r.seeds,
+            r.eval_seconds
+        );
+        return Ok(Vec::new());
+    }
+    Ok(r.variants)
+}
+
+/// The JSON report, the plots and the Markdown table; `print` echoes the table.
+fn write_outputs(out: &std::path::Path, r: &StudyReport, print: bool) -> Result<()> {
     let stem = format!("study-{}", r.study);
     write_atomic(
         &out.join(format!("{stem}.json")),
@@ -242,6 +305,8 @@ fn write_outputs(out: &std::path::Path, r: &StudyReport) -> Result<()> {
     }
     md += &format!("\n![cost]({stem}-cost.png)\n![distance]({stem}-distance.png)\n");
     write_atomic(&out.join(format!("{stem}.md")), md.as_bytes())?;
-    print!("{md}");
+    if print {
+        print!("{md}");
+    }
     Ok(())
 }
