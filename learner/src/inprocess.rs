@@ -627,4 +627,26 @@ pub(crate) mod tests {
             assert!(s.report.mean_cost.is_finite() && s.report.s_step_loss.is_finite());
         }
     }
+
+    /// PI² keeps the gains it is given: zero stays zero (open loop); the policy's feedback law
+    /// arrives in the local controllers and changes what the S-step teaches.
+    #[test]
+    fn pigps_feedback_gains_follow_the_setting() {
+        use tt4_shared::config::{Algorithm, Pi2Feedback};
+        let mut config = tiny_config();
+        config.algorithm = Algorithm::Pigps;
+        let max_gain = |feedback| {
+            let mut c = config.clone();
+            c.pi2.feedback = feedback;
+            let r = train_in_process(&c, |_, _| Ok(())).unwrap();
+            let gain = r.learner.local.iter().flat_map(|lg| &lg.gain);
+            let max = gain.map(|k| k.norm_max()).fold(0.0, f64::max);
+            (max, r.learner.policy().clone())
+        };
+        let (zero, zero_policy) = max_gain(Pi2Feedback::Zero);
+        let (policy, policy_policy) = max_gain(Pi2Feedback::Policy);
+        assert_eq!(zero, 0.0);
+        assert!(policy > 1e-6, "policy feedback gains {policy}");
+        assert_ne!(zero_policy.flat_params(), policy_policy.flat_params());
+    }
 }

@@ -6,7 +6,8 @@
 //!    linear-Gaussian fit per condition;
 //! 3. iteration 0 only: an S-step onto the initial local controllers, so that the global policy
 //!    "catches up" before it is linearised;
-//! 4. linearise the global policy around each condition's samples (MDGPS);
+//! 4. linearise the global policy around each condition's samples (MDGPS; PIGPS takes its
+//!    feedback gains from it, see [`Pi2Feedback`]);
 //! 5. adjust ε from the predicted and actual improvement of the last iteration (MDGPS, after
 //!    iteration 0; the reference does this before the C-step so the new ε is used at once);
 //! 6. C-step per condition, in parallel: KL-constrained LQG against the linearised policy (MDGPS)
@@ -47,7 +48,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Instant;
-use tt4_shared::config::{Algorithm, TrainConfig};
+use tt4_shared::config::{Algorithm, Pi2Feedback, TrainConfig};
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::{MlpPolicy, MlpScratch};
 use tt4_shared::obs::ObservationSpace;
@@ -280,13 +281,18 @@ impl Mdgps {
             let initial = self.local.clone();
             timed(&mut sec.s_step, || self.s_step(&batch, &initial, 0));
         }
-        // 4. The policy linearised around each condition's samples (MDGPS).
-        let lin = || mdgps.then(|| self.linearise_policy(&batch)).transpose();
+        // 4. The policy linearised around each condition's samples (MDGPS; PIGPS for its gains).
+        let policy_gains = !mdgps && self.config.pi2.feedback == Pi2Feedback::Policy;
+        let lin = || {
+            (mdgps || policy_gains)
+                .then(|| self.linearise_policy(&batch))
+                .transpose()
+        };
         let linearised = timed(&mut sec.policy_fit, lin)?;
         // 5–6. ε, then the C-step.
         let c = timed(&mut sec.c_step, || match (&dynamics, &linearised) {
             (Some(d), Some(l)) => self.c_step_lqg(&batch, d, l),
-            _ => self.c_step_pi2(&batch),
+            (_, l) => self.c_step_pi2(&batch, l.as_deref()),
         })?;
         // 7. The S-step onto the new local controllers.
         let s = timed(&mut sec.s_step, || self.s_step(&batch, &c.controllers, 1));
@@ -358,7 +364,17 @@ impl Mdgps {
     }
 
     /// Step 6 of PIGPS: a PI² update of every condition's local controller on the sample costs.
-    fn c_step_pi2(&mut self, batch: &[ConditionBatch]) -> Result<CStepOutcome> {
+    /// With `policy_gains` (the linearised policy), the local controllers take its K_t first.
+    fn c_step_pi2(
+        &mut self,
+        batch: &[ConditionBatch],
+        policy_gains: Option<&[LinearGaussian]>,
+    ) -> Result<CStepOutcome> {
+        if let Some(lin) = policy_gains {
+            for (local, l) in self.local.iter_mut().zip(lin) {
+                local.gain.clone_from(&l.gain);
+            }
+        }
         let problems: Vec<Pi2Problem> = (0..batch.len())
             .map(|m| Pi2Problem {
                 prev: &self.local[m],

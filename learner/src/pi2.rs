@@ -23,6 +23,7 @@ use crate::cost_expansion::Samples;
 use faer::{Col, Mat, Side};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+pub use tt4_shared::config::Pi2Feedback;
 use tt4_shared::linear_gaussian::{LinearGaussian, LinearGaussianError};
 
 /// How the softmax temperature η_t is chosen.
@@ -39,6 +40,8 @@ pub enum Pi2Temperature {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Pi2Config {
+    /// Where the gains come from; read by [`crate::mdgps`] (this kernel keeps `prev`'s gains).
+    pub feedback: Pi2Feedback,
     pub temperature: Pi2Temperature,
     /// KL bound ε of the dual, KL(p ‖ uniform) per time step (nats).
     pub kl_threshold: f64,
@@ -53,6 +56,7 @@ pub struct Pi2Config {
 impl Default for Pi2Config {
     fn default() -> Self {
         Self {
+            feedback: Pi2Feedback::Policy,
             temperature: Pi2Temperature::KlDual,
             kl_threshold: 1.0,
             min_temperature: 0.001,

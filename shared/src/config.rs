@@ -194,10 +194,29 @@ pub enum Pi2Temperature {
     KlDual,
 }
 
+/// Where the PIGPS local controllers' feedback gains K_t come from. PI² moves only the
+/// feed-forward term and the covariance; the S-step then fits the policy to K_t x + k_t at every
+/// sample's state.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pi2Feedback {
+    /// K_t = 0: open-loop local controllers (cbfinn/gps's PIGPS example, init_pd with no
+    /// position gains). Every sample's state at t gets the same target action, which erases the
+    /// feedback the policy had: on TT-4 the policy stops rolling (0.23 m in 60 s).
+    Zero,
+    /// K_t of the global policy linearised around this iteration's samples (the MDGPS policy
+    /// fit), so PI² shifts the policy's own feedback law by a weighted mean of its exploration.
+    /// The paper's Algorithm 2 takes K_t from LQR; on our cost, linear in the state (CoM
+    /// velocity) with a quadratic action cost, LQR's V_xx stays 0 and its K_t is exactly 0.
+    #[default]
+    Policy,
+}
+
 /// PI² settings (mirror of `tt4_learner::pi2::Pi2Config`; gps-math §4, §5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Pi2Params {
+    pub feedback: Pi2Feedback,
     pub temperature: Pi2Temperature,
     pub kl_threshold: f64,
     pub min_temperature: f64,
@@ -209,6 +228,7 @@ pub struct Pi2Params {
 impl Default for Pi2Params {
     fn default() -> Self {
         Self {
+            feedback: Pi2Feedback::Policy,
             temperature: Pi2Temperature::KlDual,
             kl_threshold: 1.0,
             min_temperature: 0.001,
@@ -537,7 +557,7 @@ mod tests {
         let c = parse(
             "algorithm = \"pigps\"\nconditions = [0, 2]\nwarmup_steps = []\n[c_step]\nkl_step = 0.5\n\
              step_rule = \"monte_carlo\"\n[dynamics.prior]\nmax_clusters = 8\n\
-             [pi2]\ntemperature = { fixed = 2.0 }\n[sim.robot]\nrod_mass_kg = 0.5\n",
+             [pi2]\ntemperature = { fixed = 2.0 }\nfeedback = \"zero\"\n[sim.robot]\nrod_mass_kg = 0.5\n",
         )
         .unwrap();
         assert_eq!(c.algorithm, Algorithm::Pigps);
@@ -547,6 +567,8 @@ mod tests {
         assert_eq!(c.c_step.max_iterations, 50);
         assert_eq!(c.dynamics.prior.max_clusters, 8);
         assert_eq!(c.pi2.temperature, Pi2Temperature::Fixed(2.0));
+        assert_eq!(c.pi2.feedback, Pi2Feedback::Zero);
+        assert_eq!(c.pi2.kl_threshold, 1.0);
         assert_eq!(c.sim.robot.rod_mass_kg, 0.5);
         assert_eq!(c.horizon, 50);
     }
