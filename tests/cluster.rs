@@ -181,6 +181,34 @@ fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
     }
     assert_eq!(runs[0], runs[1], "1 vs 2 workers");
     assert_eq!(runs[0], runs[2], "1 vs 6 workers");
+    // The same training in one process (`study` trains in process, seeds 0..K): the same costs,
+    // bit for bit, so shared memory and the process split change nothing.
+    let text = std::fs::read_to_string(&cfg).unwrap() + "seed = 0\n";
+    std::fs::write(&cfg, text).unwrap();
+    let run = tmp.path().join("run-seed0");
+    run_ok(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
+    let cluster: Vec<f64> = reports(&metrics(&run))
+        .iter()
+        .map(|r| r["mean_cost"].as_f64().unwrap())
+        .collect();
+    let study = tmp.path().join("study");
+    let mut c = Command::new(EXE);
+    c.args(["study", "obs", "--seeds", "1", "--only", "rods+motors"])
+        .args(["--eval-seconds", "1", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&study);
+    run_ok(c);
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(study.join("study-obs.json")).unwrap())
+            .unwrap();
+    let in_process: Vec<f64> = report["variants"][0]["costs"][0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(cluster, in_process, "cluster vs in-process mean costs");
 }
 
 #[test]
