@@ -12,7 +12,8 @@
 //!    iteration 0; the reference does this before the C-step so the new ε is used at once);
 //! 6. C-step per condition, in parallel: KL-constrained LQG against the linearised policy (MDGPS)
 //!    or PI² on the sample costs (PIGPS);
-//! 7. S-step: train the global policy on the new local controllers at the samples' states.
+//! 7. S-step: train the global policy on the new local controllers at the samples' states (PIGPS:
+//!    on its own mean moved by the PI² update, see [`Pi2Feedback`]).
 //!
 //! Decisions:
 //! - **Initial local controllers**: K = 0, k_t = the actions of an open-loop gait from that base
@@ -153,6 +154,8 @@ struct CStepOutcome {
     controllers: Vec<LinearGaussian>,
     kl: Vec<Option<f64>>,
     converged: Vec<bool>,
+    /// PIGPS: per condition, the T × dU PI² shift Σ_j w_jt (u_jt − π(o_jt)) of the policy's mean.
+    shift: Option<Vec<Mat<f64>>>,
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -279,7 +282,7 @@ impl Mdgps {
         // 3. Iteration 0: the policy catches up with the initial controllers.
         if self.iteration == 0 {
             let initial = self.local.clone();
-            timed(&mut sec.s_step, || self.s_step(&batch, &initial, 0));
+            timed(&mut sec.s_step, || self.s_step(&batch, &initial, None, 0));
         }
         // 4. The policy linearised around each condition's samples (MDGPS; PIGPS for its gains).
         let policy_gains = !mdgps && self.config.pi2.feedback == Pi2Feedback::Policy;
@@ -295,7 +298,10 @@ impl Mdgps {
             (_, l) => self.c_step_pi2(&batch, l.as_deref()),
         })?;
         // 7. The S-step onto the new local controllers.
-        let s = timed(&mut sec.s_step, || self.s_step(&batch, &c.controllers, 1));
+        let shift = c.shift.as_deref();
+        let s = timed(&mut sec.s_step, || {
+            self.s_step(&batch, &c.controllers, shift, 1)
+        });
         self.local = c.controllers;
         let iteration = self.iteration;
         self.iteration += 1;
@@ -384,15 +390,23 @@ impl Mdgps {
             .collect();
         let config: Pi2Config = kernel_config(&self.config.pi2);
         let mut out = CStepOutcome::default();
+        let exact = policy_gains.is_some();
+        let mut shifts = Vec::new();
         for (m, r) in pi2_update_conditions(&problems, &config)
             .into_iter()
             .enumerate()
         {
             let r = r.with_context(|| format!("PI² update of condition {m}"))?;
+            if exact {
+                shifts.push(self.pi2_shift(&batch[m], &r.temperatures));
+            }
             self.eta[m] = mean(&r.temperatures);
             out.kl.push(None);
             out.converged.push(true);
             out.controllers.push(r.controller);
+        }
+        if exact {
+            out.shift = Some(shifts);
         }
         Ok(out)
     }
@@ -562,12 +576,50 @@ impl Mdgps {
         }
     }
 
-    /// Step 7 (and 3): fit the policy to μ = K_t x + k_t, precision Σ_t⁻¹ of `controllers` at every
-    /// sample state. `pass` separates the seeds of the two S-steps of iteration 0.
+    /// π(o) of every sample row of a batch (rows n·T + t).
+    fn policy_means(&self, b: &ConditionBatch) -> Mat<f64> {
+        let (t_, d_o) = (self.config.horizon, self.obs.dim());
+        let rows = b.n * t_;
+        let obs = MatRef::from_row_major_slice(&b.o, rows, d_o);
+        let mut out = Mat::<f64>::zeros(rows, DU);
+        let mut scratch = MlpScratch::new(&self.policy, rows);
+        self.policy.forward_batch(obs, &mut scratch, out.as_mut());
+        out
+    }
+
+    /// The PI² update of the policy's mean at each step (T × dU): Δ_t = Σ_j p_jt (u_jt − π(o_jt)),
+    /// the exploration noise of the samples weighted by the softmax of their cost-to-go at the
+    /// temperatures PI² chose — exactly PI²'s feed-forward update, with no linearisation error.
+    fn pi2_shift(&self, b: &ConditionBatch, temperatures: &[f64]) -> Mat<f64> {
+        let t_ = self.config.horizon;
+        let pi = self.policy_means(b);
+        let ctg = crate::pi2::cost_to_go(&b.cs, b.n, t_);
+        let (mut s, mut w) = (vec![0.0; b.n], vec![0.0; b.n]);
+        let mut shift = Mat::<f64>::zeros(t_, DU);
+        for t in 0..t_ {
+            for n in 0..b.n {
+                s[n] = ctg[n * t_ + t];
+            }
+            crate::pi2::softmax_weights(&s, temperatures[t], &mut w);
+            for n in 0..b.n {
+                let row = n * t_ + t;
+                for j in 0..DU {
+                    shift[(t, j)] += w[n] * (b.u[row * DU + j] - pi[(row, j)]);
+                }
+            }
+        }
+        shift
+    }
+
+    /// Step 7 (and 3): fit the policy to targets μ at every sample state with precision Σ_t⁻¹ of
+    /// `controllers`: μ = K_t x + k_t of the controllers, or with `shift` (PIGPS) the policy's
+    /// own mean moved by the PI² shift, μ = π(o) + Δ_t. `pass` separates the seeds of the two
+    /// S-steps of iteration 0.
     fn s_step(
         &mut self,
         batch: &[ConditionBatch],
         controllers: &[LinearGaussian],
+        shift: Option<&[Mat<f64>]>,
         pass: u64,
     ) -> SStepReport {
         let (t_, d_o) = (self.config.horizon, self.obs.dim());
@@ -577,13 +629,23 @@ impl Mdgps {
         let mut precision = Vec::with_capacity(total);
         let (zeros, mut u) = ([0.0; DU], [0.0; DU]);
         let mut r = 0;
-        for (b, lg) in batch.iter().zip(controllers) {
+        for (m, (b, lg)) in batch.iter().zip(controllers).enumerate() {
+            let shifted = shift.map(|s| (self.policy_means(b), &s[m]));
             for i in 0..b.n {
                 for t in 0..t_ {
                     let row = i * t_ + t;
-                    lg.act(t, &b.x[row * DX..(row + 1) * DX], &zeros, &mut u);
-                    for j in 0..DU {
-                        mean[(r, j)] = u[j];
+                    match &shifted {
+                        Some((pi, delta)) => {
+                            for j in 0..DU {
+                                mean[(r, j)] = pi[(row, j)] + delta[(t, j)];
+                            }
+                        }
+                        None => {
+                            lg.act(t, &b.x[row * DX..(row + 1) * DX], &zeros, &mut u);
+                            for j in 0..DU {
+                                mean[(r, j)] = u[j];
+                            }
+                        }
                     }
                     for j in 0..d_o {
                         obs[(r, j)] = b.o[row * d_o + j];
@@ -674,5 +736,38 @@ mod tests {
         let plan = r.learner.sampling_plan();
         assert!(!plan.on_policy && plan.iteration == 1 && plan.policy_version == 1);
         assert!(r.learner.warmup_policy().is_some());
+    }
+
+    /// Δ_t is the exploration noise u − π(o) of the best sample when the temperature is tiny,
+    /// and its plain mean over samples when the temperature is huge.
+    #[test]
+    fn the_pi2_shift_weights_the_samples_exploration_noise() {
+        let config = crate::inprocess::tests::tiny_config();
+        let learner = Mdgps::new(&config).unwrap();
+        let (t_, d_o, n) = (config.horizon, learner.obs.dim(), 3);
+        let o: Vec<f64> = (0..n * t_ * d_o).map(|i| (i as f64 * 0.37).sin()).collect();
+        let u: Vec<f64> = (0..n * t_ * DU).map(|i| (i as f64 * 0.11).cos()).collect();
+        // Sample 1 is cheapest at every step.
+        let cs: Vec<f64> = (0..n * t_).map(|r| [1.0, -2.0, 0.5][r / t_]).collect();
+        let b = ConditionBatch {
+            n,
+            x: vec![0.0; n * t_ * DX],
+            u,
+            o,
+            quadratic: QuadraticCost::zeros(0, DX, DU),
+            cs,
+            mc_cost: 0.0,
+        };
+        let pi = learner.policy_means(&b);
+        let noise = |row: usize, j: usize| b.u[row * DU + j] - pi[(row, j)];
+        let greedy = learner.pi2_shift(&b, &vec![1e-9; t_]);
+        let flat = learner.pi2_shift(&b, &vec![1e12; t_]);
+        for t in 0..t_ {
+            for j in 0..DU {
+                assert!((greedy[(t, j)] - noise(t_ + t, j)).abs() < 1e-12);
+                let mean = (0..n).map(|i| noise(i * t_ + t, j)).sum::<f64>() / n as f64;
+                assert!((flat[(t, j)] - mean).abs() < 1e-9);
+            }
+        }
     }
 }

@@ -204,9 +204,11 @@ pub enum Pi2Feedback {
     /// position gains). Every sample's state at t gets the same target action, which erases the
     /// feedback the policy had: on TT-4 the policy stops rolling (0.23 m in 60 s).
     Zero,
-    /// K_t of the global policy linearised around this iteration's samples (the MDGPS policy
-    /// fit), so PI² shifts the policy's own feedback law by a weighted mean of its exploration.
-    /// The paper's Algorithm 2 takes K_t from LQR; on our cost, linear in the state (CoM
+    /// PI² on the policy itself: the S-step targets are the policy's own mean at each sample's
+    /// state plus PI²'s feed-forward update, π(o) + Σ_j p_jt (u_jt − π(o_jt)) (the softmax-weighted
+    /// exploration noise), so the policy keeps its feedback law. The stored local controllers
+    /// carry K_t of the policy linearised around the samples (the MDGPS policy fit) and that
+    /// update. The paper's Algorithm 2 takes K_t from LQR; on our cost, linear in the state (CoM
     /// velocity) with a quadratic action cost, LQR's V_xx stays 0 and its K_t is exactly 0.
     #[default]
     Policy,
