@@ -314,6 +314,19 @@ fn bad_configuration_is_rejected_with_its_name() {
         !tmp.path().join("r").join("run.json").exists(),
         "nothing half-written"
     );
+    // `--print-config` shows what would train: the file's values, then the flags.
+    let good = tiny_config(tmp.path(), 3, "[sim.sim.terrain]\nblock_height_m = 0.15");
+    let out = run_ok({
+        let mut c = up(&["--print-config", "--terrain", "rough", "--seed", "7"]);
+        c.arg("--config").arg(&good);
+        c
+    });
+    let printed: toml::Table = toml::from_str(&String::from_utf8_lossy(&out.stdout)).unwrap();
+    assert_eq!(printed["iterations"].as_integer(), Some(3));
+    assert_eq!(printed["seed"].as_integer(), Some(7));
+    let terrain = &printed["sim"]["sim"]["terrain"];
+    assert_eq!(terrain["kind"].as_str(), Some("rough"));
+    assert_eq!(terrain["block_height_m"].as_float(), Some(0.15));
 }
 
 #[test]

@@ -49,7 +49,8 @@ pub struct UpArgs {
     /// Seconds one iteration may take before the learner gives up.
     #[arg(long, default_value_t = 600)]
     iteration_timeout_s: u64,
-    /// Print the embedded default configuration as TOML and exit.
+    /// Print the configuration this command would train with as TOML (the embedded defaults,
+    /// then --config, then the flags; with --resume the run's own) and exit.
     #[arg(long)]
     print_config: bool,
 }
@@ -78,17 +79,8 @@ fn utc_stamp() -> String {
     )
 }
 
-fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
-    if args.workers == 0 || args.workers > 64 {
-        bail!("--workers = {}: must be between 1 and 64", args.workers);
-    }
-    if let Some(dir) = &args.resume {
-        let run_dir = RunDir::new(dir);
-        let config = TrainConfig::from_toml_file(run_dir.config())?;
-        let mut spec = run_dir.read_spec().map_err(anyhow::Error::msg)?;
-        spec.workers = args.workers;
-        return Ok((run_dir, config, spec, true));
-    }
+/// The embedded defaults, then `--config`, then the flags; validated.
+fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
     let mut config = match &args.config {
         Some(p) => TrainConfig::from_toml_file(p)?,
         None => TrainConfig::default(),
@@ -108,6 +100,21 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
         config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
     }
     config.validate().context("the resolved configuration")?;
+    Ok(config)
+}
+
+fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
+    if args.workers == 0 || args.workers > 64 {
+        bail!("--workers = {}: must be between 1 and 64", args.workers);
+    }
+    if let Some(dir) = &args.resume {
+        let run_dir = RunDir::new(dir);
+        let config = TrainConfig::from_toml_file(run_dir.config())?;
+        let mut spec = run_dir.read_spec().map_err(anyhow::Error::msg)?;
+        spec.workers = args.workers;
+        return Ok((run_dir, config, spec, true));
+    }
+    let config = resolve_config(args)?;
     if let Some(robot) = &args.gateway {
         tt4_hw_gateway::pilot::ObsBuilder::new(config.observation_space()?).with_context(|| {
             format!(
@@ -149,7 +156,11 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
 
 pub fn up(args: UpArgs) -> Result<()> {
     if args.print_config {
-        print!("{}", TrainConfig::default().to_toml());
+        let config = match &args.resume {
+            Some(dir) => TrainConfig::from_toml_file(RunDir::new(dir).config())?,
+            None => resolve_config(&args)?,
+        };
+        print!("{}", config.to_toml());
         return Ok(());
     }
     let (run_dir, config, spec, resume) = resolve(&args)?;
