@@ -227,7 +227,7 @@ pub fn scale_prior(prior: &mut NiwPrior, strength: f64) {
 const PRIOR_CHUNK: usize = 8;
 
 /// The NIW priors of each run of `group_len` rows of `pts` under a GMM, scaled by `strength`;
-/// none while the GMM is unfitted. Built [`PRIOR_CHUNK`] groups at a time into reused buffers,
+/// none while the GMM is unfitted. Built `PRIOR_CHUNK` groups at a time into reused buffers,
 /// so consecutive groups should be asked for in order.
 pub struct ScaledPriors<'a> {
     batch: Option<GroupedInference<'a>>,
