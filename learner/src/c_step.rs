@@ -29,71 +29,10 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tt4_shared::linear_gaussian::LinearGaussian;
 
-/// Which cost estimates drive the step-multiplier rule (gps-math §1d).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StepRule {
-    /// Laplace estimates of the policy linearisations (the MDGPS default).
-    #[default]
-    Laplace,
-    /// Monte-Carlo sample costs.
-    MonteCarlo,
-}
-
-/// C-step and step-size settings; defaults are cbfinn/gps's (gps-math §5).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CStepConfig {
-    /// Lower end of the η bracket.
-    pub min_eta: f64,
-    /// Upper end of the η bracket.
-    pub max_eta: f64,
-    /// Dual iterations (backward + forward + KL) before giving up (DGD_MAX_ITER).
-    pub max_iterations: usize,
-    /// Convergence when |KL − ε| < kl_tolerance · ε.
-    pub kl_tolerance: f64,
-    /// First η increment after a Cholesky failure (del0); it doubles on each further failure.
-    pub eta_failure_delta: f64,
-    /// The C-step fails once a Cholesky failure pushes η to this value.
-    pub eta_failure_limit: f64,
-    /// Max-entropy weight ω (`max_ent_traj`).
-    pub max_ent: f64,
-    /// Base KL step per time step: ε = kl_step · step_mult · T.
-    pub kl_step: f64,
-    pub min_step_mult: f64,
-    pub max_step_mult: f64,
-    /// Clip of the per-iteration multiplier change.
-    pub min_mult: f64,
-    pub max_mult: f64,
-    pub step_rule: StepRule,
-}
-
-impl Default for CStepConfig {
-    fn default() -> Self {
-        Self {
-            min_eta: 1e-8,
-            max_eta: 1e16,
-            max_iterations: 50,
-            kl_tolerance: 0.1,
-            eta_failure_delta: 1e-4,
-            eta_failure_limit: 1e16,
-            max_ent: 0.0,
-            kl_step: 0.2,
-            min_step_mult: 0.01,
-            max_step_mult: 10.0,
-            min_mult: 0.1,
-            max_mult: 5.0,
-            step_rule: StepRule::Laplace,
-        }
-    }
-}
-
-impl CStepConfig {
-    /// The KL budget ε = kl_step · step_mult · T of one condition.
-    pub fn epsilon(&self, step_mult: f64, horizon: usize) -> f64 {
-        self.kl_step * step_mult * horizon as f64
-    }
-}
+// C-step and step-size settings; defined with the configuration (its `[c_step]` table), where
+// each field's meaning and the reference defaults are documented.
+pub use tt4_shared::config::CStepParams as CStepConfig;
+pub use tt4_shared::config::StepRule;
 
 /// Why a C-step failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

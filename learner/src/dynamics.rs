@@ -30,7 +30,6 @@ use faer::linalg::triangular_solve::{
 };
 use faer::{Accum, Col, ColMut, Mat, MatRef, Par};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
 /// Fitted time-varying linear-Gaussian dynamics of one condition.
@@ -52,29 +51,9 @@ pub struct LinearDynamics {
 /// Floor on the per-dimension initial-state variance (the reference's `initial_state_var`).
 pub const INITIAL_STATE_VAR: f64 = 1e-6;
 
-/// Settings of the dynamics prior (defaults: cbfinn/gps `DYN_PRIOR_GMM`).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct DynamicsPriorConfig {
-    /// Most recent trajectories kept per condition.
-    pub max_samples: usize,
-    pub max_clusters: usize,
-    /// K = clamp(rows / this, 2, max_clusters).
-    pub min_samples_per_cluster: usize,
-    /// Pseudo-observations the prior is worth (scales m, n0 and Φ).
-    pub strength: f64,
-}
-
-impl Default for DynamicsPriorConfig {
-    fn default() -> Self {
-        Self {
-            max_samples: 20,
-            max_clusters: 50,
-            min_samples_per_cluster: 20,
-            strength: 1.0,
-        }
-    }
-}
+// Settings of the dynamics prior; defined with the configuration (its `[dynamics.prior]`
+// table), where each field's meaning and the reference defaults (`DYN_PRIOR_GMM`) are documented.
+pub use tt4_shared::config::PriorParams as DynamicsPriorConfig;
 
 /// One trajectory of a condition: states x (T × dX) and actions u (T × dU).
 #[derive(Clone, Copy, Debug)]

@@ -37,13 +37,12 @@
 
 mod steps;
 
-use crate::c_step::{self, CStepConfig, CStepProblem, StepAdjustCosts};
+use crate::c_step::{self, CStepProblem, StepAdjustCosts};
 use crate::dynamics::LinearDynamics;
-use crate::pi2::{Pi2Config, Pi2Problem, pi2_update_conditions};
+use crate::pi2::{Pi2Problem, pi2_update_conditions};
 use anyhow::{Context, Result};
 use faer::Mat;
 use rayon::prelude::*;
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -291,7 +290,7 @@ impl Mdgps {
             .map(|m| c_step::laplace_cost(&linearised[m], &dynamics[m], &batch[m].quadratic))
             .collect();
         self.adjust_step(mean(&laplace), mean(&mc));
-        let config: CStepConfig = kernel_config(&self.config.c_step);
+        let config = &self.config.c_step;
         let problems: Vec<CStepProblem> = (0..m_)
             .map(|m| CStepProblem {
                 target: &linearised[m],
@@ -303,7 +302,7 @@ impl Mdgps {
             .collect();
         let mut out = CStepOutcome::default();
         let mut predicted = Vec::with_capacity(m_);
-        for (m, r) in c_step::c_step_conditions(&problems, &config)
+        for (m, r) in c_step::c_step_conditions(&problems, config)
             .into_iter()
             .enumerate()
         {
@@ -341,11 +340,10 @@ impl Mdgps {
                 costs: &batch[m].cs,
             })
             .collect();
-        let config: Pi2Config = kernel_config(&self.config.pi2);
         let mut out = CStepOutcome::default();
         let exact = policy_gains.is_some();
         let mut shifts = Vec::new();
-        for (m, r) in pi2_update_conditions(&problems, &config)
+        for (m, r) in pi2_update_conditions(&problems, &self.config.pi2)
             .into_iter()
             .enumerate()
         {
@@ -383,20 +381,10 @@ impl Mdgps {
             cur_laplace,
             cur_mc,
         };
-        let config: CStepConfig = kernel_config(&self.config.c_step);
         for s in &mut self.step_mult {
-            *s = c_step::adjust_step_multiplier(*s, &costs, &config);
+            *s = c_step::adjust_step_multiplier(*s, &costs, &self.config.c_step);
         }
     }
-}
-
-/// A learner settings struct from its mirror in the configuration: the field names are the
-/// same, so a serde round trip converts them (exactly: no floats are printed), and a field the
-/// learner lacks is an error (both sides deny unknown fields).
-pub fn kernel_config<P: Serialize, K: DeserializeOwned>(mirror: &P) -> K {
-    serde_json::to_value(mirror)
-        .and_then(serde_json::from_value)
-        .expect("configuration mirrors match the learner's settings")
 }
 
 #[cfg(test)]

@@ -22,49 +22,13 @@
 use crate::cost_expansion::Samples;
 use faer::{Col, Mat, Side};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 pub use tt4_shared::config::Pi2Feedback;
 use tt4_shared::linear_gaussian::{LinearGaussian, LinearGaussianError};
 
-/// How the softmax temperature η_t is chosen.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Pi2Temperature {
-    /// The same η for every step (in cost units).
-    Fixed(f64),
-    /// η_t from the REPS dual with KL bound `kl_threshold` (the reference default).
-    KlDual,
-}
-
-/// PI² settings; defaults are cbfinn/gps's TRAJ_OPT_PI2 (gps-math §5) plus the variance floor.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Pi2Config {
-    /// Where the gains come from; read by [`crate::mdgps`] (this kernel keeps `prev`'s gains).
-    pub feedback: Pi2Feedback,
-    pub temperature: Pi2Temperature,
-    /// KL bound ε of the dual, KL(p ‖ uniform) per time step (nats).
-    pub kl_threshold: f64,
-    /// Lower bound on the dual temperature (cost units).
-    pub min_temperature: f64,
-    /// Damping exponent; 0 uses the weighted covariance Σ_w directly.
-    pub covariance_damping: f64,
-    /// Minimum eigenvalue of each new Σ_t (m² for motor targets: 1e-6 is a 1 mm std).
-    pub variance_floor: f64,
-}
-
-impl Default for Pi2Config {
-    fn default() -> Self {
-        Self {
-            feedback: Pi2Feedback::Policy,
-            temperature: Pi2Temperature::KlDual,
-            kl_threshold: 1.0,
-            min_temperature: 0.001,
-            covariance_damping: 2.0,
-            variance_floor: 1e-6,
-        }
-    }
-}
+// PI² settings; defined with the configuration (its `[pi2]` table), where each field's meaning
+// and the reference defaults are documented.
+pub use tt4_shared::config::Pi2Params as Pi2Config;
+pub use tt4_shared::config::Pi2Temperature;
 
 /// Why a PI² update failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

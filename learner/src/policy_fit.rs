@@ -19,35 +19,14 @@ use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
 use faer::{Mat, MatRef, Par};
-use serde::{Deserialize, Serialize};
 use tt4_shared::linear_gaussian::LinearGaussian;
 
 /// Ridge on the state block at t = 0, where all samples start close together.
 pub const T0_RIDGE: f64 = 1e-8;
 
-/// Settings of the policy prior (defaults: cbfinn/gps `POLICY_PRIOR_GMM`).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct PolicyPriorConfig {
-    /// Most recent trajectories the GMM is fitted to.
-    pub max_samples: usize,
-    pub max_clusters: usize,
-    /// K = clamp(rows / this, 2, max_clusters).
-    pub min_samples_per_cluster: usize,
-    /// Pseudo-observations the prior is worth.
-    pub strength: f64,
-}
-
-impl Default for PolicyPriorConfig {
-    fn default() -> Self {
-        Self {
-            max_samples: 20,
-            max_clusters: 50,
-            min_samples_per_cluster: 20,
-            strength: 1.0,
-        }
-    }
-}
+// Settings of the policy prior; defined with the configuration (its `[policy_prior]` table),
+// where each field's meaning and the reference defaults (`POLICY_PRIOR_GMM`) are documented.
+pub use tt4_shared::config::PriorParams as PolicyPriorConfig;
 
 /// Failures of the policy prior and linearisation.
 #[derive(Debug, thiserror::Error)]

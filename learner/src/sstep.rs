@@ -21,39 +21,9 @@ use tt4_shared::mlp::MlpPolicy;
 
 pub use train::{FLUSH, FLUSH_SECOND_MOMENT};
 
-/// S-step hyperparameters; defaults are cbfinn/gps `policy_opt/config.py` (gps-math §1b, §5).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SStepConfig {
-    /// Minibatch steps per S-step.
-    pub iterations: usize,
-    pub batch_size: usize,
-    /// Adam step size α.
-    pub learning_rate: f64,
-    /// Adam β1 (`momentum` in cbfinn/gps).
-    pub beta1: f64,
-    pub beta2: f64,
-    pub epsilon: f64,
-    /// L2 penalty on all weights and biases, added to the gradient (not decoupled).
-    pub weight_decay: f64,
-    /// Entropy regulariser of the variance update.
-    pub ent_reg: f64,
-}
-
-impl Default for SStepConfig {
-    fn default() -> Self {
-        Self {
-            iterations: 5000,
-            batch_size: 25,
-            learning_rate: 1e-3,
-            beta1: 0.9,
-            beta2: 0.999,
-            epsilon: 1e-8,
-            weight_decay: 0.005,
-            ent_reg: 0.0,
-        }
-    }
-}
+// S-step hyperparameters; defined with the configuration (its `[s_step]` table), where each
+// field's meaning and the reference defaults are documented.
+pub use tt4_shared::config::SStepParams as SStepConfig;
 
 /// Outcome of one S-step. Losses are the weighted data term `1/(2N) Σ_i eᵢᵀ w_i Λ_i eᵢ` over all
 /// N tuples (no weight decay), before and after training.

@@ -5,11 +5,12 @@
 //! subset of fields (`#[serde(deny_unknown_fields, default)]` everywhere), and
 //! [`TrainConfig::validate`] rejects impossible values naming the field and the value.
 //!
-//! The learner's own settings structs live in `tt4-learner`, which depends on this crate, so the
-//! tables here mirror them field for field ([`CStepParams`], [`SStepParams`], [`PriorParams`],
-//! [`Pi2Params`]) and the learner converts. Defaults follow cbfinn/gps (gps-math §5) and the
-//! paper (T = 50 steps of 0.1 s, 15 samples per condition, the six belt bases, 3 × 128 ReLU)
-//! except where a field's doc says why it differs.
+//! The learner's settings types are defined here ([`CStepParams`], [`SStepParams`],
+//! [`PriorParams`], [`Pi2Params`]); `tt4-learner`, which depends on this crate, re-exports them
+//! under its kernels' names (`CStepConfig`, …). Their `Default`s are the kernels' (cbfinn/gps's,
+//! gps-math §5, unless a doc says otherwise); [`TrainConfig::default`] follows them and the paper
+//! (T = 50 steps of 0.1 s, 15 samples per condition, the six belt bases, 3 × 128 ReLU) except
+//! where it or a field's doc says why it differs.
 
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
@@ -60,34 +61,45 @@ impl Default for InitParams {
     }
 }
 
-/// Which cost estimates drive the ε step rule (mirror of `tt4_learner::c_step::StepRule`).
+/// Which cost estimates drive the ε step-multiplier rule (gps-math §1d).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StepRule {
+    /// Laplace estimates of the policy linearisations (the MDGPS default).
     #[default]
     Laplace,
+    /// Monte-Carlo sample costs.
     MonteCarlo,
 }
 
-/// C-step and ε settings (mirror of `tt4_learner::c_step::CStepConfig`; gps-math §2f, §1d).
+/// C-step and step-size settings (gps-math §2f, §1d), the learner's
+/// `tt4_learner::c_step::CStepConfig`; defaults are cbfinn/gps's (gps-math §5).
+/// [`TrainConfig::default`] deviates in `kl_step` and the step-multiplier range.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CStepParams {
+    /// Lower end of the η bracket.
     pub min_eta: f64,
+    /// Upper end of the η bracket.
     pub max_eta: f64,
-    /// Dual iterations before giving up.
+    /// Dual iterations (backward + forward + KL) before giving up (DGD_MAX_ITER).
     pub max_iterations: usize,
-    /// Converged when |KL − ε| < kl_tolerance·ε.
+    /// Convergence when |KL − ε| < kl_tolerance · ε.
     pub kl_tolerance: f64,
+    /// First η increment after a Cholesky failure (del0); it doubles on each further failure.
     pub eta_failure_delta: f64,
+    /// The C-step fails once a Cholesky failure pushes η to this value.
     pub eta_failure_limit: f64,
-    /// Max-entropy weight ω.
+    /// Max-entropy weight ω (`max_ent_traj`).
     pub max_ent: f64,
-    /// KL step per time step (nats): ε = kl_step · step_mult · T. The reference's MDGPS examples
-    /// use 1.0 (Zhang et al. too); 0.2 is the base default.
+    /// Base KL step per time step (nats): ε = kl_step · step_mult · T. 0.2 is the reference's
+    /// base default; its MDGPS examples use 1.0 (Zhang et al. too), as does
+    /// [`TrainConfig::default`].
     pub kl_step: f64,
+    /// Range of the step multiplier step_mult.
     pub min_step_mult: f64,
     pub max_step_mult: f64,
+    /// Clip of the per-iteration multiplier change.
     pub min_mult: f64,
     pub max_mult: f64,
     pub step_rule: StepRule,
@@ -103,9 +115,9 @@ impl Default for CStepParams {
             eta_failure_delta: 1e-4,
             eta_failure_limit: 1e16,
             max_ent: 0.0,
-            kl_step: 1.0,
-            min_step_mult: 0.5,
-            max_step_mult: 3.0,
+            kl_step: 0.2,
+            min_step_mult: 0.01,
+            max_step_mult: 10.0,
             min_mult: 0.1,
             max_mult: 5.0,
             step_rule: StepRule::Laplace,
@@ -113,18 +125,33 @@ impl Default for CStepParams {
     }
 }
 
-/// S-step settings (mirror of `tt4_learner::sstep::SStepConfig`; gps-math §1b).
+impl CStepParams {
+    /// The KL budget ε = kl_step · step_mult · T of one condition.
+    pub fn epsilon(&self, step_mult: f64, horizon: usize) -> f64 {
+        self.kl_step * step_mult * horizon as f64
+    }
+}
+
+/// S-step hyperparameters (gps-math §1b), the learner's `tt4_learner::sstep::SStepConfig`;
+/// defaults are cbfinn/gps `policy_opt/config.py` (gps-math §5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SStepParams {
     /// Adam minibatch steps per S-step.
     pub iterations: usize,
+    /// Tuples per minibatch.
     pub batch_size: usize,
+    /// Adam step size α.
     pub learning_rate: f64,
+    /// Adam β1 (`momentum` in cbfinn/gps).
     pub beta1: f64,
+    /// Adam β2.
     pub beta2: f64,
+    /// Adam ε.
     pub epsilon: f64,
+    /// L2 penalty on all weights and biases, added to the gradient (not decoupled).
     pub weight_decay: f64,
+    /// Entropy regulariser of the variance update.
     pub ent_reg: f64,
 }
 
@@ -143,16 +170,20 @@ impl Default for SStepParams {
     }
 }
 
-/// A GMM prior (mirror of the learner's `DynamicsPriorConfig` and `PolicyPriorConfig`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Settings of a GMM prior: the dynamics prior (`dynamics.prior`, the learner's
+/// `tt4_learner::dynamics::DynamicsPriorConfig`; cbfinn/gps `DYN_PRIOR_GMM`) and the policy prior
+/// (`policy_prior`, `tt4_learner::policy_fit::PolicyPriorConfig`; `POLICY_PRIOR_GMM`). Both
+/// reference defaults are these; [`TrainConfig::default`] deviates for each.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PriorParams {
-    /// Most recent trajectories kept per condition.
+    /// Most recent trajectories kept: per condition for the dynamics prior, over all conditions
+    /// for the policy prior (the trajectories its GMM is fitted to).
     pub max_samples: usize,
     pub max_clusters: usize,
     /// Clusters K = clamp(rows / this, 2, max_clusters).
     pub min_samples_per_cluster: usize,
-    /// Pseudo-observations the prior is worth.
+    /// Pseudo-observations the prior is worth (scales m, n0 and Φ).
     pub strength: f64,
 }
 
@@ -185,11 +216,13 @@ impl Default for DynamicsParams {
     }
 }
 
-/// How PI² picks its temperature (mirror of `tt4_learner::pi2::Pi2Temperature`).
+/// How PI² picks its softmax temperature η_t.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Pi2Temperature {
+    /// The same η for every step (in cost units).
     Fixed(f64),
+    /// η_t from the REPS dual with KL bound `kl_threshold` (the reference default).
     #[default]
     KlDual,
 }
@@ -214,16 +247,22 @@ pub enum Pi2Feedback {
     Policy,
 }
 
-/// PI² settings (mirror of `tt4_learner::pi2::Pi2Config`; gps-math §4, §5).
+/// PI² settings (gps-math §4, §5), the learner's `tt4_learner::pi2::Pi2Config`; defaults are
+/// cbfinn/gps's TRAJ_OPT_PI2 plus the variance floor, and policy feedback ([`Pi2Feedback`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Pi2Params {
+    /// Where the gains come from; read by `tt4_learner::mdgps` (the PI² kernel keeps the previous
+    /// controller's gains).
     pub feedback: Pi2Feedback,
     pub temperature: Pi2Temperature,
+    /// KL bound ε of the dual, KL(p ‖ uniform) per time step (nats).
     pub kl_threshold: f64,
+    /// Lower bound on the dual temperature (cost units).
     pub min_temperature: f64,
+    /// Damping exponent; 0 uses the weighted covariance Σ_w directly.
     pub covariance_damping: f64,
-    /// Minimum eigenvalue of each new Σ_t (m²).
+    /// Minimum eigenvalue of each new Σ_t (m² for motor targets: 1e-6 is a 1 mm std).
     pub variance_floor: f64,
 }
 
@@ -320,6 +359,9 @@ impl Default for TrainConfig {
             cost: CostParams::default(),
             lateral_velocity_weight: 0.0,
             sim: SimConfig::default(),
+            // Both priors deviate from the reference's 20 trajectories, ≤ 50 clusters of ≥ 20 rows:
+            // the dynamics prior keeps 5 per condition, ≤ 20 clusters of ≥ 40 rows (the headline
+            // recipe), the policy prior pools every condition's current samples (100 trajectories).
             dynamics: DynamicsParams {
                 prior: PriorParams {
                     max_samples: 5,
@@ -333,7 +375,11 @@ impl Default for TrainConfig {
                 max_samples: 100,
                 ..PriorParams::default()
             },
+            // The reference's MDGPS examples: kl_step 1.0 (Zhang et al. too), step_mult ≥ 0.5;
+            // step_mult ≤ 1 instead of their 3.
             c_step: CStepParams {
+                kl_step: 1.0,
+                min_step_mult: 0.5,
                 max_step_mult: 1.0,
                 ..CStepParams::default()
             },

@@ -1,12 +1,12 @@
 //! The steps of [`super::Mdgps::iterate`] that prepare data for and call the kernels; the
 //! iteration itself reads in mdgps.rs.
 
-use super::{Mdgps, kernel_config};
+use super::Mdgps;
 use crate::cost_expansion::{QuadraticCost, Samples, expand_cost};
-use crate::dynamics::{ConditionSamples, DynamicsPrior, DynamicsPriorConfig, SampleRef};
+use crate::dynamics::{ConditionSamples, DynamicsPrior, SampleRef};
 use crate::dynamics::{LinearDynamics, fit_dynamics_conditions};
-use crate::policy_fit::{PolicyPrior, PolicyPriorConfig, fit_policy_linearisation};
-use crate::sstep::{self, SStepConfig, SStepReport};
+use crate::policy_fit::{PolicyPrior, fit_policy_linearisation};
+use crate::sstep::{self, SStepReport};
 use anyhow::{Context, Result, bail};
 use faer::{Mat, MatRef};
 use rayon::prelude::*;
@@ -145,8 +145,7 @@ impl Mdgps {
             })
             .collect();
         let seed = self.seed(SEED_DYNAMICS_PRIOR, 0);
-        let config: DynamicsPriorConfig = kernel_config(&self.config.dynamics.prior);
-        let mut prior = DynamicsPrior::new(config, seed);
+        let mut prior = DynamicsPrior::new(self.config.dynamics.prior, seed);
         let rows: usize = self.window.iter().map(|w| w.len() * (t_ - 1)).sum();
         let fewest = batch.iter().map(|b| b.n).min().unwrap_or(0);
         let strength = self.config.dynamics.prior.strength;
@@ -186,7 +185,7 @@ impl Mdgps {
             .map(|(b, mu)| (0..b.n).map(|i| mu.as_ref().subrows(i * t_, t_)).collect())
             .collect();
         let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.x_refs(t_)).collect();
-        let config: PolicyPriorConfig = kernel_config(&self.config.policy_prior);
+        let config = self.config.policy_prior;
         let seed = self.seed(SEED_POLICY_PRIOR, 0);
         let mut prior = PolicyPrior::new(config, seed);
         let (all_x, all_mu) = (xs.concat(), mus.concat());
@@ -286,13 +285,12 @@ impl Mdgps {
             }
         }
         let seed = self.seed(SEED_S_STEP, pass);
-        let config: SStepConfig = kernel_config(&self.config.s_step);
         sstep::s_step(
             &mut self.policy,
             obs.as_ref(),
             mean.as_ref(),
             &precision,
-            &config,
+            &self.config.s_step,
             seed,
         )
     }

@@ -1,41 +1,50 @@
 use super::steps::prior_is_proper;
 use super::*;
-use crate::c_step::StepRule;
+use crate::c_step::{CStepConfig, StepRule};
 use crate::cost_expansion::QuadraticCost;
 use crate::dynamics::DynamicsPriorConfig;
-use crate::pi2::Pi2Temperature;
+use crate::pi2::{Pi2Config, Pi2Temperature};
 use crate::policy_fit::PolicyPriorConfig;
 use crate::sstep::SStepConfig;
-use tt4_shared::config as cfg;
 use tt4_shared::state::STATE_DIM as DX;
 
+/// The kernels take the configuration's settings types as they are; `TrainConfig::default` keeps
+/// their (reference) defaults except for its documented deviations.
 #[test]
-fn learner_settings_convert_from_every_mirror() {
-    let mut c = TrainConfig::default();
-    c.c_step.kl_step = 0.3;
-    c.c_step.step_rule = cfg::StepRule::MonteCarlo;
-    c.s_step.iterations = 77;
-    c.pi2.temperature = cfg::Pi2Temperature::Fixed(2.5);
-    c.dynamics.prior.max_clusters = 9;
-    c.policy_prior.strength = 0.5;
-    let k: CStepConfig = kernel_config(&c.c_step);
-    assert_eq!(
-        (k.kl_step, k.step_rule, k.max_step_mult),
-        (0.3, StepRule::MonteCarlo, 1.0)
-    );
-    let s: SStepConfig = kernel_config(&c.s_step);
-    assert_eq!((s.iterations, s.weight_decay), (77, 0.005));
-    let p: Pi2Config = kernel_config(&c.pi2);
-    assert_eq!(p.temperature, Pi2Temperature::Fixed(2.5));
-    let d: DynamicsPriorConfig = kernel_config(&c.dynamics.prior);
-    assert_eq!((d.max_clusters, d.max_samples), (9, 5));
-    let q: PolicyPriorConfig = kernel_config(&c.policy_prior);
-    assert_eq!((q.strength, q.max_samples), (0.5, 100));
-    // The mirrors' defaults are the learner's where the configuration does not deviate.
-    let base: SStepConfig = kernel_config(&cfg::SStepParams::default());
-    assert_eq!(base, SStepConfig::default());
-    let pi2: Pi2Config = kernel_config(&cfg::Pi2Params::default());
-    assert_eq!(pi2, Pi2Config::default());
+fn train_config_defaults_are_the_kernels_but_for_the_documented_deviations() {
+    let c = TrainConfig::default();
+    let c_step = CStepConfig {
+        kl_step: 1.0,
+        min_step_mult: 0.5,
+        max_step_mult: 1.0,
+        ..CStepConfig::default()
+    };
+    assert_eq!(c.c_step, c_step);
+    assert_eq!(c.c_step.step_rule, StepRule::Laplace);
+    assert_eq!(c.s_step, SStepConfig::default());
+    assert_eq!((c.s_step.iterations, c.s_step.weight_decay), (5000, 0.005));
+    assert_eq!(c.pi2, Pi2Config::default());
+    assert_eq!(c.pi2.temperature, Pi2Temperature::KlDual);
+    let dynamics_prior = DynamicsPriorConfig {
+        max_samples: 5,
+        max_clusters: 20,
+        min_samples_per_cluster: 40,
+        ..DynamicsPriorConfig::default()
+    };
+    assert_eq!(c.dynamics.prior, dynamics_prior);
+    let policy_prior = PolicyPriorConfig {
+        max_samples: 100,
+        ..PolicyPriorConfig::default()
+    };
+    assert_eq!(c.policy_prior, policy_prior);
+    // The kernels' own defaults are cbfinn/gps's (gps-math §5).
+    let k = CStepConfig::default();
+    let step = (k.kl_step, k.min_step_mult, k.max_step_mult);
+    assert_eq!(step, (0.2, 0.01, 10.0));
+    let p = PolicyPriorConfig::default();
+    let prior = (p.max_samples, p.max_clusters, p.min_samples_per_cluster);
+    assert_eq!((prior, p.strength), ((20, 50, 20), 1.0));
+    assert_eq!(p, DynamicsPriorConfig::default());
 }
 
 #[test]
