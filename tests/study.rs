@@ -23,6 +23,8 @@ fn small_observation_study_writes_its_table_and_plots() {
             "acc3,rods",
             "--eval-seconds",
             "2",
+            "--long-eval-seconds",
+            "4",
         ])
         .arg("--config")
         .arg(&cfg)
@@ -48,15 +50,53 @@ fn small_observation_study_writes_its_table_and_plots() {
             "one cost per iteration"
         );
         assert!(v["mean_distance_m"].as_f64().unwrap().is_finite());
+        assert_eq!(
+            v["long_distance_m"].as_array().unwrap().len(),
+            1,
+            "one per seed"
+        );
     }
     let table = std::fs::read_to_string(out_dir.join("study-obs.md")).unwrap();
     assert!(
         table.contains("| acc3 |") && table.contains("| rods |"),
         "{table}"
     );
+    assert!(table.contains("distance in 4 s"), "{table}");
     for png in ["study-obs-cost.png", "study-obs-distance.png"] {
         assert_eq!(&std::fs::read(out_dir.join(png)).unwrap()[..4], b"\x89PNG");
     }
+    // `--resume` keeps both finished variants (same configuration and evaluations) and trains a
+    // new one only.
+    let before = std::fs::read_to_string(out_dir.join("study-obs.json")).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
+        .args(["study", "obs", "--seeds", "1", "--only", "acc3,rods,acc6"])
+        .args([
+            "--eval-seconds",
+            "2",
+            "--long-eval-seconds",
+            "4",
+            "--resume",
+        ])
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(
+        stderr.matches("kept from the previous run").count(),
+        2,
+        "{stderr}"
+    );
+    assert!(stderr.contains("acc6 seed 0 iteration 1"), "{stderr}");
+    let after: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("study-obs.json")).unwrap())
+            .unwrap();
+    let before: serde_json::Value = serde_json::from_str(&before).unwrap();
+    assert_eq!(after["variants"][0], before["variants"][0]);
+    assert_eq!(after["variants"].as_array().unwrap().len(), 3);
     // An unknown observation space is rejected by name.
     let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
         .args(["study", "obs", "--seeds", "1", "--only", "sonar"])

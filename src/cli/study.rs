@@ -46,9 +46,13 @@ pub struct StudyArgs {
     /// Base training configuration (TOML).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Seconds of the evaluation rollout from each base.
+    /// Seconds of the evaluation rollout from each base (the paper's figures: 5 s).
     #[arg(long, default_value_t = 5.0)]
     eval_seconds: f64,
+    /// Seconds of a second, long evaluation from each base, reported in its own column (the
+    /// headline's 60 s: a policy that starts well can still turn or stall later); 0 skips it.
+    #[arg(long, default_value_t = 60.0)]
+    long_eval_seconds: f64,
     /// Output directory.
     #[arg(long, default_value = "study")]
     out: PathBuf,
@@ -72,6 +76,13 @@ pub struct VariantResult {
     pub distance_m: Vec<f64>,
     pub mean_distance_m: f64,
     pub std_distance_m: f64,
+    /// Per seed: mean distance (m) over the six bases in `long_eval_seconds` (empty if skipped).
+    #[serde(default)]
+    pub long_distance_m: Vec<f64>,
+    #[serde(default)]
+    pub mean_long_distance_m: f64,
+    #[serde(default)]
+    pub std_long_distance_m: f64,
     pub final_cost_mean: f64,
     pub wall_s: f64,
 }
@@ -82,6 +93,8 @@ pub struct StudyReport {
     pub seeds: u64,
     pub iterations: usize,
     pub eval_seconds: f64,
+    #[serde(default)]
+    pub long_eval_seconds: f64,
     pub variants: Vec<VariantResult>,
 }
 
@@ -94,15 +107,24 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     )
 }
 
+/// Mean distance (m) of `policy` over the distinct bases of the conditions in `seconds`.
+fn distance(c: &TrainConfig, policy: &tt4_shared::mlp::MlpPolicy, seconds: f64) -> Result<f64> {
+    let mut bases = c.conditions.clone();
+    bases.sort_unstable();
+    bases.dedup();
+    let rolls = inprocess::evaluate_policy(c, policy, &bases, seconds)?;
+    Ok(rolls.iter().map(|r| r.distance_m).sum::<f64>() / rolls.len().max(1) as f64)
+}
+
 fn run_variant(
     name: &str,
     config: &TrainConfig,
     seeds: u64,
-    eval_seconds: f64,
+    (eval_seconds, long_eval_seconds): (f64, f64),
 ) -> Result<VariantResult> {
     let t0 = std::time::Instant::now();
     let mut costs = Vec::new();
-    let mut distance = Vec::new();
+    let (mut distance_m, mut long_distance_m) = (Vec::new(), Vec::new());
     for seed in 0..seeds {
         let mut c = config.clone();
         c.seed = seed;
@@ -116,14 +138,19 @@ fn run_variant(
             );
             Ok(())
         })?;
-        let rolls =
-            inprocess::evaluate_policy(&c, result.learner.policy(), &c.conditions, eval_seconds)?;
-        let d = rolls.iter().map(|r| r.distance_m).sum::<f64>() / rolls.len().max(1) as f64;
+        let policy = result.learner.policy();
+        let d = distance(&c, policy, eval_seconds)?;
         eprintln!("  {name} seed {seed}: {d:.3} m in {eval_seconds} s");
+        if long_eval_seconds > 0.0 {
+            let d = distance(&c, policy, long_eval_seconds)?;
+            eprintln!("  {name} seed {seed}: {d:.3} m in {long_eval_seconds} s");
+            long_distance_m.push(d);
+        }
         costs.push(curve);
-        distance.push(d);
+        distance_m.push(d);
     }
-    let (m, s) = mean_std(&distance);
+    let (m, s) = mean_std(&distance_m);
+    let (long_m, long_s) = mean_std(&long_distance_m);
     let finals: Vec<f64> = costs.iter().filter_map(|c| c.last().copied()).collect();
     Ok(VariantResult {
         variant: name.to_string(),
@@ -131,7 +158,10 @@ fn run_variant(
         costs,
         mean_distance_m: m,
         std_distance_m: s,
-        distance_m: distance,
+        distance_m,
+        mean_long_distance_m: long_m,
+        std_long_distance_m: long_s,
+        long_distance_m,
         final_cost_mean: mean_std(&finals).0,
         wall_s: t0.elapsed().as_secs_f64(),
     })
@@ -187,7 +217,8 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create", args.out.display()))?;
     let previous = if args.resume {
-        previous_results(&args.out, kind, args.seeds, args.eval_seconds)?
+        let evals = (args.eval_seconds, args.long_eval_seconds);
+        previous_results(&args.out, kind, args.seeds, evals)?
     } else {
         Vec::new()
     };
@@ -196,6 +227,7 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
         seeds: args.seeds,
         iterations: base.iterations,
         eval_seconds: args.eval_seconds,
+        long_eval_seconds: args.long_eval_seconds,
         variants: Vec::new(),
     };
     for (name, config) in &variants {
@@ -212,7 +244,8 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
                     "study {kind}: {name} ({} seeds × {} iterations)",
                     args.seeds, config.iterations
                 );
-                run_variant(name, config, args.seeds, args.eval_seconds)?
+                let evals = (args.eval_seconds, args.long_eval_seconds);
+                run_variant(name, config, args.seeds, evals)?
             }
         };
         report.variants.push(result);
@@ -234,7 +267,7 @@ fn previous_results(
     out: &std::path::Path,
     kind: &str,
     seeds: u64,
-    eval_seconds: f64,
+    (eval_seconds, long_eval_seconds): (f64, f64),
 ) -> Result<Vec<VariantResult>> {
     let path = out.join(format!("study-{kind}.json"));
     let text = match std::fs::read_to_string(&path) {
@@ -244,12 +277,14 @@ fn previous_results(
     };
     let r: StudyReport = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a study report", path.display()))?;
-    if r.seeds != seeds || r.eval_seconds != eval_seconds {
+    if (r.seeds, r.eval_seconds, r.long_eval_seconds) != (seeds, eval_seconds, long_eval_seconds) {
         eprintln!(
-            "{}: seeds {} / eval {} s differ from this run's {seeds} / {eval_seconds} s; retraining all",
+            "{}: seeds {} / evaluations {} s, {} s differ from this run's {seeds} / \
+             {eval_seconds} s, {long_eval_seconds} s; retraining all",
             path.display(),
             r.seeds,
-            r.eval_seconds
+            r.eval_seconds,
+            r.long_eval_seconds
         );
         return Ok(Vec::new());
     }
@@ -292,14 +327,33 @@ fn write_outputs(out: &std::path::Path, r: &StudyReport, print: bool) -> Result<
         &bars,
         r.eval_seconds,
     )?;
+    let long = r.long_eval_seconds > 0.0;
     let mut md = format!(
-        "# Study: {}\n\n{} seeds × {} iterations; distance of the global policy in {} s, mean over the six belt bases.\n\n\
-         | variant | distance (m), mean ± std over seeds | final training cost | wall (s) |\n|---|---|---|---|\n",
-        r.study, r.seeds, r.iterations, r.eval_seconds
+        "# Study: {}\n\n{} seeds × {} iterations; distance of the global policy from each of the \
+         six belt bases (mean over bases; mean ± std over seeds).\n\n\
+         | variant | distance in {} s (m) |{} final training cost | wall (s) |\n|---|---|{}---|---|\n",
+        r.study,
+        r.seeds,
+        r.iterations,
+        r.eval_seconds,
+        if long {
+            format!(" distance in {} s (m) |", r.long_eval_seconds)
+        } else {
+            String::new()
+        },
+        if long { "---|" } else { "" },
     );
     for v in &r.variants {
+        let long_cell = if long {
+            format!(
+                " {:.2} ± {:.2} |",
+                v.mean_long_distance_m, v.std_long_distance_m
+            )
+        } else {
+            String::new()
+        };
         md += &format!(
-            "| {} | {:.3} ± {:.3} | {:.3} | {:.0} |\n",
+            "| {} | {:.3} ± {:.3} |{long_cell} {:.3} | {:.0} |\n",
             v.variant, v.mean_distance_m, v.std_distance_m, v.final_cost_mean, v.wall_s
         );
     }
