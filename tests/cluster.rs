@@ -191,23 +191,7 @@ fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
         .iter()
         .map(|r| r["mean_cost"].as_f64().unwrap())
         .collect();
-    let study = tmp.path().join("study");
-    let mut c = Command::new(EXE);
-    c.args(["study", "obs", "--seeds", "1", "--only", "rods+motors"])
-        .args(["--eval-seconds", "1", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&study);
-    run_ok(c);
-    let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(study.join("study-obs.json")).unwrap())
-            .unwrap();
-    let in_process: Vec<f64> = report["variants"][0]["costs"][0]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let in_process = in_process_costs(&cfg, &tmp.path().join("study"));
     assert_eq!(cluster, in_process, "cluster vs in-process mean costs");
 }
 
@@ -358,6 +342,67 @@ fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
     assert!(rejected > 0, "the strain limit flags some rollouts");
     let log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
     assert!(log.contains("rollout rejected"), "rejections are logged");
+}
+
+/// Mean cost per iteration of the in-process training of `cfg` (`study` trains in process).
+fn in_process_costs(cfg: &Path, out: &Path) -> Vec<f64> {
+    let mut c = Command::new(EXE);
+    c.args(["study", "obs", "--seeds", "1", "--only", "rods+motors"])
+        .args([
+            "--eval-seconds",
+            "1",
+            "--long-eval-seconds",
+            "0",
+            "--config",
+        ])
+        .arg(cfg)
+        .arg("--out")
+        .arg(out);
+    run_ok(c);
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("study-obs.json")).unwrap())
+            .unwrap();
+    report["variants"][0]["costs"][0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_condition_left_short_of_valid_rollouts_gets_replacement_rounds() {
+    let tmp = tempfile::tempdir().unwrap();
+    // MDGPS needs 2 valid rollouts per condition; with 2 per round and a tight strain limit some
+    // condition falls short, and the learner asks for 2 more (sample indices 2, 3) instead of
+    // aborting.
+    let cfg = tiny_config(tmp.path(), 2, "seed = 0\n[sim.sim]\nmax_cable_strain = 0.2");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("horizon = 10", "horizon = 20")
+        .replace("samples_per_condition = 3", "samples_per_condition = 2");
+    std::fs::write(&cfg, text).unwrap();
+    let run = tmp.path().join("run");
+    run_ok(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
+    let log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
+    assert!(log.contains("replacement rollouts"), "{log}");
+    let m = metrics(&run);
+    let rolled: Vec<u64> = m
+        .iter()
+        .map(|l| {
+            l["report"]["samples_used"].as_u64().unwrap() + l["rollouts_rejected"].as_u64().unwrap()
+        })
+        .collect();
+    assert!(
+        rolled.iter().any(|&n| n > 4),
+        "a round beyond the first 2 × 2: {rolled:?}"
+    );
+    // The in-process sampler runs the same rounds with the same seeds.
+    let cluster: Vec<f64> = reports(&m)
+        .iter()
+        .map(|r| r["mean_cost"].as_f64().unwrap())
+        .collect();
+    assert_eq!(cluster, in_process_costs(&cfg, &tmp.path().join("study")));
 }
 
 #[test]

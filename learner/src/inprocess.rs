@@ -1,5 +1,6 @@
 //! Sampling and training in one process: every condition's rollouts run with rayon on copies of
-//! its start state, invalid rollouts are dropped and counted, and [`Mdgps::iterate`]
+//! its start state, invalid rollouts are dropped and counted (with replacement rounds where a
+//! condition is left short, as in the cluster), and [`Mdgps::iterate`]
 //! learns from the rest. Used by unit tests, tuning (`examples/train.rs`) and `tt4-cluster study`;
 //! the multiprocess cluster runs the same iteration on samples gathered over shared memory.
 //!
@@ -8,7 +9,7 @@
 //! cost it is trained on ([`TrainingCost`]) and the exploration noise filter ([`SmoothedNoise`]).
 
 use crate::cost_expansion::{LocalCost, PointDerivatives};
-use crate::mdgps::{IterationReport, Mdgps};
+use crate::mdgps::{IterationReport, Mdgps, SAMPLING_ROUNDS};
 use anyhow::{Context, Result, bail};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -274,10 +275,10 @@ impl Sampler {
     }
 
     /// Runs `samples_per_condition` rollouts of every condition with the plan's controller,
-    /// seeded by (run seed, iteration, condition, sample), all in parallel.
+    /// seeded by (run seed, iteration, condition, sample), all in parallel; then replacement
+    /// rounds for conditions left with too few valid rollouts ([`Mdgps::short_conditions`]).
     pub fn sample(&mut self, learner: &Mdgps) -> Result<IterationSamples> {
         let config = learner.config();
-        let plan = learner.sampling_plan();
         // Warm-up conditions start where the current policy's mean action takes them.
         if learner.warmup_policy().is_some() {
             let fresh = (0..self.starts.len())
@@ -294,9 +295,48 @@ impl Sampler {
             }
         }
         let (m_, n) = (self.starts.len(), config.samples_per_condition);
-        let jobs: Vec<(usize, usize)> = (0..m_).flat_map(|m| (0..n).map(move |i| (m, i))).collect();
-        let results: Vec<(usize, Trajectory, RolloutSummary)> = jobs
-            .into_par_iter()
+        let mut valid: Vec<Vec<Trajectory>> = (0..m_).map(|_| Vec::with_capacity(n)).collect();
+        let mut distance = vec![0.0; m_];
+        let mut rejected = 0;
+        let mut conditions: Vec<usize> = (0..m_).collect();
+        for round in 0..SAMPLING_ROUNDS {
+            let jobs: Vec<(usize, usize)> = conditions
+                .iter()
+                .flat_map(|&m| (round * n..(round + 1) * n).map(move |i| (m, i)))
+                .collect();
+            for (m, traj, summary) in self.roll(learner, jobs) {
+                if summary.invalid.is_some() {
+                    rejected += 1;
+                    continue;
+                }
+                distance[m] += summary.distance_m;
+                valid[m].push(traj);
+            }
+            conditions = learner.short_conditions(&valid.iter().map(Vec::len).collect::<Vec<_>>());
+            if conditions.is_empty() {
+                break;
+            }
+        }
+        for (d, v) in distance.iter_mut().zip(&valid) {
+            *d /= v.len().max(1) as f64;
+        }
+        Ok(IterationSamples {
+            valid,
+            rejected,
+            distance_m: distance,
+        })
+    }
+
+    /// The rollouts (condition, sample index) of `jobs` with the plan's controller, in parallel,
+    /// returned in the order of `jobs`.
+    fn roll(
+        &self,
+        learner: &Mdgps,
+        jobs: Vec<(usize, usize)>,
+    ) -> Vec<(usize, Trajectory, RolloutSummary)> {
+        let config = learner.config();
+        let plan = learner.sampling_plan();
+        jobs.into_par_iter()
             .map(|(m, i)| {
                 let a = config.noise_smoothing;
                 let mut controller: Box<dyn Controller> = if plan.on_policy {
@@ -325,26 +365,7 @@ impl Sampler {
                 );
                 (m, traj, summary)
             })
-            .collect();
-        let mut valid: Vec<Vec<Trajectory>> = (0..m_).map(|_| Vec::with_capacity(n)).collect();
-        let mut distance = vec![0.0; m_];
-        let mut rejected = 0;
-        for (m, traj, summary) in results {
-            if summary.invalid.is_some() {
-                rejected += 1;
-                continue;
-            }
-            distance[m] += summary.distance_m;
-            valid[m].push(traj);
-        }
-        for (d, v) in distance.iter_mut().zip(&valid) {
-            *d /= v.len().max(1) as f64;
-        }
-        Ok(IterationSamples {
-            valid,
-            rejected,
-            distance_m: distance,
-        })
+            .collect()
     }
 }
 

@@ -62,6 +62,10 @@ pub use crate::inprocess::{
     TrainingCost, initial_controller, start_state, step_cost, warmup_steps,
 };
 
+/// Sampling rounds per iteration at most: the first, then replacement rounds for conditions with
+/// too few valid rollouts ([`Mdgps::short_conditions`]).
+pub const SAMPLING_ROUNDS: usize = 4;
+
 /// What the sampler must run for the next iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct SamplingPlan {
@@ -205,6 +209,24 @@ impl Mdgps {
     /// The start state of condition `m` for this iteration's samples ([`start_state`]).
     pub fn start_state(&self, m: usize) -> Result<Simulator> {
         start_state(&self.config, m, self.warmup_policy())
+    }
+
+    /// The fewest valid rollouts a condition needs in an iteration: 2 for MDGPS (its dynamics and
+    /// policy fits need a spread of samples), 1 for PIGPS.
+    pub fn min_valid_samples(&self) -> usize {
+        match self.config.algorithm {
+            Algorithm::Mdgps => 2,
+            Algorithm::Pigps => 1,
+        }
+    }
+
+    /// The conditions that need a replacement round, given each condition's valid rollouts so far:
+    /// samplers then roll N more of each (sample indices N·r .. N·(r + 1) in round r, so seeds
+    /// stay a function of (run seed, iteration, condition, sample)), for at most
+    /// [`SAMPLING_ROUNDS`] rounds in all.
+    pub fn short_conditions(&self, valid: &[usize]) -> Vec<usize> {
+        let need = self.min_valid_samples();
+        (0..valid.len()).filter(|&m| valid[m] < need).collect()
     }
 
     /// What to sample for the next iteration.

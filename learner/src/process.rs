@@ -1,10 +1,11 @@
 //! The learner process: per iteration it publishes the policy or local controllers to sample from,
 //! commands the workers, collects every (condition, sample) of the iteration — holding each
-//! trajectory in place in shared memory, tolerating duplicates from restarted workers and counting
-//! invalid rollouts —, runs the MDGPS iteration on them, then checkpoints atomically and appends a
+//! trajectory in place in shared memory, tolerating duplicates from restarted workers, counting
+//! invalid rollouts and asking for replacement rounds where a condition is left short —, runs the
+//! MDGPS iteration on them, then checkpoints atomically and appends a
 //! line to `metrics.jsonl` (and prints it on stdout for the supervisor).
 
-use crate::mdgps::Mdgps;
+use crate::mdgps::{Mdgps, SAMPLING_ROUNDS};
 use anyhow::{Context, Result, bail};
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -109,71 +110,93 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
             }
             SamplingMode::LocalController
         };
-        seq += 1;
-        let mut cmd =
-            Command::start_iteration(seq, k as u32, plan.policy_version, mode, samples as u32);
-        for m in 0..conditions {
-            for w in tt4_shared::assignment::owners(m, spec.workers, conditions) {
-                cmd.assign(w, m)?;
-            }
-        }
-        commands.send(&cmd)?;
-        // Collect.
-        let mut slots: Vec<Vec<Slot>> = (0..conditions)
-            .map(|_| (0..samples).map(|_| Slot::Empty).collect())
-            .collect();
-        let mut filled = 0;
-        let mut rejected = 0;
-        let deadline = Instant::now() + iteration_timeout;
-        while filled < conditions * samples {
-            match waiter.wait(&[&trajectories, &status], Duration::from_millis(500))? {
-                Wake::Stop => {
-                    info!("stopping on signal");
-                    return Ok(());
-                }
-                Wake::TimedOut | Wake::Events(_) => {}
-            }
-            while let Some(sample) = trajectories.receive()? {
-                let h = *sample.header();
-                let (m, s) = (h.condition as usize, h.sample as usize);
-                if h.run_id != spec.run_id
-                    || h.iteration as usize != k
-                    || m >= conditions
-                    || s >= samples
-                {
-                    continue;
-                }
-                if !matches!(slots[m][s], Slot::Empty) {
-                    continue; // a restarted worker re-sent what its predecessor delivered
-                }
-                slots[m][s] = if h.is_valid() && sample.all_finite() {
-                    Slot::Valid(sample)
-                } else {
-                    rejected += 1;
-                    warn!(
-                        condition = m,
-                        sample = s,
-                        reason = h.reason,
-                        "rollout rejected"
-                    );
-                    Slot::Rejected
-                };
-                filled += 1;
-            }
-            while status.receive()?.is_some() {}
-            // Late joiners (restarted workers) get the current command, policy and controllers.
-            commands.update_connections()?;
-            policies.update_connections()?;
-            controllers.update_connections()?;
-            if Instant::now() > deadline {
+        // Sample: the first round, then replacement rounds for conditions left short of valid
+        // rollouts (`Mdgps::short_conditions`), each asking for N more sample indices.
+        let mut slots: Vec<Vec<Slot>> = (0..conditions).map(|_| Vec::new()).collect();
+        let mut short: Vec<usize> = (0..conditions).collect();
+        let (mut rejected, mut rounds) = (0, 0);
+        while !short.is_empty() {
+            if rounds == SAMPLING_ROUNDS {
                 bail!(
-                    "iteration {k}: only {filled} of {} rollouts arrived within {iteration_timeout:?}",
-                    conditions * samples
+                    "iteration {k}: conditions {short:?} have fewer than {} valid rollouts after \
+                     {SAMPLING_ROUNDS} sampling rounds of {samples}",
+                    mdgps.min_valid_samples()
                 );
             }
+            if rounds > 0 {
+                warn!(iteration = k, conditions = ?short, round = rounds, "replacement rollouts");
+            }
+            let first = rounds * samples;
+            seq += 1;
+            let mut cmd =
+                Command::start_iteration(seq, k as u32, plan.policy_version, mode, samples as u32)
+                    .with_first_sample(first as u32);
+            for &m in &short {
+                slots[m].resize_with(first + samples, || Slot::Empty);
+                for w in tt4_shared::assignment::owners(m, spec.workers, conditions) {
+                    cmd.assign(w, m)?;
+                }
+            }
+            commands.send(&cmd)?;
+            let expected = short.len() * samples;
+            let deadline = Instant::now() + iteration_timeout;
+            let mut filled = 0;
+            while filled < expected {
+                match waiter.wait(&[&trajectories, &status], Duration::from_millis(500))? {
+                    Wake::Stop => {
+                        info!("stopping on signal");
+                        return Ok(());
+                    }
+                    Wake::TimedOut | Wake::Events(_) => {}
+                }
+                while let Some(sample) = trajectories.receive()? {
+                    let h = *sample.header();
+                    let (m, s) = (h.condition as usize, h.sample as usize);
+                    if h.run_id != spec.run_id
+                        || h.iteration as usize != k
+                        || m >= conditions
+                        || s >= slots[m].len()
+                    {
+                        continue;
+                    }
+                    if !matches!(slots[m][s], Slot::Empty) {
+                        continue; // a restarted worker re-sent what its predecessor delivered
+                    }
+                    slots[m][s] = if h.is_valid() && sample.all_finite() {
+                        Slot::Valid(sample)
+                    } else {
+                        rejected += 1;
+                        warn!(
+                            condition = m,
+                            sample = s,
+                            reason = h.reason,
+                            "rollout rejected"
+                        );
+                        Slot::Rejected
+                    };
+                    filled += 1;
+                }
+                while status.receive()?.is_some() {}
+                // Late joiners (restarted workers) get the current command, policy and controllers.
+                commands.update_connections()?;
+                policies.update_connections()?;
+                controllers.update_connections()?;
+                if Instant::now() > deadline {
+                    bail!(
+                        "iteration {k}: only {filled} of {expected} rollouts of round {rounds} \
+                         arrived within {iteration_timeout:?}"
+                    );
+                }
+            }
+            env_steps += (expected * horizon) as u64;
+            rounds += 1;
+            let valid: Vec<usize> = slots
+                .iter()
+                .map(|row| row.iter().filter(|s| matches!(s, Slot::Valid(_))).count())
+                .collect();
+            short = mdgps.short_conditions(&valid);
         }
         let sampling_s = t_iter.elapsed().as_secs_f64();
-        env_steps += (conditions * samples * horizon) as u64;
         let views: Vec<Vec<&dyn TrajectoryView>> = slots
             .iter()
             .map(|row| {

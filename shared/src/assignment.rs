@@ -15,11 +15,22 @@ pub fn owners(m: usize, workers: usize, conditions: usize) -> Vec<usize> {
 
 /// The (condition index, sample) pairs worker `w` must roll out in one iteration, in order.
 pub fn items(w: usize, workers: usize, conditions: usize, samples: usize) -> Vec<(usize, usize)> {
+    items_in(w, workers, conditions, 0..samples)
+}
+
+/// The same for the sample indices `samples` (a replacement round asks for N more, from N·r).
+pub fn items_in(
+    w: usize,
+    workers: usize,
+    conditions: usize,
+    samples: std::ops::Range<usize>,
+) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
     for m in 0..conditions {
         let own = owners(m, workers, conditions);
         if let Some(k) = own.iter().position(|&o| o == w) {
-            out.extend((0..samples).filter(|s| s % own.len() == k).map(|s| (m, s)));
+            let mine = samples.clone().filter(|s| s % own.len() == k);
+            out.extend(mine.map(|s| (m, s)));
         }
     }
     out
@@ -61,5 +72,19 @@ mod tests {
         );
         assert_eq!(owners(0, 12, 6), vec![0, 6]);
         assert_eq!(items(6, 12, 6, 4), vec![(0, 1), (0, 3)]);
+    }
+
+    #[test]
+    fn a_replacement_round_splits_its_indices_like_the_first() {
+        assert_eq!(items_in(6, 12, 6, 4..8), vec![(0, 5), (0, 7)]);
+        assert_eq!(
+            items_in(0, 1, 2, 3..5),
+            vec![(0, 3), (0, 4), (1, 3), (1, 4)]
+        );
+        // Every index of the round is owned exactly once.
+        let mut all: Vec<_> = (0..4).flat_map(|w| items_in(w, 4, 3, 6..9)).collect();
+        all.sort();
+        let expected: Vec<_> = (0..3).flat_map(|m| (6..9).map(move |s| (m, s))).collect();
+        assert_eq!(all, expected);
     }
 }

@@ -97,19 +97,25 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
             }
         }
         let mode = cmd.sampling_mode().context("unknown sampling mode")?;
-        let items = assignment::items(
+        // A replacement round assigns only the conditions that still lack valid rollouts.
+        let first = cmd.first_sample as usize;
+        let assigned: Vec<usize> = cmd.conditions_for(worker_id).collect();
+        let items: Vec<(usize, usize)> = assignment::items_in(
             worker_id,
             spec.workers,
             spec.conditions.len(),
-            cmd.samples_per_condition as usize,
-        );
-        for (m, _) in &items {
-            if !cmd.conditions_for(worker_id).any(|c| c == *m) {
-                bail!(
-                    "command {} does not assign condition {m} to worker {worker_id}",
-                    cmd.seq
-                );
-            }
+            first..first + cmd.samples_per_condition as usize,
+        )
+        .into_iter()
+        .filter(|(m, _)| assigned.contains(m))
+        .collect();
+        if let Some(m) = assigned.iter().find(|&&m| {
+            !assignment::owners(m, spec.workers, spec.conditions.len()).contains(&worker_id)
+        }) {
+            bail!(
+                "command {} assigns condition {m} to worker {worker_id}, which does not own it",
+                cmd.seq
+            );
         }
         // The iteration's inputs: the global policy of the named version, or local controllers.
         let mut local: HashMap<usize, LinearGaussian> = HashMap::new();

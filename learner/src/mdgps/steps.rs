@@ -10,7 +10,6 @@ use crate::sstep::{self, SStepReport};
 use anyhow::{Context, Result, bail};
 use faer::{Mat, MatRef};
 use rayon::prelude::*;
-use tt4_shared::config::Algorithm;
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpScratch;
 use tt4_shared::rollout::TrajectoryView;
@@ -76,11 +75,7 @@ impl Mdgps {
                 self.config.conditions.len()
             );
         }
-        let need = if self.config.algorithm == Algorithm::Mdgps {
-            2
-        } else {
-            1
-        };
+        let need = self.min_valid_samples();
         // Trajectory views need not be Sync (shared-memory samples): copy sequentially.
         let mut batch = Vec::with_capacity(samples.len());
         for (m, list) in samples.iter().enumerate() {

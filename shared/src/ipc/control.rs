@@ -34,7 +34,7 @@ pub enum SamplingMode {
     LocalController = 1,
 }
 
-/// A learner → workers command. `#[repr(C)]`, 544 bytes.
+/// A learner → workers command. `#[repr(C)]`, 552 bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("tt4::ipc::Command")]
@@ -51,6 +51,11 @@ pub struct Command {
     pub sampling: u32,
     /// Rollouts per assigned condition (N).
     pub samples_per_condition: u32,
+    /// Index of the first rollout: the command asks for samples first_sample .. first_sample + N
+    /// of each assigned condition (0, or a multiple of N for a replacement round).
+    pub first_sample: u32,
+    /// Explicit padding (zero).
+    pub reserved: u32,
     /// Bit m of word w: worker w samples condition m.
     pub condition_mask: [u64; MAX_WORKERS],
 }
@@ -71,6 +76,8 @@ impl Command {
             iteration,
             sampling: sampling as u32,
             samples_per_condition,
+            first_sample: 0,
+            reserved: 0,
             condition_mask: [0; MAX_WORKERS],
         }
     }
@@ -81,6 +88,12 @@ impl Command {
             kind: CommandKind::Shutdown as u32,
             ..Self::start_iteration(seq, 0, 0, SamplingMode::OnPolicy, 0)
         }
+    }
+
+    /// The same command for samples `first` .. `first` + N (a replacement round).
+    pub fn with_first_sample(mut self, first: u32) -> Self {
+        self.first_sample = first;
+        self
     }
 
     /// Assigns `condition` to `worker`.
@@ -384,7 +397,7 @@ mod tests {
         assert_eq!(c.kind(), Some(CommandKind::StartIteration));
         assert_eq!(c.sampling_mode(), Some(SamplingMode::LocalController));
         assert_eq!(Command::shutdown(8).kind(), Some(CommandKind::Shutdown));
-        assert_eq!(std::mem::size_of::<Command>(), 544);
+        assert_eq!(std::mem::size_of::<Command>(), 552);
         assert_eq!(std::mem::size_of::<WorkerStatus>(), 32);
     }
 }
