@@ -403,6 +403,30 @@ fn a_condition_left_short_of_valid_rollouts_gets_replacement_rounds() {
         .map(|r| r["mean_cost"].as_f64().unwrap())
         .collect();
     assert_eq!(cluster, in_process_costs(&cfg, &tmp.path().join("study")));
+    // Sampling the local controllers (published once per iteration): workers keep them for the
+    // iteration's replacement rounds.
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, format!("sample_on_policy = false\n{text}")).unwrap();
+    let run = tmp.path().join("run-local");
+    run_ok(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
+    let log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
+    assert!(log.contains("replacement rollouts"), "{log}");
+    // A limit no rollout survives ends the run after the last round, saying why.
+    let hopeless = text.replace("max_cable_strain = 0.2", "max_cable_strain = 0.15");
+    std::fs::write(&cfg, hopeless).unwrap();
+    let out = up_with(
+        &cfg,
+        &tmp.path().join("run-hopeless"),
+        &["--workers", "2", "--no-eval"],
+    )
+    .output()
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("fewer than 2 valid rollouts after 4 sampling rounds"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -274,10 +274,21 @@ fn train(
                 }
                 sup.stop_all(Duration::from_secs(3));
                 let _ = spec.domain().map(|d| d.clean_stale_nodes());
+                let log = run_dir.logs().join("learner.log");
+                // Its own last words, when it left any (a kill -9 leaves none).
+                let why = std::fs::read_to_string(&log)
+                    .ok()
+                    .and_then(|t| {
+                        t.lines()
+                            .rev()
+                            .find(|l| l.starts_with("error:"))
+                            .map(String::from)
+                    })
+                    .map_or(String::new(), |l| format!(": {}", &l["error: ".len()..]));
                 bail!(
-                    "the learner died ({}); see {}; continue with: tt4-cluster up --resume {}",
+                    "the learner died ({}){why}; see {}; continue with: tt4-cluster up --resume {}",
                     supervisor::describe(&status),
-                    run_dir.logs().join("learner.log").display(),
+                    log.display(),
                     run_dir.path().display()
                 );
             }

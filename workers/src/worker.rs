@@ -73,6 +73,8 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         ..Default::default()
     };
     let mut last_seq = 0;
+    let mut local: HashMap<usize, LinearGaussian> = HashMap::new();
+    let mut local_iteration: Option<u32> = None;
     info!(worker_id, pid = std::process::id(), "worker up");
     loop {
         status.send(&heartbeat)?;
@@ -117,8 +119,12 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                 cmd.seq
             );
         }
-        // The iteration's inputs: the global policy of the named version, or local controllers.
-        let mut local: HashMap<usize, LinearGaussian> = HashMap::new();
+        // The iteration's inputs: the global policy of the named version, or local controllers
+        // (published once per iteration: a replacement round of the same iteration reuses them).
+        if local_iteration != Some(cmd.iteration) {
+            local.clear();
+            local_iteration = Some(cmd.iteration);
+        }
         // After iteration 0 the warm-up of "continue" conditions runs the global policy, so the
         // worker needs it whatever it samples from.
         let needs_policy = mode == SamplingMode::OnPolicy || cmd.iteration > 0;
