@@ -218,7 +218,8 @@ fn time_min<R>(repeats: usize, mut f: impl FnMut() -> R) -> (f64, f64, R) {
     (wall, cpu, out.expect("at least one run"))
 }
 
-fn sample_refs(batch: &[Vec<(Mat<f64>, Mat<f64>)>]) -> Vec<SampleRef<'_>> {
+/// Borrowed views of per-condition (x, u) trajectories, tagged with their condition.
+pub(crate) fn sample_refs(batch: &[Vec<(Mat<f64>, Mat<f64>)>]) -> Vec<SampleRef<'_>> {
     let per = batch.iter().enumerate();
     per.flat_map(|(m, s)| {
         s.iter().map(move |(x, u)| SampleRef {

@@ -1,18 +1,10 @@
 use super::*;
-use crate::bench::dynamics::{SyntheticLinearSystem, relative_fm_error};
+use crate::bench::dynamics::{SyntheticLinearSystem, relative_fm_error, sample_refs};
 
 type Batch = Vec<Vec<(Mat<f64>, Mat<f64>)>>;
 
 fn refs(batch: &Batch) -> Vec<SampleRef<'_>> {
-    let per = batch.iter().enumerate();
-    per.flat_map(|(m, s)| {
-        s.iter().map(move |(x, u)| SampleRef {
-            condition: m,
-            x: x.as_ref(),
-            u: u.as_ref(),
-        })
-    })
-    .collect()
+    sample_refs(batch)
 }
 
 fn fit(
