@@ -346,8 +346,16 @@ fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
 
 /// Mean cost per iteration of the in-process training of `cfg` (`study` trains in process).
 fn in_process_costs(cfg: &Path, out: &Path) -> Vec<f64> {
+    // `study obs` sets the observation space itself: the one `up` would train with.
+    let printed = run_ok({
+        let mut c = up(&["--print-config", "--config"]);
+        c.arg(cfg);
+        c
+    });
+    let resolved: toml::Table = toml::from_str(&String::from_utf8_lossy(&printed.stdout)).unwrap();
+    let space = resolved["obs_space"].as_str().unwrap();
     let mut c = Command::new(EXE);
-    c.args(["study", "obs", "--seeds", "1", "--only", "rods+motors"])
+    c.args(["study", "obs", "--seeds", "1", "--only", space])
         .args([
             "--eval-seconds",
             "1",

@@ -299,14 +299,12 @@ pub struct TrainConfig {
     /// gait before the first S-step, then the current global policy's mean action (Zhang et al.'s
     /// "continue from the previous state" conditions). Empty, or shorter than `conditions`, means 0.
     pub warmup_steps: Vec<usize>,
-    /// Observation space of the global policy (see `obs`). `rods+motors` (42-d; Zhang et al.'s
-    /// node vectors + motor positions) by default: it trained best here. The rod vectors give the
-    /// orientation — the base face *and the heading* — and the motor rest lengths the gait's
-    /// phase, which a reactive policy cannot infer from a robot at rest. Accelerometers cannot
-    /// sense the heading: their policies learn the same fast rolling (≈ 1 face/s) but their paths
-    /// curl, so displacement along +x was 3–9 m in 60 s (`acc12+motors`, `acc6+motors`), 14.5 m
-    /// once for `acc12+motors` with `lateral_velocity_weight` = 2. The robot itself measures only
-    /// `acc6` and `motors`: policies for the hardware gateway use `acc6+motors`.
+    /// Observation space of the global policy (see `obs`). `rods` (18-d: the six rod
+    /// directions) by default, the paper's best space and ours: in the observation study
+    /// (docs/RESULTS.md; 3 seeds × 15 iterations) its policies travel 20.9 ± 2.7 m in 60 s, against
+    /// 16.3 ± 5.0 m for `rods+motors`, 16.9 ± 3.7 m for `acc3` and 20.6 ± 6.9 m for `acc6` (the
+    /// hardware's sensors, far more seed-dependent). The robot itself measures only `acc6` and
+    /// `motors`: policies for the hardware gateway use `acc6` or `acc6+motors`.
     pub obs_space: String,
     /// Hidden layer widths of the MLP (Luo et al.: 3 × 128 ReLU).
     pub hidden: Vec<usize>,
@@ -338,8 +336,8 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             algorithm: Algorithm::Mdgps,
-            // Seeds 0–3 of these defaults give 12.7, 23.4, 12.7 and 20.9 m in 60 s (in-process,
-            // `examples/train.rs`; the hand gait makes 2.98 m); seed 1 is the default run.
+            // Seeds 0–4 of these defaults give 18.0, 20.4, 24.5, 25.8 and 22.3 m in 60 s (the
+            // hand gait makes 2.98 m, LQR 1.0 m); seed 1 is the default run.
             seed: 1,
             iterations: 15,
             horizon: 50,
@@ -349,7 +347,7 @@ impl Default for TrainConfig {
             // rolling, not only to start.
             conditions: BELT.iter().chain(BELT.iter()).copied().collect(),
             warmup_steps: [0; 6].into_iter().chain([50; 6]).collect(),
-            obs_space: "rods+motors".into(),
+            obs_space: "rods".into(),
             hidden: crate::mlp::DEFAULT_HIDDEN.to_vec(),
             sample_on_policy: true,
             policy_noise_scale: 1.0,
