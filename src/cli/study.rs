@@ -328,6 +328,21 @@ fn write_outputs(out: &std::path::Path, r: &StudyReport, print: bool) -> Result<
         r.eval_seconds,
     )?;
     let long = r.long_eval_seconds > 0.0;
+    if long {
+        let bars: Vec<(String, f64, f64)> = r
+            .variants
+            .iter()
+            .map(|v| {
+                (
+                    v.variant.clone(),
+                    v.mean_long_distance_m,
+                    v.std_long_distance_m,
+                )
+            })
+            .collect();
+        let path = out.join(format!("{stem}-distance-{}s.png", r.long_eval_seconds));
+        plots::distance_bars(&path, &bars, r.long_eval_seconds)?;
+    }
     let mut md = format!(
         "# Study: {}\n\n{} seeds × {} iterations; distance of the global policy from each of the \
          six belt bases (mean over bases; mean ± std over seeds).\n\n\
@@ -358,6 +373,12 @@ fn write_outputs(out: &std::path::Path, r: &StudyReport, print: bool) -> Result<
         );
     }
     md += &format!("\n![cost]({stem}-cost.png)\n![distance]({stem}-distance.png)\n");
+    if long {
+        md += &format!(
+            "![distance]({stem}-distance-{}s.png)\n",
+            r.long_eval_seconds
+        );
+    }
     write_atomic(&out.join(format!("{stem}.md")), md.as_bytes())?;
     if print {
         print!("{md}");
