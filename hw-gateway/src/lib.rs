@@ -13,7 +13,7 @@
 //! - [`emulator`]: the simulator behind the robot protocol (`tt4-cluster emulate-robot`).
 //! - [`latency`]: latency logs and percentiles.
 //! - [`signal`]: stop flags and Ctrl-C.
-//! - [`bench`]: gateway cycle latency on loopback (for `tt4-cluster bench gateway`).
+//! - [`bench`](mod@bench): gateway cycle latency on loopback (for `tt4-cluster bench gateway`).
 pub mod bench;
 pub mod emulator;
 pub mod faults;

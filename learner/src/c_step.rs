@@ -1,7 +1,7 @@
 //! The KL-constrained C-step of MDGPS (Algorithm 1, line 5; gps-math §2f) and the ε
 //! step-multiplier rule (line 7; §1d).
 //!
-//! The C-step minimises E[ℓ] subject to KL(p ‖ π̄) ≤ ε, where π̄ is the **linearised global
+//! The C-step minimises E\[ℓ\] subject to KL(p ‖ π̄) ≤ ε, where π̄ is the **linearised global
 //! policy** (MDGPS, gps-math §2a) — not the previous local controller. It searches the dual
 //! variable η: each trial runs the LQG backward pass on the augmented cost (C + ηM)/(η + ω), the
 //! forward pass, and the trajectory KL; η moves by ×10 until the constraint is bracketed, then by

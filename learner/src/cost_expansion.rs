@@ -145,7 +145,7 @@ impl QuadraticCost {
         }
     }
 
-    /// The Laplace (expected-cost) estimate E[l_t] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t
+    /// The Laplace (expected-cost) estimate E\[l_t\] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t
     /// per step under state-action marginals, exact for this quadratic model (gps-math §2e).
     pub fn expected_per_step(&self, marginals: &TrajectoryMarginals) -> Vec<f64> {
         let (nx, nu) = (self.dim_x, self.dim_u);

@@ -15,7 +15,7 @@
 //! - [`checkpoint`]: the learner's whole training state on disk (atomic writes).
 //! - [`process`]: the learner process (collect over iceoryx2, iterate, checkpoint, metrics).
 //! - [`inprocess`]: sampling and training in one process (tests, tuning, studies).
-//! - [`bench`]: benchmarks of the numerics, reported by `tt4-cluster bench learner`.
+//! - [`bench`](mod@bench): benchmarks of the numerics, reported by `tt4-cluster bench learner`.
 pub mod bench;
 pub mod c_step;
 pub mod checkpoint;

@@ -44,7 +44,7 @@ pub struct GatewayArgs {
     /// Stop after this many cycles (default: until Ctrl-C).
     #[arg(long)]
     cycles: Option<u64>,
-    /// Robot parameters ([robot]: rest-length window, motor speed; [sim]: control period).
+    /// Robot parameters (`[robot]`: rest-length window, motor speed; `[sim]`: control period).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Print the final report as JSON.
@@ -81,7 +81,7 @@ pub struct EmulateArgs {
     /// Stop after this much robot time (s; default: until Ctrl-C).
     #[arg(long)]
     seconds: Option<f64>,
-    /// Parameter overrides ([robot], [sim], [sim.terrain]).
+    /// Parameter overrides (`[robot]`, `[sim]`, `[sim.terrain]`).
     #[arg(long)]
     config: Option<PathBuf>,
     #[arg(long)]

@@ -22,7 +22,7 @@ pub struct RunArgs {
     /// Seed of the rough terrain and of the rollout.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Parameter overrides ([robot], [sim], [sim.terrain]).
+    /// Parameter overrides (`[robot]`, `[sim]`, `[sim.terrain]`).
     #[arg(long)]
     config: Option<PathBuf>,
     #[arg(long)]

@@ -23,7 +23,7 @@ pub struct UpArgs {
     config: Option<PathBuf>,
     #[arg(long)]
     iterations: Option<usize>,
-    /// Where the run writes everything (default: runs/<UTC time>).
+    /// Where the run writes everything (default: `runs/<UTC time>`).
     #[arg(long)]
     run_dir: Option<PathBuf>,
     /// Continue the run in DIR from its last checkpoint.

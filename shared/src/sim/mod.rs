@@ -8,7 +8,7 @@
 //! overstretched — mark the simulator invalid with the reason; they never pass silently.
 //!
 //! Submodules: [`cable`] (cable law and motor), [`terrain`] (flat and rough ground), [`start`]
-//! (settled start states on a base face), [`bench`] (steps/s against bare rapier).
+//! (settled start states on a base face), [`bench`](mod@bench) (steps/s against bare rapier).
 
 pub mod bench;
 pub mod cable;
@@ -269,7 +269,7 @@ impl Simulator {
     }
 
     /// One rapier step with whatever forces are set, and nothing else: the bare-rapier baseline of
-    /// [`bench`]. Rollouts use [`Simulator::step_physics`].
+    /// [`bench`](mod@bench). Rollouts use [`Simulator::step_physics`].
     pub fn step_rapier_only(&mut self) {
         let w = &mut self.world;
         self.pipeline.step(
