@@ -46,7 +46,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Instant;
-use steps::{ConditionBatch, SEED_POLICY_INIT};
+use steps::{ConditionBatch, PolicyShift, SEED_POLICY_INIT};
 use tt4_shared::config::{Algorithm, Pi2Feedback, TrainConfig};
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpPolicy;
@@ -141,8 +141,8 @@ struct CStepOutcome {
     controllers: Vec<LinearGaussian>,
     kl: Vec<Option<f64>>,
     converged: Vec<bool>,
-    /// PIGPS: per condition, the T × dU PI² shift Σ_j w_jt (u_jt − π(o_jt)) of the policy's mean.
-    shift: Option<Vec<Mat<f64>>>,
+    /// PIGPS: per condition, the PI² shift Σ_j w_jt (u_jt − π(o_jt)) of the policy's mean.
+    shift: Option<Vec<PolicyShift>>,
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -363,14 +363,13 @@ impl Mdgps {
             })
             .collect();
         let mut out = CStepOutcome::default();
-        let exact = policy_gains.is_some();
         let mut shifts = Vec::new();
         for (m, r) in pi2_update_conditions(&problems, &self.config.pi2)
             .into_iter()
             .enumerate()
         {
             let r = r.with_context(|| format!("PI² update of condition {m}"))?;
-            if exact {
+            if policy_gains.is_some() {
                 shifts.push(self.pi2_shift(&batch[m], &r.temperatures));
             }
             self.eta[m] = mean(&r.temperatures);
@@ -378,9 +377,7 @@ impl Mdgps {
             out.converged.push(true);
             out.controllers.push(r.controller);
         }
-        if exact {
-            out.shift = Some(shifts);
-        }
+        out.shift = policy_gains.map(|_| shifts);
         Ok(out)
     }
 

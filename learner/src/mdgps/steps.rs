@@ -30,6 +30,14 @@ pub(super) fn prior_is_proper(rows: usize, dim: usize, n: usize, strength: f64) 
     n as f64 + n0 >= 1.0
 }
 
+/// One condition's PI² update of the policy (PIGPS): the S-step targets are `mean + delta`.
+pub(super) struct PolicyShift {
+    /// π(o) at the condition's sample rows (n·T × dU), by the policy that drew them.
+    pub(super) mean: Mat<f64>,
+    /// Δ_t (T × dU), see [`Mdgps::pi2_shift`].
+    pub(super) delta: Mat<f64>,
+}
+
 /// One condition's samples as contiguous row-major copies (row n·T + t), with the cost model.
 pub(super) struct ConditionBatch {
     pub(super) n: usize,
@@ -214,7 +222,7 @@ impl Mdgps {
     /// The PI² update of the policy's mean at each step (T × dU): Δ_t = Σ_j p_jt (u_jt − π(o_jt)),
     /// the exploration noise of the samples weighted by the softmax of their cost-to-go at the
     /// temperatures PI² chose — exactly PI²'s feed-forward update, with no linearisation error.
-    pub(super) fn pi2_shift(&self, b: &ConditionBatch, temperatures: &[f64]) -> Mat<f64> {
+    pub(super) fn pi2_shift(&self, b: &ConditionBatch, temperatures: &[f64]) -> PolicyShift {
         let t_ = self.config.horizon;
         let pi = self.policy_means(b);
         let ctg = crate::pi2::cost_to_go(&b.cs, b.n, t_);
@@ -232,7 +240,10 @@ impl Mdgps {
                 }
             }
         }
-        shift
+        PolicyShift {
+            mean: pi,
+            delta: shift,
+        }
     }
 
     /// Step 7 (and 3): fit the policy to targets μ at every sample state with precision Σ_t⁻¹ of
@@ -243,7 +254,7 @@ impl Mdgps {
         &mut self,
         batch: &[ConditionBatch],
         controllers: &[LinearGaussian],
-        shift: Option<&[Mat<f64>]>,
+        shift: Option<&[PolicyShift]>,
         pass: u64,
     ) -> SStepReport {
         let (t_, d_o) = (self.config.horizon, self.obs.dim());
@@ -254,12 +265,11 @@ impl Mdgps {
         let (zeros, mut u) = ([0.0; DU], [0.0; DU]);
         let mut r = 0;
         for (m, (b, lg)) in batch.iter().zip(controllers).enumerate() {
-            let shifted = shift.map(|s| (self.policy_means(b), &s[m]));
             for i in 0..b.n {
                 for t in 0..t_ {
                     let row = i * t_ + t;
-                    match &shifted {
-                        Some((pi, delta)) => {
+                    match shift.map(|s| &s[m]) {
+                        Some(PolicyShift { mean: pi, delta }) => {
                             for j in 0..DU {
                                 mean[(r, j)] = pi[(row, j)] + delta[(t, j)];
                             }

@@ -94,8 +94,8 @@ fn the_pi2_shift_weights_the_samples_exploration_noise() {
     };
     let pi = learner.policy_means(&b);
     let noise = |row: usize, j: usize| b.u[row * DU + j] - pi[(row, j)];
-    let greedy = learner.pi2_shift(&b, &vec![1e-9; t_]);
-    let flat = learner.pi2_shift(&b, &vec![1e12; t_]);
+    let greedy = learner.pi2_shift(&b, &vec![1e-9; t_]).delta;
+    let flat = learner.pi2_shift(&b, &vec![1e12; t_]).delta;
     for t in 0..t_ {
         for j in 0..DU {
             assert!((greedy[(t, j)] - noise(t_ + t, j)).abs() < 1e-12);
