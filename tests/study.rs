@@ -1,7 +1,23 @@
 //! A small `study obs` (1 seed, 2 iterations, 2 observation spaces) as real processes: the table,
 //! JSON and plots it promises.
 
-use std::process::Command;
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// `study obs --seeds 1 --only SPACES --eval-seconds 2 --long-eval-seconds 4 EXTRA --config CFG
+/// --out OUT`.
+fn small_study(spaces: &str, extra: &[&str], cfg: &Path, out: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
+        .args(["study", "obs", "--seeds", "1", "--only", spaces])
+        .args(["--eval-seconds", "2", "--long-eval-seconds", "4"])
+        .args(extra)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
 
 #[test]
 fn small_observation_study_writes_its_table_and_plots() {
@@ -13,25 +29,7 @@ fn small_observation_study_writes_its_table_and_plots() {
     )
     .unwrap();
     let out_dir = tmp.path().join("study");
-    let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
-        .args([
-            "study",
-            "obs",
-            "--seeds",
-            "1",
-            "--only",
-            "acc3,rods",
-            "--eval-seconds",
-            "2",
-            "--long-eval-seconds",
-            "4",
-        ])
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out_dir)
-        .output()
-        .unwrap();
+    let out = small_study("acc3,rods", &[], &cfg, &out_dir);
     assert!(
         out.status.success(),
         "{}",
@@ -68,21 +66,7 @@ fn small_observation_study_writes_its_table_and_plots() {
     // `--resume` keeps both finished variants (same configuration and evaluations) and trains a
     // new one only.
     let before = std::fs::read_to_string(out_dir.join("study-obs.json")).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_tt4-cluster"))
-        .args(["study", "obs", "--seeds", "1", "--only", "acc3,rods,acc6"])
-        .args([
-            "--eval-seconds",
-            "2",
-            "--long-eval-seconds",
-            "4",
-            "--resume",
-        ])
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out_dir)
-        .output()
-        .unwrap();
+    let out = small_study("acc3,rods,acc6", &["--resume"], &cfg, &out_dir);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert_eq!(
