@@ -6,6 +6,9 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Default cable anchor radius (m); the choice is explained in [`crate::sim::anchor`].
+pub const ANCHOR_RADIUS_M: f64 = 0.008;
+
 /// Robot parameters (SI units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -30,6 +33,10 @@ pub struct RobotParams {
     pub rest_length_min_m: f64,
     /// Upper end of the rest-length window (m).
     pub rest_length_max_m: f64,
+    /// Radial offset of the cable anchors from the rod axis at the end caps (m, ≤ the rod radius).
+    /// The offset is what stops a rod spinning about its own axis; 0 puts the anchors on the axis,
+    /// where rods spin freely (see [`crate::sim::anchor`]).
+    pub cable_anchor_radius_m: f64,
 }
 
 impl RobotParams {
@@ -46,6 +53,7 @@ impl RobotParams {
             max_tension_n: 1000.0,
             rest_length_min_m: 0.01,
             rest_length_max_m: 0.70,
+            cable_anchor_radius_m: ANCHOR_RADIUS_M,
         }
     }
 
@@ -62,6 +70,7 @@ impl RobotParams {
             max_tension_n: 4000.0,
             rest_length_min_m: 0.01,
             rest_length_max_m: 0.70,
+            cable_anchor_radius_m: ANCHOR_RADIUS_M,
         }
     }
 
@@ -78,9 +87,9 @@ impl RobotParams {
         }
     }
 
-    /// Cable length at the Jessen build geometry (m).
+    /// Anchor-to-anchor cable length at the Jessen build geometry (m).
     pub fn build_cable_length_m(&self) -> f64 {
-        crate::geometry::jessen_cable_length(self.rod_length_m)
+        crate::sim::anchor::jessen_anchor_length(self.rod_length_m, self.cable_anchor_radius_m)
     }
 
     /// Nominal rest length l0 = l_build − T0/k (m).
@@ -252,6 +261,17 @@ impl SimConfig {
                 "robot.rod_radius_m",
                 r.rod_radius_m,
                 "must be below a quarter of the rod length",
+            ));
+        }
+        non_negative("robot.cable_anchor_radius_m", r.cable_anchor_radius_m)?;
+        if r.cable_anchor_radius_m > r.rod_radius_m {
+            return Err(ParamError::new(
+                "robot.cable_anchor_radius_m",
+                r.cable_anchor_radius_m,
+                &format!(
+                    "anchors sit on the end cap: at most the rod radius {} m",
+                    r.rod_radius_m
+                ),
             ));
         }
         positive("robot.rod_mass_kg", r.rod_mass_kg)?;

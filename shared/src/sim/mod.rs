@@ -7,17 +7,21 @@
 //! non-finite values, rapier's NaN quarantine, a node faster than the speed limit, a cable
 //! overstretched — mark the simulator invalid with the reason; they never pass silently.
 //!
-//! Submodules: [`cable`] (cable law and motor), [`terrain`] (flat and rough ground), [`start`]
-//! (settled start states on a base face), [`bench`](mod@bench) (steps/s against bare rapier).
+//! Submodules: [`anchor`] (where cables attach to the rods, rod twist), [`cable`] (cable law and
+//! motor), [`terrain`] (flat and rough ground), [`start`] (settled start states on a base face),
+//! [`bench`](mod@bench) (steps/s against bare rapier).
 
+pub mod anchor;
 pub mod bench;
 pub mod cable;
 pub mod start;
 pub mod terrain;
 
-use crate::geometry::{self, CABLES_NODES, RODS_NODES};
+use crate::geometry::{self, RODS_NODES};
 use crate::params::{ParamError, SimConfig};
 use crate::state::{CABLES, NODES, POS_OFFSET, REST_OFFSET, RODS, STATE_DIM, VEL_OFFSET};
+pub use anchor::node_rod;
+use anchor::{Anchor, RodFrame};
 use cable::CableLaw;
 use rapier3d::prelude::*;
 
@@ -93,6 +97,12 @@ pub struct Simulator {
     rod_vel_at_control_start: [[f64; 3]; RODS],
     rod_accel: [[f64; 3]; RODS],
     tension: [f64; CABLES],
+    /// Cable anchors in their rods' frames, the rods' world frames, and the anchors' world
+    /// positions (m) and velocities (m/s), refreshed with the nodes.
+    anchors: [[Anchor; 2]; CABLES],
+    frames: [RodFrame; RODS],
+    anchor_pos: [[[f64; 3]; 2]; CABLES],
+    anchor_vel: [[[f64; 3]; 2]; CABLES],
     time_s: f64,
     invalid: Option<Invalid>,
     build_cable_length: f64,
@@ -114,6 +124,10 @@ impl Clone for Simulator {
             rod_vel_at_control_start: self.rod_vel_at_control_start,
             rod_accel: self.rod_accel,
             tension: self.tension,
+            anchors: self.anchors,
+            frames: self.frames,
+            anchor_pos: self.anchor_pos,
+            anchor_vel: self.anchor_vel,
             time_s: self.time_s,
             invalid: self.invalid,
             build_cable_length: self.build_cable_length,
@@ -200,10 +214,26 @@ impl Simulator {
             rod_vel_at_control_start: [[0.0; 3]; RODS],
             rod_accel: [[0.0; 3]; RODS],
             tension: [0.0; CABLES],
+            anchors: [[Anchor {
+                rod: 0,
+                axial_m: 0.0,
+                radial_body: [1.0, 0.0],
+                radius_m: 0.0,
+            }; 2]; CABLES],
+            frames: [RodFrame::default(); RODS],
+            anchor_pos: [[[0.0; 3]; 2]; CABLES],
+            anchor_vel: [[[0.0; 3]; 2]; CABLES],
             time_s: 0.0,
             invalid: None,
             build_cable_length: robot.build_cable_length_m(),
         };
+        sim.refresh_kinematics();
+        sim.anchors = anchor::build_anchors(
+            &sim.nodes,
+            &sim.frames,
+            robot.rod_length_m,
+            robot.cable_anchor_radius_m,
+        );
         sim.refresh_kinematics();
         Ok(sim)
     }
@@ -233,19 +263,21 @@ impl Simulator {
         let mut force = [[0.0f64; 3]; RODS];
         let mut torque = [[0.0f64; 3]; RODS];
         let centres = self.rod_centres();
-        for (c, &(a, b)) in CABLES_NODES.iter().enumerate() {
-            let d = geometry::sub(self.nodes[b], self.nodes[a]);
+        for c in 0..CABLES {
+            let [pa, pb] = self.anchor_pos[c];
+            let [va, vb] = self.anchor_vel[c];
+            let d = geometry::sub(pb, pa);
             let l = geometry::norm(d);
             self.rest[c] = self.law.advance_motor(self.rest[c], self.target[c], l);
             let u = d.map(|v| v / l);
-            let l_dot = geometry::dot(geometry::sub(self.node_vel[b], self.node_vel[a]), u);
+            let l_dot = geometry::dot(geometry::sub(vb, va), u);
             let t = self.law.tension(l, l_dot, self.rest[c]);
             self.tension[c] = t;
-            // Node a is pulled toward b and b toward a.
-            for (node, sign) in [(a, 1.0), (b, -1.0)] {
-                let r = node_rod(node);
+            // End a is pulled toward b and b toward a.
+            for (e, sign) in [(0, 1.0), (1, -1.0)] {
+                let r = self.anchors[c][e].rod;
                 let f = u.map(|v| sign * t * v);
-                let arm = geometry::sub(self.nodes[node], centres[r]);
+                let arm = geometry::sub(self.anchor_pos[c][e], centres[r]);
                 let tq = geometry::cross(arm, f);
                 for k in 0..3 {
                     force[r][k] += f[k];
@@ -310,14 +342,17 @@ impl Simulator {
         self.invalid
     }
 
-    /// Reads rod poses and velocities out of rapier and checks for blow-ups.
+    /// Reads rod poses and velocities out of rapier, places nodes and anchors, and checks for
+    /// blow-ups.
     fn refresh_kinematics(&mut self) {
         let half = self.config.robot.rod_length_m / 2.0;
         let max_speed = self.config.sim.max_node_speed_m_per_s;
+        let mut rod_vel = [([0.0; 3], [0.0; 3]); RODS];
         for (r, &(a, b)) in RODS_NODES.iter().enumerate() {
             let body = &self.world.bodies[self.rods[r]];
+            let rot = *body.rotation();
             let c = from_vec(body.translation());
-            let axis = from_vec(*body.rotation() * Vector::Z);
+            let axis = from_vec(rot * Vector::Z);
             let v = from_vec(body.linvel());
             let w = from_vec(body.angvel());
             for (node, s) in [(a, half), (b, -half)] {
@@ -325,6 +360,24 @@ impl Simulator {
                 self.nodes[node] = [c[0] + arm[0], c[1] + arm[1], c[2] + arm[2]];
                 let wr = geometry::cross(w, arm);
                 self.node_vel[node] = [v[0] + wr[0], v[1] + wr[1], v[2] + wr[2]];
+            }
+            self.frames[r] = RodFrame {
+                centre: c,
+                x: from_vec(rot * Vector::X),
+                y: from_vec(rot * Vector::Y),
+                z: axis,
+            };
+            rod_vel[r] = (v, w);
+        }
+        for c in 0..CABLES {
+            for e in 0..2 {
+                let an = &self.anchors[c][e];
+                let f = &self.frames[an.rod];
+                let arm = an.arm(f);
+                let (v, w) = rod_vel[an.rod];
+                let wr = geometry::cross(w, arm);
+                self.anchor_pos[c][e] = [0, 1, 2].map(|k| f.centre[k] + arm[k]);
+                self.anchor_vel[c][e] = [0, 1, 2].map(|k| v[k] + wr[k]);
             }
         }
         if self.invalid.is_some() {
@@ -341,9 +394,10 @@ impl Simulator {
             self.invalid = Some(Invalid::NodeTooFast);
         } else {
             let limit = self.build_cable_length * (1.0 + self.config.sim.max_cable_strain);
-            let over = CABLES_NODES
+            let over = self
+                .anchor_pos
                 .iter()
-                .any(|&(a, b)| geometry::norm(geometry::sub(self.nodes[a], self.nodes[b])) > limit);
+                .any(|[a, b]| geometry::norm(geometry::sub(*a, *b)) > limit);
             if over {
                 self.invalid = Some(Invalid::CableOverstrained);
             }
@@ -413,6 +467,26 @@ impl Simulator {
         &self.tension
     }
 
+    /// World positions (m) of each cable's two anchors (node a's end first, see
+    /// [`geometry::CABLES_NODES`]).
+    pub fn anchor_positions(&self) -> &[[[f64; 3]; 2]; CABLES] {
+        &self.anchor_pos
+    }
+
+    /// Each rod's angular speed about its own axis (rad/s, signed along the body z axis).
+    pub fn rod_axial_spin(&self) -> [f64; RODS] {
+        let mut s = [0.0; RODS];
+        for (r, &h) in self.rods.iter().enumerate() {
+            s[r] = geometry::dot(from_vec(self.world.bodies[h].angvel()), self.frames[r].z);
+        }
+        s
+    }
+
+    /// Each rod's twist against its cables (rad; see [`anchor::rod_twist`]).
+    pub fn rod_twist(&self) -> [f64; RODS] {
+        anchor::rod_twist(&self.anchors, &self.frames, &self.anchor_pos)
+    }
+
     /// Mean rod-centre acceleration over the last control step (m/s², world frame).
     pub fn rod_accelerations(&self) -> &[[f64; 3]; RODS] {
         &self.rod_accel
@@ -448,8 +522,8 @@ impl Simulator {
             e += b.kinetic_energy() as f64;
             e += b.mass() as f64 * g * b.translation().z as f64;
         }
-        for (c, &(a, bn)) in CABLES_NODES.iter().enumerate() {
-            let l = geometry::norm(geometry::sub(self.nodes[a], self.nodes[bn]));
+        for (c, [a, b]) in self.anchor_pos.iter().enumerate() {
+            let l = geometry::norm(geometry::sub(*a, *b));
             let stretch = (l - self.rest[c]).max(0.0);
             e += 0.5 * self.law.stiffness * stretch * stretch;
         }
@@ -469,14 +543,6 @@ impl Simulator {
     pub(crate) fn reset_clock(&mut self) {
         self.time_s = 0.0;
     }
-}
-
-/// The rod a node belongs to.
-#[inline]
-pub fn node_rod(node: usize) -> usize {
-    // RODS_NODES: (0,1) (3,2) (4,5) (7,6) (8,11) (9,10)
-    const MAP: [usize; NODES] = [0, 0, 1, 1, 2, 2, 3, 3, 4, 5, 5, 4];
-    MAP[node]
 }
 
 #[inline]
