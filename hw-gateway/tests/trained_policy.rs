@@ -158,7 +158,7 @@ fn fit(policy: &mut MlpPolicy, data: &[([f64; DIM_O], [f64; ACTION_DIM])], seed:
     let precision = Mat::<f64>::identity(ACTION_DIM, ACTION_DIM);
     let precisions = vec![precision.as_ref(); n];
     let config = SStepConfig {
-        iterations: 4000,
+        iterations: 8000,
         batch_size: 64,
         learning_rate: 2e-3,
         weight_decay: 0.0,

@@ -93,6 +93,9 @@ pub struct IterationReport {
     pub eta: Vec<f64>,
     pub step_mult: Vec<f64>,
     pub c_step_converged: Vec<bool>,
+    /// Conditions whose LQG C-step found no positive-definite solution even at the largest η and
+    /// kept the linearised policy as their local controller this iteration (a zero step).
+    pub c_step_failed: Vec<bool>,
     /// Weighted S-step loss of the last S-step, before and after training.
     pub s_step_loss_start: f64,
     pub s_step_loss: f64,
@@ -141,6 +144,7 @@ struct CStepOutcome {
     controllers: Vec<LinearGaussian>,
     kl: Vec<Option<f64>>,
     converged: Vec<bool>,
+    failed: Vec<bool>,
     /// PIGPS: per condition, the PI² shift Σ_j w_jt (u_jt − π(o_jt)) of the policy's mean.
     shift: Option<Vec<PolicyShift>>,
 }
@@ -290,6 +294,7 @@ impl Mdgps {
             eta: self.eta.clone(),
             step_mult: self.step_mult.clone(),
             c_step_converged: c.converged,
+            c_step_failed: c.failed,
             s_step_loss_start: s.loss_start,
             s_step_loss: s.loss_end,
             samples_used: batch.iter().map(|b| b.n).sum(),
@@ -328,10 +333,29 @@ impl Mdgps {
             .into_iter()
             .enumerate()
         {
-            let r = r.with_context(|| format!("C-step of condition {m}"))?;
+            let r = match r {
+                Ok(r) => r,
+                // cbfinn/gps raises here and ends the run. One badly conditioned fit (few
+                // samples, a wild linearised policy) should cost one condition one iteration,
+                // not the run: the condition keeps the linearised policy, a step of size zero.
+                Err(e @ c_step::CStepError::EtaDiverged { .. }) => {
+                    tracing::warn!(
+                        condition = m,
+                        "C-step failed ({e}); the condition keeps the linearised policy"
+                    );
+                    out.kl.push(Some(0.0));
+                    out.converged.push(false);
+                    out.failed.push(true);
+                    predicted.push(laplace[m]);
+                    out.controllers.push(linearised[m].clone());
+                    continue;
+                }
+                Err(e) => return Err(e).with_context(|| format!("C-step of condition {m}")),
+            };
             self.eta[m] = r.eta;
             out.kl.push(Some(r.kl));
             out.converged.push(r.converged);
+            out.failed.push(false);
             predicted.push(r.expected_cost);
             out.controllers.push(r.controller);
         }
@@ -375,6 +399,7 @@ impl Mdgps {
             self.eta[m] = mean(&r.temperatures);
             out.kl.push(None);
             out.converged.push(true);
+            out.failed.push(false);
             out.controllers.push(r.controller);
         }
         out.shift = policy_gains.map(|_| shifts);

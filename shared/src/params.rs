@@ -363,14 +363,15 @@ mod tests {
     fn defaults_are_valid_and_match_the_research_note() {
         let c = SimConfig::default();
         c.validate().unwrap();
-        assert!((c.robot.nominal_rest_length_m() - 0.5986).abs() < 1e-3);
+        // l_build − T0/k: 0.6326 m node to node, 11.9 mm less between the 8-mm end-cap anchors.
+        assert!((c.robot.nominal_rest_length_m() - (0.6326 - 0.0119 - 17.5 / 515.0)).abs() < 1e-3);
         assert_eq!(c.sim.substeps(), 100);
         let j = SimConfig {
             robot: RobotParams::jianlan(),
             ..Default::default()
         };
         j.validate().unwrap();
-        assert!((j.robot.nominal_rest_length_m() - 0.5982).abs() < 1e-3);
+        assert!((j.robot.nominal_rest_length_m() - (0.6369 - 0.0119 - 10.0 / 258.25)).abs() < 1e-3);
     }
 
     #[test]

@@ -65,6 +65,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                     r.bare_steps_per_s
                 );
                 println!("overhead ratio bare/flat: {:.3}", r.overhead_ratio);
+                println!(
+                    "TT-4 flat, cables on the rod axes: {:>10.0} physics steps/s (end-cap anchors / axis: {:.3})",
+                    r.flat_axis_steps_per_s, r.anchor_speed_ratio
+                );
                 Ok(())
             }
         }

@@ -16,6 +16,10 @@ pub struct SimBenchReport {
     pub bare_steps_per_s: f64,
     /// bare / flat: the cost of our cables, motors, kinematics and checks on top of rapier.
     pub overhead_ratio: f64,
+    /// Flat ground with the cables anchored on the rod axes (`cable_anchor_radius_m = 0`, the
+    /// model before the end-cap anchors), and flat / this: what the anchors cost.
+    pub flat_axis_steps_per_s: f64,
+    pub anchor_speed_ratio: f64,
     pub physics_steps: usize,
     pub repeats: usize,
 }
@@ -52,14 +56,17 @@ fn bare_steps_per_s(config: &SimConfig, steps: usize) -> f64 {
 }
 
 /// Best of `repeats` runs of `steps` physics steps each, per configuration, interleaved so that
-/// machine noise hits all three alike.
+/// machine noise hits all four alike.
 pub fn run(steps: usize, repeats: usize) -> SimBenchReport {
     let flat = SimConfig::default();
     let mut rough = SimConfig::default();
     rough.sim.terrain.kind = TerrainKind::Rough;
-    let (mut f, mut r, mut b) = (0.0f64, 0.0f64, 0.0f64);
+    let mut axis = SimConfig::default();
+    axis.robot.cable_anchor_radius_m = 0.0;
+    let (mut f, mut r, mut b, mut a) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for _ in 0..repeats {
         f = f.max(gait_steps_per_s(&flat, steps));
+        a = a.max(gait_steps_per_s(&axis, steps));
         r = r.max(gait_steps_per_s(&rough, steps));
         b = b.max(bare_steps_per_s(&flat, steps));
     }
@@ -68,6 +75,8 @@ pub fn run(steps: usize, repeats: usize) -> SimBenchReport {
         rough_steps_per_s: r,
         bare_steps_per_s: b,
         overhead_ratio: b / f,
+        flat_axis_steps_per_s: a,
+        anchor_speed_ratio: f / a,
         physics_steps: steps,
         repeats,
     }
