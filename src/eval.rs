@@ -111,6 +111,19 @@ pub fn run_from_base(
     seconds: f64,
     seed: u64,
 ) -> Result<RolloutSummary> {
+    run_from_base_observed(spec, config, base, seconds, seed, &mut |_, _| {})
+}
+
+/// [`run_from_base`], showing `observe` the simulator at every control step (see
+/// [`rollout::run_observed`]); `render` draws its frames from there.
+pub fn run_from_base_observed(
+    spec: &ControllerSpec,
+    config: &SimConfig,
+    base: usize,
+    seconds: f64,
+    seed: u64,
+    observe: &mut dyn FnMut(usize, &Simulator),
+) -> Result<RolloutSummary> {
     let (mut controller, obs) = spec.build(config, base)?;
     let mut sim = Simulator::settled_on(config, base)?;
     let steps = (seconds / config.sim.control_period_s).round() as usize;
@@ -119,7 +132,7 @@ pub fn run_from_base(
         steps,
         obs_noise_std: 0.0,
     };
-    Ok(rollout::run(
+    Ok(rollout::run_observed(
         &mut sim,
         controller.as_mut(),
         &obs,
@@ -127,6 +140,7 @@ pub fn run_from_base(
         opts,
         &mut rng,
         None,
+        observe,
     ))
 }
 

@@ -90,7 +90,23 @@ pub fn run(
     cost: &StepCost,
     opts: RolloutOptions,
     rng: &mut impl Rng,
+    out: Option<TrajectoryBuffers<'_>>,
+) -> RolloutSummary {
+    run_observed(sim, controller, obs, cost, opts, rng, out, &mut |_, _| {})
+}
+
+/// [`run`], calling `observe(t, sim)` on the state at time t control steps: once at the start
+/// (t = 0) and after every completed step (t = 1, 2, …), so a viewer sees what the rollout saw.
+#[allow(clippy::too_many_arguments)]
+pub fn run_observed(
+    sim: &mut Simulator,
+    controller: &mut dyn Controller,
+    obs: &ObservationSpace,
+    cost: &StepCost,
+    opts: RolloutOptions,
+    rng: &mut impl Rng,
     mut out: Option<TrajectoryBuffers<'_>>,
+    observe: &mut dyn FnMut(usize, &Simulator),
 ) -> RolloutSummary {
     let dim_o = obs.dim();
     let mut x = [0.0; STATE_DIM];
@@ -116,6 +132,7 @@ pub fn run(
         b.o.fill(0.0);
         b.cost.fill(0.0);
     }
+    observe(0, sim);
     while steps < opts.steps && invalid.is_none() {
         let t = steps;
         sim.write_state(&mut x);
@@ -137,6 +154,7 @@ pub fn run(
         }
         invalid = sim.step_control(&u);
         steps += 1;
+        observe(steps, sim);
         let face = sim.ground_face();
         if geometry::is_closed(face) && faces.last() != Some(&face) {
             faces.push(face);
