@@ -2,11 +2,12 @@
 //!
 //! Modules: [`cli`] (one module per subcommand), [`eval`] (controller evaluation from the six belt
 //! bases), [`supervisor`] (child processes, restarts, signals), [`results`] and [`plots`] (the end
-//! of a run).
+//! of a run), [`render`] (GIFs of a rollout).
 
 mod cli;
 mod eval;
 mod plots;
+mod render;
 mod results;
 mod supervisor;
 
@@ -30,6 +31,8 @@ enum Command {
     Sim(cli::sim::SimArgs),
     /// Evaluate a controller from each of the six belt bases.
     Eval(cli::sim::EvalArgs),
+    /// Draw one rollout: an animated GIF and a PNG film strip beside it.
+    Render(cli::render::RenderArgs),
     /// Rebuild the punctuated-rolling lookup table by search in the simulator.
     HandTable(cli::sim::HandTableArgs),
     /// Train: start the learner and N workers, supervise them, evaluate the result.
@@ -64,6 +67,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(a) => cli::sim::sim(a),
         Command::Eval(a) => cli::sim::eval(a),
+        Command::Render(a) => cli::render::render(a),
         Command::HandTable(a) => cli::sim::hand_table(a),
         Command::Bench(b) => cli::bench::run(b),
         Command::Up(a) => cli::up::up(a),
