@@ -19,7 +19,7 @@ pub struct RenderArgs {
     #[arg(long, default_value_t = 0)]
     base: usize,
     /// Simulated seconds.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
     seconds: f64,
     /// flat or rough.
     #[arg(long)]
@@ -34,7 +34,7 @@ pub struct RenderArgs {
     #[arg(long, default_value = "follow")]
     camera: String,
     /// Frames per second, at most the control rate (default: the control rate, one frame per step).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     fps: Option<f64>,
     /// Frame width (px).
     #[arg(long, default_value_t = 480)]
