@@ -1,8 +1,10 @@
 //! The end of `up`: the learned policy against the hand-engineered gait and LQR, 60 s from each of
-//! the six bases (the paper's Fig. 4), written to `results.json`, `results.md` and PNG plots.
+//! the six bases (the paper's Fig. 4), written to `results.json`, `results.md` and PNG plots, and a
+//! GIF of the policy's rollout from base 0 with its film strip.
 
 use crate::eval::{self, ControllerSpec, EvalReport};
 use crate::plots;
+use crate::render::{self, RenderOptions, camera::CameraMode};
 use anyhow::Result;
 use serde::Serialize;
 use tt4_shared::config::TrainConfig;
@@ -137,9 +139,10 @@ pub fn evaluate_and_write(
         fmt_ratio(results.ratio_vs_hand),
         fmt_ratio(results.ratio_vs_lqr)
     );
+    md += &rollout_pictures(run_dir, config, seconds);
     write_atomic(&run_dir.path().join("results.md"), md.as_bytes())?;
     Ok(format!(
-        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\nwrote {}/results.{{md,json}}, training_cost.png, distance.png",
+        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\nwrote {}/results.{{md,json}}, training_cost.png, distance.png, rollout.{{gif,png}}",
         c.policy.mean_distance_m,
         c.hand.mean_distance_m,
         c.lqr.mean_distance_m,
@@ -147,4 +150,35 @@ pub fn evaluate_and_write(
         fmt_ratio(results.ratio_vs_lqr),
         run_dir.path().display()
     ))
+}
+
+/// Draws the policy's evaluation rollout from base 0 (`seconds` s) to `rollout.gif` and
+/// `rollout.png` and returns the lines of `results.md` that show them. A picture that cannot be
+/// drawn is reported there and in the log, not fatal: the numbers above stand without it.
+fn rollout_pictures(run_dir: &RunDir, config: &TrainConfig, seconds: f64) -> String {
+    let opts = RenderOptions {
+        camera: CameraMode::Follow,
+        fps: 1.0 / config.sim.sim.control_period_s,
+        width: 480,
+        height: 360,
+    };
+    let gif = run_dir.path().join("rollout.gif");
+    match render::render(
+        &ControllerSpec::Policy(run_dir.policy()),
+        &config.sim,
+        0,
+        seconds,
+        config.seed,
+        &opts,
+        &gif,
+    ) {
+        Ok(_) => format!(
+            "\nThe policy from base 0 for {seconds} s (film strip: [rollout.png](rollout.png)):\n\n\
+             ![rollout](rollout.gif)\n"
+        ),
+        Err(e) => {
+            tracing::warn!("{}: not drawn: {e:#}", gif.display());
+            format!("\nThe rollout GIF could not be drawn: {e:#}\n")
+        }
+    }
 }

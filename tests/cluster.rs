@@ -146,7 +146,21 @@ fn up_trains_checkpoints_and_reports() {
         let bytes = std::fs::read(run.join(png)).unwrap();
         assert_eq!(&bytes[..4], b"\x89PNG", "{png}");
     }
-    assert!(run.join("results.md").is_file());
+    let md = std::fs::read_to_string(run.join("results.md")).unwrap();
+    assert!(md.contains("![rollout](rollout.gif)"), "{md}");
+    // The policy's rollout from base 0 over the evaluation's 3 s: one frame per control step.
+    let gif = std::fs::read(run.join("rollout.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
+    let mut d = gif::DecodeOptions::new().read_info(gif.as_slice()).unwrap();
+    let mut frames = 0;
+    while d.read_next_frame().unwrap().is_some() {
+        frames += 1;
+    }
+    assert_eq!(frames, 30);
+    assert_eq!(
+        &std::fs::read(run.join("rollout.png")).unwrap()[..4],
+        b"\x89PNG"
+    );
     assert!(String::from_utf8_lossy(&out.stdout).contains("policy"));
     // The saved policy evaluates on its own, with the same JSON shape as eval --controller.
     let out = run_ok({
