@@ -116,10 +116,10 @@ impl Camera {
     pub fn project(&self, p: [f64; 3]) -> Option<([f64; 2], f64)> {
         let d = sub(p, self.eye);
         let z = dot(d, self.forward);
-        (z >= NEAR_M).then(|| (self.to_pixel(dot(d, self.right), dot(d, self.up), z), z))
+        (z >= NEAR_M).then(|| (self.pixel(dot(d, self.right), dot(d, self.up), z), z))
     }
 
-    fn to_pixel(&self, x: f64, y: f64, z: f64) -> [f64; 2] {
+    fn pixel(&self, x: f64, y: f64, z: f64) -> [f64; 2] {
         [
             self.centre_px[0] + self.focal_px * x / z,
             self.centre_px[1] - self.focal_px * y / z,
