@@ -41,6 +41,37 @@ fn png_size(path: &Path) -> (u32, u32) {
     (info.width, info.height)
 }
 
+/// The pictures a GIF viewer shows, RGB: each frame drawn over the one before, its transparent
+/// pixels letting the one before show through.
+fn composite_gif(path: &Path) -> Vec<Vec<u8>> {
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::Indexed);
+    let mut d = opts.read_info(std::fs::File::open(path).unwrap()).unwrap();
+    let palette = d.global_palette().unwrap().to_vec();
+    let mut canvas = vec![0u8; usize::from(d.width()) * usize::from(d.height()) * 3];
+    let mut shown = Vec::new();
+    while let Some(f) = d.read_next_frame().unwrap() {
+        for (p, &i) in f.buffer.iter().enumerate() {
+            if Some(i) != f.transparent {
+                let c = usize::from(i) * 3;
+                canvas[p * 3..p * 3 + 3].copy_from_slice(&palette[c..c + 3]);
+            }
+        }
+        shown.push(canvas.clone());
+    }
+    shown
+}
+
+fn png_rgb(path: &Path) -> (Vec<u8>, usize) {
+    let mut r = png::Decoder::new(std::fs::File::open(path).unwrap())
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0u8; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    (buf, info.width as usize)
+}
+
 #[test]
 fn render_writes_a_gif_of_seconds_times_fps_frames_and_a_film_strip() {
     let tmp = tempfile::tempdir().unwrap();
@@ -112,7 +143,24 @@ fn fps_subsamples_the_control_steps() {
     assert_eq!((frames, size), (5, (200, 150)));
     assert!(delays.iter().all(|&d| d == 40), "{delays:?}");
     // Small frames are not scaled down: 5 full-size cells in one row.
-    assert_eq!(png_size(&gif.with_extension("png")), (5 * 200, 150 + 20));
+    let strip = gif.with_extension("png");
+    assert_eq!(png_size(&strip), (5 * 200, 150 + 20));
+    // What the GIF shows at each frame is what was drawn: the strip holds the drawn frames
+    // themselves here, and only anti-aliased text edges may differ by the palette's rounding.
+    let (cells, sw) = png_rgb(&strip);
+    for (k, shown) in composite_gif(&gif).iter().enumerate() {
+        let mut off = 0;
+        for y in 0..150 {
+            for x in 0..200 {
+                let s = ((20 + y) * sw + k * 200 + x) * 3;
+                let g = (y * 200 + x) * 3;
+                if (0..3).any(|c| shown[g + c].abs_diff(cells[s + c]) > 40) {
+                    off += 1;
+                }
+            }
+        }
+        assert!(off < 200 * 150 / 100, "frame {k}: {off} pixels differ");
+    }
 }
 
 #[test]

@@ -10,18 +10,20 @@ use anyhow::{Context, Result, bail};
 /// in a few milliseconds.
 const LUT_BITS: u32 = 6;
 
-/// A global palette of at most 256 colours and the nearest-colour table over RGB.
+/// A global palette of at most 255 colours plus one transparent index after them, and the
+/// nearest-colour table over RGB.
 pub struct Palette {
     rgb: Vec<[u8; 3]>,
     lut: Vec<u8>,
 }
 
 impl Palette {
-    /// The palette of `colours`, in order (the first is index 0). Panics beyond 256 colours.
+    /// The palette of `colours`, in order (the first is index 0). Panics beyond 255 colours: the
+    /// GIF's 256th index is the transparent one.
     pub fn new(colours: &[[u8; 3]]) -> Self {
         assert!(
-            !colours.is_empty() && colours.len() <= 256,
-            "a GIF palette holds 1–256 colours"
+            !colours.is_empty() && colours.len() <= 255,
+            "a GIF palette holds 1–255 colours and the transparent index"
         );
         let cells = 1usize << LUT_BITS;
         let step = 256 / cells as i32;
@@ -65,23 +67,48 @@ impl Palette {
             .collect()
     }
 
-    /// The palette as the GIF header wants it: r, g, b, r, g, b, …
+    /// The index that shows the frame before (never a colour's).
+    pub fn transparent(&self) -> u8 {
+        self.rgb.len() as u8
+    }
+
+    /// The palette as the GIF header wants it: r, g, b, r, g, b, … (the transparent slot last).
     pub fn flat(&self) -> Vec<u8> {
-        self.rgb.iter().flatten().copied().collect()
+        self.rgb
+            .iter()
+            .chain([&[0, 0, 0]])
+            .flatten()
+            .copied()
+            .collect()
     }
 }
 
-/// One GIF frame of a `width` × `height` RGB buffer, LZW-compressed already so that frames can be
-/// compressed in parallel and written in order. `delay_cs` is in hundredths of a second.
+/// One GIF frame of `width` × `height` palette `indices`, LZW-compressed already so that frames
+/// can be compressed in parallel and written in order. Pixels equal to those of `previous` (the
+/// frame shown before, if any) are written transparent: long runs of one index compress to almost
+/// nothing, and most of the picture (sky, panels, ground) does not change between steps.
+/// `delay_cs` is in hundredths of a second.
 pub fn gif_frame(
     palette: &Palette,
-    rgb: &[u8],
+    indices: &[u8],
+    previous: Option<&[u8]>,
     width: u16,
     height: u16,
     delay_cs: u16,
 ) -> gif::Frame<'static> {
-    let mut frame = gif::Frame::from_indexed_pixels(width, height, palette.indices(rgb), None);
+    let t = palette.transparent();
+    let pixels: Vec<u8> = match previous {
+        Some(p) => indices
+            .iter()
+            .zip(p)
+            .map(|(&i, &before)| if i == before { t } else { i })
+            .collect(),
+        None => indices.to_vec(),
+    };
+    let mut frame = gif::Frame::from_indexed_pixels(width, height, pixels, Some(t));
     frame.delay = delay_cs;
+    // Keep: the next frame draws over this one.
+    frame.dispose = gif::DisposalMethod::Keep;
     frame.make_lzw_pre_encoded();
     frame
 }
@@ -138,14 +165,16 @@ mod tests {
     }
 
     #[test]
-    fn a_gif_decodes_back_to_its_frames() {
+    fn a_gif_decodes_back_to_its_frames_with_unchanged_pixels_transparent() {
         let p = Palette::new(&[[0, 0, 0], [255, 0, 0]]);
         let (w, h) = (4u16, 3u16);
         let mut red = vec![0u8; 36];
         red.chunks_exact_mut(3).for_each(|px| px[0] = 255);
+        red[..3].copy_from_slice(&[0, 0, 0]);
+        let (black, red) = (p.indices(&[0u8; 36]), p.indices(&red));
         let frames = [
-            gif_frame(&p, &[0u8; 36], w, h, 10),
-            gif_frame(&p, &red, w, h, 10),
+            gif_frame(&p, &black, None, w, h, 10),
+            gif_frame(&p, &red, Some(&black), w, h, 10),
         ];
         let bytes = gif_bytes(&p, w, h, &frames).unwrap();
         let mut opts = gif::DecodeOptions::new();
@@ -153,8 +182,10 @@ mod tests {
         let mut d = opts.read_info(bytes.as_slice()).unwrap();
         let mut got = Vec::new();
         while let Some(f) = d.read_next_frame().unwrap() {
-            got.push((f.delay, f.buffer.to_vec()));
+            got.push((f.delay, f.transparent, f.buffer.to_vec()));
         }
-        assert_eq!(got, vec![(10, vec![0; 12]), (10, vec![1; 12])]);
+        let mut second = vec![1; 12];
+        second[0] = 2;
+        assert_eq!(got, vec![(10, Some(2), vec![0; 12]), (10, Some(2), second)]);
     }
 }

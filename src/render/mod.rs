@@ -38,6 +38,8 @@ pub struct RenderOptions {
 
 /// Largest frame side (px): the GIF format's limit is 65535, memory and time run out well before.
 pub const MAX_SIDE_PX: u32 = 4096;
+/// Frames drawn at once: enough to keep both cores busy, few enough that memory stays small.
+const CHUNK_FRAMES: usize = 32;
 /// Frames in the film strip, at most.
 const STRIP_FRAMES: usize = 10;
 const STRIP_COLUMNS: usize = 5;
@@ -191,46 +193,70 @@ fn draw_recording(
     let start = rec.coms[0];
     let delay_cs = (100.0 / opts.fps).round().clamp(1.0, f64::from(u16::MAX)) as u16;
     let strip_at: Vec<usize> = strip_indices(n);
-    let drawn: Vec<(gif::Frame<'static>, Option<Vec<u8>>)> = rec
-        .snapshots
-        .par_iter()
-        .enumerate()
-        .map(|(k, s)| {
-            let t = s.step as f64 * period;
-            let com = rec.coms[s.step];
-            let camera = Camera::for_mode(opts.camera, com, t, w, h);
-            let distance: f64 = (0..3).map(|i| (com[i] - start[i]) * HEADING[i]).sum();
-            let mut text = vec![
-                format!("t = {t:.1} s"),
-                format!("distance along +x = {distance:+.2} m"),
-                format!("{label} · base {base}"),
-            ];
-            if k + 1 == n
-                && let Some(why) = rec.summary.invalid
-            {
-                text.push(format!("rollout stopped: {}", why.describe()));
-            }
-            let view = scene::View {
-                camera: &camera,
-                nodes: &s.nodes,
-                tensions: &s.tensions,
-                rod_radius_m: config.robot.rod_radius_m,
-                focus: [com[0], com[1], com[2]],
-                trail: &rec.coms[..=s.step],
-                ground: &ground,
-                text: &text,
+    let draw_one = |k: usize, s: &Snapshot| -> Result<Vec<u8>> {
+        let t = s.step as f64 * period;
+        let com = rec.coms[s.step];
+        let camera = Camera::for_mode(opts.camera, com, t, w, h);
+        let distance: f64 = (0..3).map(|i| (com[i] - start[i]) * HEADING[i]).sum();
+        let mut text = vec![
+            format!("t = {t:.1} s"),
+            format!("distance along +x = {distance:+.2} m"),
+            format!("{label} · base {base}"),
+        ];
+        if k + 1 == n
+            && let Some(why) = rec.summary.invalid
+        {
+            text.push(format!("rollout stopped: {}", why.describe()));
+        }
+        let view = scene::View {
+            camera: &camera,
+            nodes: &s.nodes,
+            tensions: &s.tensions,
+            rod_radius_m: config.robot.rod_radius_m,
+            focus: [com[0], com[1], com[2]],
+            trail: &rec.coms[..=s.step],
+            ground: &ground,
+            text: &text,
+        };
+        let mut buf = vec![0u8; (w * h * 3) as usize];
+        scene::draw(&mut buf, w, h, &view)?;
+        Ok(buf)
+    };
+    // Frames are drawn in parallel a chunk at a time (memory stays bounded for long rollouts);
+    // each is then encoded against the one before it, which is why the chunk's last frame is kept.
+    let mut frames = Vec::with_capacity(n);
+    let mut cells = Vec::new();
+    let mut previous: Option<Vec<u8>> = None;
+    for (c, chunk) in rec.snapshots.chunks(CHUNK_FRAMES).enumerate() {
+        let drawn: Vec<Vec<u8>> = chunk
+            .par_iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let k = c * CHUNK_FRAMES + i;
+                let rgb = draw_one(k, s)?;
+                Ok((palette.indices(&rgb), strip_at.contains(&k).then_some(rgb)))
+            })
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .map(|(ix, cell)| {
+                cells.extend(cell);
+                ix
+            })
+            .collect();
+        frames.par_extend((0..drawn.len()).into_par_iter().map(|i| {
+            let before = if i == 0 {
+                previous.as_deref()
+            } else {
+                Some(&drawn[i - 1][..])
             };
-            let mut buf = vec![0u8; (w * h * 3) as usize];
-            scene::draw(&mut buf, w, h, &view)?;
-            let frame = encode::gif_frame(&palette, &buf, w as u16, h as u16, delay_cs);
-            Ok((frame, strip_at.contains(&k).then_some(buf)))
-        })
-        .collect::<Result<_>>()?;
-    let (frames, cells): (Vec<_>, Vec<_>) = drawn.into_iter().unzip();
+            encode::gif_frame(&palette, &drawn[i], before, w as u16, h as u16, delay_cs)
+        }));
+        previous = drawn.into_iter().last();
+    }
     let gif = encode::gif_bytes(&palette, w as u16, h as u16, &frames)?;
     let cells: Vec<(f64, Vec<u8>)> = strip_at
         .iter()
-        .zip(cells.into_iter().flatten())
+        .zip(cells)
         .map(|(&k, rgb)| (rec.snapshots[k].step as f64 * period, rgb))
         .collect();
     let (strip, sw, sh) = film_strip(&cells, w as usize, h as usize)?;

@@ -445,7 +445,7 @@ mod tests {
         let (slack, taut) = (tension_colour(0.0), tension_colour(TENSION_MAX_N));
         assert!(slack[2] > slack[0] && taut[0] > taut[2]);
         let p = palette();
-        assert!(p.len() <= 256, "{}", p.len());
+        assert!(p.len() <= 255, "{}", p.len());
         for t in [0.0, 7.3, 17.5, 42.0, 60.0] {
             assert!(p.contains(&tension_colour(t)));
         }
