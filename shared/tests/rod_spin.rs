@@ -5,12 +5,12 @@
 //!
 //! The bounds (derivation and measurements in docs/model.md, "Rod spin"):
 //! - twist |φ| ≤ 25° at every physics step: the cables wind up against the rod and hold it; the
-//!   restoring torque Σ T r_a sin θ sin φ (≈ 1.0 N m/rad at pretension for r_a = 8 mm) meets a
+//!   restoring torque Σ T r_a sin θ sin φ (≈ 0.84 N m/rad at pretension for r_a = 8 mm) meets a
 //!   ground-friction torque of at most μ N r (≈ 0.1–0.3 N m), so the rod stays within tens of
 //!   degrees; on the axis nothing holds it and the twist runs through ±180°;
 //! - mean axial spin over each 0.1-s control step ≤ 8 rad/s: the structure's own rotation (≤ 4 rad/s
 //!   when it tips under a policy, 1.8 rad/s under the hand gait) plus a change of twist of at most
-//!   2 × 0.2 rad within the step. Within a step the elastic twist rings at ω_n = √(κ/I) ≈ 170 rad/s,
+//!   2 × 0.2 rad within the step. Within a step the elastic twist rings at ω_n = √(κ/I) ≈ 150 rad/s,
 //!   so instantaneous peaks of tens of rad/s are small-amplitude oscillations, not turning;
 //! - median |ω·a| ≤ 2.5 rad/s: between tips a rod turns about as fast as the rolling body
 //!   (v / CoM height ≈ 0.6 m/s / 0.43 m ≈ 1.4 rad/s at the policy's speed).

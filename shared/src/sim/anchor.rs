@@ -8,7 +8,8 @@
 //! ([`CableAnchor::Surface`], the default, as NTRT's `tgBulletSpringCable` moves its anchors to the
 //! rod's edge), a twist φ of a rod against its cables meets a restoring torque
 //! ≈ Σ T r sin θ · sin φ (T tension, r anchor radius, θ the cable's angle to the rod), about
-//! 1.6 N m/rad at the TT-4's pretension, against a ground-friction torque of at most μ N r ≈ 0.1 N m.
+//! 0.84 N m/rad at the TT-4's pretension and r = 8 mm, against a ground-friction torque of at most
+//! μ N r ≈ 0.1–0.3 N m.
 //! The rods therefore turn with the structure, as on the robot. The derivation and the measurements
 //! behind the choice are in docs/model.md.
 //!
@@ -153,10 +154,11 @@ mod tests {
         let l = 1.033;
         let axis = jessen_anchor_length(l, 0.0);
         assert!((axis - geometry::jessen_cable_length(l)).abs() < 1e-12);
-        // Each end moves by r · sin θ toward the other, sin θ = 0.913 at the Jessen geometry.
+        // Each end moves by r · sin θ toward the other; at the Jessen geometry a cable meets one of
+        // its rods at sin θ = 0.913 and the other at sin θ = 1/√3 = 0.577.
         let surface = jessen_anchor_length(l, 0.0127);
         assert!(
-            (axis - surface - 2.0 * 0.0127 * 0.913).abs() < 2e-4,
+            (axis - surface - 0.0127 * (0.913 + 0.577)).abs() < 2e-4,
             "{surface}"
         );
     }
