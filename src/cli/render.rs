@@ -1,6 +1,6 @@
 //! `render`: an animated GIF and a PNG film strip of one rollout.
 
-use crate::eval::ControllerSpec;
+use super::sim::RunArgs;
 use crate::render::{self, RenderOptions, camera::CameraMode};
 use anyhow::{Result, bail};
 use clap::Args;
@@ -9,27 +9,12 @@ use tt4_shared::geometry::CLOSED_FACES;
 
 #[derive(Args)]
 pub struct RenderArgs {
-    /// A saved policy (safetensors).
-    #[arg(long, conflicts_with = "controller")]
-    policy: Option<PathBuf>,
-    /// Controller: hand or lqr (when no --policy).
-    #[arg(long)]
-    controller: Option<String>,
+    /// The controller, the rollout's length, terrain, seed and parameters, as for `sim`.
+    #[command(flatten)]
+    run: RunArgs,
     /// Closed base face to start on (0, 2, 5, 7, 8, 10, 13, 15).
     #[arg(long, default_value_t = 0)]
     base: usize,
-    /// Simulated seconds.
-    #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
-    seconds: f64,
-    /// flat or rough.
-    #[arg(long)]
-    terrain: Option<String>,
-    /// Seed of the rough terrain and of the rollout.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Parameter overrides (`[robot]`, `[sim]`, `[sim.terrain]`).
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// follow (behind and beside the robot) or orbit (circling it).
     #[arg(long, default_value = "follow")]
     camera: String,
@@ -48,16 +33,7 @@ pub struct RenderArgs {
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
-    let spec = match (&a.policy, &a.controller) {
-        (Some(p), _) => ControllerSpec::Policy(p.clone()),
-        (None, Some(c)) => {
-            ControllerSpec::parse(c).map_err(|e| anyhow::anyhow!("--controller = {c}: {e}"))?
-        }
-        (None, None) => bail!("give --policy FILE or --controller hand|lqr"),
-    };
-    if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        bail!("--seconds = {}: must be a number > 0", a.seconds);
-    }
+    let (spec, config) = a.run.resolve()?;
     if !CLOSED_FACES.contains(&a.base) {
         bail!(
             "--base = {}: must be a closed face, one of {CLOSED_FACES:?}",
@@ -68,7 +44,6 @@ pub fn render(a: RenderArgs) -> Result<()> {
         bail!("--out = {}: must end in .gif", a.out.display());
     }
     let camera: CameraMode = a.camera.parse().map_err(anyhow::Error::msg)?;
-    let config = super::sim_config(a.config.as_deref(), a.terrain.as_deref(), Some(a.seed))?;
     let opts = RenderOptions {
         camera,
         fps: a.fps.unwrap_or(1.0 / config.sim.control_period_s),
@@ -81,12 +56,20 @@ pub fn render(a: RenderArgs) -> Result<()> {
             anyhow::anyhow!("--out = {}: cannot create its folder: {e}", a.out.display())
         })?;
     }
-    let r = render::render(&spec, &config, a.base, a.seconds, a.seed, &opts, &a.out)?;
+    let r = render::render(
+        &spec,
+        &config,
+        a.base,
+        a.run.seconds,
+        a.run.seed,
+        &opts,
+        &a.out,
+    )?;
     println!(
         "{} from base {} for {} s: {:.3} m along the heading; {} frames of {}×{} px",
         spec.label(),
         a.base,
-        a.seconds,
+        a.run.seconds,
         r.summary.distance_m,
         r.frames,
         a.width,

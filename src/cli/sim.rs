@@ -10,34 +10,36 @@ use std::path::PathBuf;
 pub struct RunArgs {
     /// Controller: hand or lqr.
     #[arg(long, default_value = "hand")]
-    controller: String,
+    pub controller: String,
     /// A saved policy (safetensors) instead of --controller.
     #[arg(long)]
-    policy: Option<PathBuf>,
-    #[arg(long, default_value_t = 60.0)]
-    seconds: f64,
-    /// flat or rough.
+    pub policy: Option<PathBuf>,
+    /// Simulated seconds.
+    #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
+    pub seconds: f64,
+    /// Terrain kind (flat, rough, …).
     #[arg(long)]
-    terrain: Option<String>,
-    /// Seed of the rough terrain and of the rollout.
+    pub terrain: Option<String>,
+    /// Seed of the terrain and of the rollout.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub seed: u64,
     /// Parameter overrides (`[robot]`, `[sim]`, `[sim.terrain]`).
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub config: Option<PathBuf>,
     #[arg(long)]
-    json: bool,
+    pub json: bool,
 }
 
 impl RunArgs {
     /// Checks the flags and resolves the controller and the simulator configuration.
-    fn resolve(&self) -> Result<(ControllerSpec, tt4_shared::params::SimConfig)> {
+    pub fn resolve(&self) -> Result<(ControllerSpec, tt4_shared::params::SimConfig)> {
         if !(self.seconds.is_finite() && self.seconds > 0.0) {
             bail!("--seconds = {}: must be a number > 0", self.seconds);
         }
         let spec = match &self.policy {
             Some(p) => ControllerSpec::Policy(p.clone()),
-            None => ControllerSpec::parse(&self.controller)?,
+            None => ControllerSpec::parse(&self.controller)
+                .map_err(|e| anyhow::anyhow!("--controller = {}: {e}", self.controller))?,
         };
         let config = super::sim_config(
             self.config.as_deref(),
