@@ -6,6 +6,9 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+mod terrain;
+pub use terrain::{TerrainKind, TerrainParams};
+
 /// Robot parameters (SI units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -92,58 +95,6 @@ impl RobotParams {
 impl Default for RobotParams {
     fn default() -> Self {
         Self::tt4_nominal()
-    }
-}
-
-/// Terrain kinds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TerrainKind {
-    /// A flat plane at z = 0.
-    Flat,
-    /// Discontinuous ground: seeded random blocks (steps) on a square grid.
-    Rough,
-}
-
-impl std::str::FromStr for TerrainKind {
-    type Err = ParamError;
-    fn from_str(s: &str) -> Result<Self, ParamError> {
-        match s {
-            "flat" => Ok(Self::Flat),
-            "rough" => Ok(Self::Rough),
-            other => Err(ParamError::new(
-                "terrain",
-                other,
-                "known terrains: flat, rough",
-            )),
-        }
-    }
-}
-
-/// Terrain parameters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TerrainParams {
-    pub kind: TerrainKind,
-    /// Maximum block height on rough ground (m); heights are uniform in [0, this].
-    pub block_height_m: f64,
-    /// Side of one square block (m).
-    pub block_size_m: f64,
-    /// Side of the square of blocks, centred on the start (m).
-    pub extent_m: f64,
-    /// Seed of the block heights.
-    pub seed: u64,
-}
-
-impl Default for TerrainParams {
-    fn default() -> Self {
-        Self {
-            kind: TerrainKind::Flat,
-            block_height_m: 0.05,
-            block_size_m: 0.5,
-            extent_m: 30.0,
-            seed: 0,
-        }
     }
 }
 
@@ -306,17 +257,7 @@ impl SimConfig {
         non_negative("sim.settle_s", s.settle_s)?;
         positive("sim.max_node_speed_m_per_s", s.max_node_speed_m_per_s)?;
         positive("sim.max_cable_strain", s.max_cable_strain)?;
-        let t = &s.terrain;
-        non_negative("sim.terrain.block_height_m", t.block_height_m)?;
-        positive("sim.terrain.block_size_m", t.block_size_m)?;
-        positive("sim.terrain.extent_m", t.extent_m)?;
-        if t.kind == TerrainKind::Rough && t.extent_m / t.block_size_m > 400.0 {
-            return Err(ParamError::new(
-                "sim.terrain.block_size_m",
-                t.block_size_m,
-                "too small for the extent: at most 400 blocks per side",
-            ));
-        }
+        s.terrain.validate()?;
         Ok(())
     }
 

@@ -16,10 +16,10 @@ pub struct RunArgs {
     policy: Option<PathBuf>,
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
-    /// flat or rough.
+    /// flat, rough, steps, rubble or slope (`[sim.terrain] kind`).
     #[arg(long)]
     terrain: Option<String>,
-    /// Seed of the rough terrain and of the rollout.
+    /// Seed of the random terrain (rough, rubble) and of the rollout.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Parameter overrides (`[robot]`, `[sim]`, `[sim.terrain]`).

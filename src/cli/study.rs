@@ -28,7 +28,8 @@ pub const PAPER_SPACES: [&str; 8] = [
 pub enum StudyCommand {
     /// MDGPS with each observation space (Figs. 5–7).
     Obs(StudyArgs),
-    /// PIGPS vs MDGPS on rough terrain (Fig. 9).
+    /// PIGPS vs MDGPS on rough terrain (Fig. 9), or on the configuration's `[sim.sim.terrain]`
+    /// kind when it is not flat.
     Terrain(StudyArgs),
 }
 
@@ -202,7 +203,10 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
         };
         for n in names {
             let mut c = base.clone();
-            c.sim.sim.terrain.kind = TerrainKind::Rough;
+            // Rough ground unless the configuration picks another discontinuous kind.
+            if c.sim.sim.terrain.kind == TerrainKind::Flat {
+                c.sim.sim.terrain.kind = TerrainKind::Rough;
+            }
             c.algorithm = match n.as_str() {
                 "mdgps" => Algorithm::Mdgps,
                 "pigps" => Algorithm::Pigps,

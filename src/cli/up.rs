@@ -34,7 +34,7 @@ pub struct UpArgs {
     /// mdgps or pigps.
     #[arg(long)]
     algorithm: Option<String>,
-    /// flat or rough.
+    /// flat, rough, steps, rubble or slope (`[sim.terrain] kind`).
     #[arg(long)]
     terrain: Option<String>,
     /// Also run the hardware gateway, following this run's policy: udp://HOST:PORT.
