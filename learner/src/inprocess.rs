@@ -257,6 +257,16 @@ pub struct IterationSamples {
     pub distance_m: Vec<f64>,
 }
 
+impl IterationSamples {
+    /// The valid samples as the learner takes them ([`Mdgps::iterate`]).
+    pub fn views(&self) -> Vec<Vec<&dyn TrajectoryView>> {
+        self.valid
+            .iter()
+            .map(|v| v.iter().map(|t| t as &dyn TrajectoryView).collect())
+            .collect()
+    }
+}
+
 impl Sampler {
     pub fn new(config: &TrainConfig) -> Result<Self> {
         let starts = (0..config.conditions.len())
@@ -386,12 +396,7 @@ pub fn continue_in_process(
     let mut iterations = Vec::new();
     while learner.iteration() < learner.config().iterations {
         let samples = sampler.sample(&learner)?;
-        let views: Vec<Vec<&dyn TrajectoryView>> = samples
-            .valid
-            .iter()
-            .map(|v| v.iter().map(|t| t as &dyn TrajectoryView).collect())
-            .collect();
-        let report = learner.iterate(&views, samples.rejected)?;
+        let report = learner.iterate(&samples.views(), samples.rejected)?;
         let summary = IterationSummary {
             report,
             distance_m: samples.distance_m,

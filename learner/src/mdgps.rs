@@ -239,6 +239,17 @@ impl Mdgps {
         }
     }
 
+    /// Steps 1–2 alone on `samples[m]`, the valid samples of condition m: the dynamics the
+    /// C-step would use, fitted exactly as in [`Self::iterate`] (the window keeps the samples).
+    /// For measuring the fit, see [`crate::bench::dynamics_error`].
+    pub fn fit_dynamics_to(
+        &mut self,
+        samples: &[Vec<&dyn TrajectoryView>],
+    ) -> Result<Vec<LinearDynamics>> {
+        let batch = self.evaluate_cost(samples)?;
+        self.fit_dynamics(&batch)
+    }
+
     /// One iteration on `samples[m]`, the valid samples of condition m (`rejected` were dropped
     /// by the caller as invalid rollouts).
     pub fn iterate(

@@ -1,7 +1,10 @@
 //! `bench …`: throughput figures, each measured against a baseline in the same run.
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Subcommand;
+use std::path::PathBuf;
+use tt4_shared::config::TrainConfig;
+use tt4_shared::params::TerrainKind;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -18,6 +21,23 @@ pub enum BenchCommand {
     },
     /// The learner numerics at dX = 96, dU = 24, T = 50: C-step, dynamics fit and GMM, S-step.
     Learner {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Held-out one-step prediction error of MDGPS's fitted dynamics per terrain: samples from
+    /// the initial local controllers, fitted as in the first iteration, tested on rollouts with
+    /// another seed.
+    DynamicsError {
+        /// Terrain kinds (comma separated; default: all).
+        #[arg(long, value_delimiter = ',')]
+        terrain: Vec<String>,
+        /// Rollouts per condition, fitted and held out each (default: the configuration's
+        /// samples_per_condition).
+        #[arg(long)]
+        samples: Option<usize>,
+        /// Training configuration (TOML; default: the embedded one).
+        #[arg(long)]
+        config: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -82,6 +102,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 Ok(())
             }
         }
+        BenchCommand::DynamicsError {
+            terrain,
+            samples,
+            config,
+            json,
+        } => dynamics_error(&terrain, samples, config.as_deref(), json),
         BenchCommand::Gateway {
             cycles,
             period_ms,
@@ -115,4 +141,53 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             }
         }
     }
+}
+
+fn dynamics_error(
+    terrain: &[String],
+    samples: Option<usize>,
+    config: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    let base = match config {
+        Some(p) => TrainConfig::from_toml_file(p)?,
+        None => TrainConfig::default(),
+    };
+    let kinds = if terrain.is_empty() {
+        TerrainKind::ALL.to_vec()
+    } else {
+        let parse = |t: &String| t.parse::<TerrainKind>();
+        terrain.iter().map(parse).collect::<Result<Vec<_>, _>>()?
+    };
+    let samples = samples.unwrap_or(base.samples_per_condition);
+    if samples < 2 {
+        bail!("--samples = {samples}: the dynamics fit needs at least 2 rollouts per condition");
+    }
+    let report = tt4_learner::bench::dynamics_error::run(&base, &kinds, samples)?;
+    if json {
+        return super::print_json(&report);
+    }
+    println!(
+        "held-out relative one-step error e = sqrt(sum |x' - F[x;u] - f|^2 / sum |x' - x|^2), \
+         {samples} rollouts per condition fitted + {samples} held out"
+    );
+    println!(
+        "{:<8} {:>10} {:>12} {:>10} {:>12} {:>10} {:>8}",
+        "terrain", "e held-out", "e velocities", "e fitted", "fit+held-rej", "distance", "wall"
+    );
+    for r in &report {
+        println!(
+            "{:<8} {:>10.3} {:>12.3} {:>10.3} {:>5}+{:<3}-{:<2} {:>8.2} m {:>6.0} s",
+            r.terrain.name(),
+            r.held_out_relative_error,
+            r.held_out_velocity_relative_error,
+            r.in_sample_relative_error,
+            r.fitted_rollouts,
+            r.held_out_rollouts,
+            r.rejected_rollouts,
+            r.mean_distance_m,
+            r.wall_s
+        );
+    }
+    Ok(())
 }
