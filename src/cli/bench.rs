@@ -35,6 +35,11 @@ pub enum BenchCommand {
         /// samples_per_condition).
         #[arg(long)]
         samples: Option<usize>,
+        /// Control steps of the hand gait that every condition runs before its samples (the
+        /// configuration's `warmup_steps` for all conditions), so that the samples start on the
+        /// terrain rather than on the flat start patch (default: the configuration's).
+        #[arg(long)]
+        warmup_steps: Option<usize>,
         /// Training configuration (TOML; default: the embedded one).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -105,9 +110,19 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::DynamicsError {
             terrain,
             samples,
+            warmup_steps,
             config,
             json,
-        } => dynamics_error(&terrain, samples, config.as_deref(), json),
+        } => {
+            let mut base = match config {
+                Some(p) => TrainConfig::from_toml_file(p)?,
+                None => TrainConfig::default(),
+            };
+            if let Some(w) = warmup_steps {
+                base.warmup_steps = vec![w; base.conditions.len()];
+            }
+            dynamics_error(&base, &terrain, samples, json)
+        }
         BenchCommand::Gateway {
             cycles,
             period_ms,
@@ -144,15 +159,11 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
 }
 
 fn dynamics_error(
+    base: &TrainConfig,
     terrain: &[String],
     samples: Option<usize>,
-    config: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
-    let base = match config {
-        Some(p) => TrainConfig::from_toml_file(p)?,
-        None => TrainConfig::default(),
-    };
     let kinds = if terrain.is_empty() {
         TerrainKind::ALL.to_vec()
     } else {
@@ -163,13 +174,14 @@ fn dynamics_error(
     if samples < 2 {
         bail!("--samples = {samples}: the dynamics fit needs at least 2 rollouts per condition");
     }
-    let report = tt4_learner::bench::dynamics_error::run(&base, &kinds, samples)?;
+    let report = tt4_learner::bench::dynamics_error::run(base, &kinds, samples)?;
     if json {
         return super::print_json(&report);
     }
     println!(
         "held-out relative one-step error e = sqrt(sum |x' - F[x;u] - f|^2 / sum |x' - x|^2), \
-         {samples} rollouts per condition fitted + {samples} held out"
+         {samples} rollouts per condition fitted + {samples} held out, warm-ups {:?} steps",
+        base.warmup_steps
     );
     println!(
         "{:<8} {:>10} {:>12} {:>10} {:>12} {:>10} {:>8}",

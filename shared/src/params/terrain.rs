@@ -124,6 +124,20 @@ impl Default for TerrainParams {
 /// fails at once instead of after minutes of building colliders.
 const MAX_BOXES: f64 = 160_000.0;
 
+/// `lo` and `hi` are finite and > 0 with lo ≤ hi, else an error naming the field at fault;
+/// `pattern` names both fields, "{}" standing for "min" and "max".
+fn positive_range(pattern: &str, lo: f64, hi: f64) -> Result<(), ParamError> {
+    let field = |end: &str| format!("sim.terrain.{}", pattern.replace("{}", end));
+    let (min, max) = (field("min"), field("max"));
+    positive(&min, lo)?;
+    positive(&max, hi)?;
+    if lo > hi {
+        let why = format!("must not exceed {max}");
+        return Err(ParamError::new(&min, format!("{lo} (max {hi})"), &why));
+    }
+    Ok(())
+}
+
 impl TerrainParams {
     /// Checks the terrain fields (called by [`super::SimConfig::validate`]).
     pub fn validate(&self) -> Result<(), ParamError> {
@@ -139,30 +153,9 @@ impl TerrainParams {
         }
         positive("sim.terrain.step_height_m", self.step_height_m)?;
         positive("sim.terrain.step_run_m", self.step_run_m)?;
-        positive("sim.terrain.rubble_min_height_m", self.rubble_min_height_m)?;
-        positive("sim.terrain.rubble_max_height_m", self.rubble_max_height_m)?;
-        if self.rubble_min_height_m > self.rubble_max_height_m {
-            return Err(ParamError::new(
-                "sim.terrain.rubble_min_height_m",
-                format!(
-                    "{} (max {})",
-                    self.rubble_min_height_m, self.rubble_max_height_m
-                ),
-                "must not exceed sim.terrain.rubble_max_height_m",
-            ));
-        }
-        positive("sim.terrain.rubble_min_size_m", self.rubble_min_size_m)?;
-        positive("sim.terrain.rubble_max_size_m", self.rubble_max_size_m)?;
-        if self.rubble_min_size_m > self.rubble_max_size_m {
-            return Err(ParamError::new(
-                "sim.terrain.rubble_min_size_m",
-                format!(
-                    "{} (max {})",
-                    self.rubble_min_size_m, self.rubble_max_size_m
-                ),
-                "must not exceed sim.terrain.rubble_max_size_m",
-            ));
-        }
+        let (h, size) = ("rubble_{}_height_m", "rubble_{}_size_m");
+        positive_range(h, self.rubble_min_height_m, self.rubble_max_height_m)?;
+        positive_range(size, self.rubble_min_size_m, self.rubble_max_size_m)?;
         if !(self.rubble_fill > 0.0 && self.rubble_fill <= 1.0) {
             return Err(ParamError::new(
                 "sim.terrain.rubble_fill",
