@@ -26,7 +26,7 @@ use tt4_shared::rollout::Trajectory;
 use tt4_shared::state::{ACTION_DIM as DU, REST_OFFSET, STATE_DIM as DX, VEL_OFFSET};
 
 /// XOR-ed into the run seed for the held-out rollouts.
-pub const HELD_OUT_SEED: u64 = 0x4e1d_0u64;
+pub const HELD_OUT_SEED: u64 = 0x0004_e1d0;
 
 /// One terrain's figures.
 #[derive(Clone, Debug, Serialize)]
