@@ -1,7 +1,10 @@
 //! `bench …`: throughput figures, each measured against a baseline in the same run.
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Subcommand;
+use std::path::PathBuf;
+use tt4_shared::config::TrainConfig;
+use tt4_shared::params::TerrainKind;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -18,6 +21,28 @@ pub enum BenchCommand {
     },
     /// The learner numerics at dX = 96, dU = 24, T = 50: C-step, dynamics fit and GMM, S-step.
     Learner {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Held-out one-step prediction error of MDGPS's fitted dynamics per terrain: samples from
+    /// the initial local controllers, fitted as in the first iteration, tested on rollouts with
+    /// another seed.
+    DynamicsError {
+        /// Terrain kinds (comma separated; default: all).
+        #[arg(long, value_delimiter = ',')]
+        terrain: Vec<String>,
+        /// Rollouts per condition, fitted and held out each (default: the configuration's
+        /// samples_per_condition).
+        #[arg(long)]
+        samples: Option<usize>,
+        /// Control steps of the hand gait that every condition runs before its samples (the
+        /// configuration's `warmup_steps` for all conditions), so that the samples start on the
+        /// terrain rather than on the flat start patch (default: the configuration's).
+        #[arg(long)]
+        warmup_steps: Option<usize>,
+        /// Training configuration (TOML; default: the embedded one).
+        #[arg(long)]
+        config: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -86,6 +111,22 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 Ok(())
             }
         }
+        BenchCommand::DynamicsError {
+            terrain,
+            samples,
+            warmup_steps,
+            config,
+            json,
+        } => {
+            let mut base = match config {
+                Some(p) => TrainConfig::from_toml_file(p)?,
+                None => TrainConfig::default(),
+            };
+            if let Some(w) = warmup_steps {
+                base.warmup_steps = vec![w; base.conditions.len()];
+            }
+            dynamics_error(&base, &terrain, samples, json)
+        }
         BenchCommand::Gateway {
             cycles,
             period_ms,
@@ -119,4 +160,50 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             }
         }
     }
+}
+
+fn dynamics_error(
+    base: &TrainConfig,
+    terrain: &[String],
+    samples: Option<usize>,
+    json: bool,
+) -> Result<()> {
+    let kinds = if terrain.is_empty() {
+        TerrainKind::ALL.to_vec()
+    } else {
+        let parse = |t: &String| t.parse::<TerrainKind>();
+        terrain.iter().map(parse).collect::<Result<Vec<_>, _>>()?
+    };
+    let samples = samples.unwrap_or(base.samples_per_condition);
+    if samples < 2 {
+        bail!("--samples = {samples}: the dynamics fit needs at least 2 rollouts per condition");
+    }
+    let report = tt4_learner::bench::dynamics_error::run(base, &kinds, samples)?;
+    if json {
+        return super::print_json(&report);
+    }
+    println!(
+        "held-out relative one-step error e = sqrt(sum |x' - F[x;u] - f|^2 / sum |x' - x|^2), \
+         {samples} rollouts per condition fitted + {samples} held out, warm-ups {:?} steps",
+        base.warmup_steps
+    );
+    println!(
+        "{:<8} {:>10} {:>12} {:>10} {:>12} {:>10} {:>8}",
+        "terrain", "e held-out", "e velocities", "e fitted", "fit+held-rej", "distance", "wall"
+    );
+    for r in &report {
+        println!(
+            "{:<8} {:>10.3} {:>12.3} {:>10.3} {:>5}+{:<3}-{:<2} {:>8.2} m {:>6.0} s",
+            r.terrain.name(),
+            r.held_out_relative_error,
+            r.held_out_velocity_relative_error,
+            r.in_sample_relative_error,
+            r.fitted_rollouts,
+            r.held_out_rollouts,
+            r.rejected_rollouts,
+            r.mean_distance_m,
+            r.wall_s
+        );
+    }
+    Ok(())
 }

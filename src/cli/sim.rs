@@ -17,10 +17,10 @@ pub struct RunArgs {
     /// Simulated seconds.
     #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
     pub seconds: f64,
-    /// Terrain kind (flat, rough, …).
+    /// flat, rough, steps, rubble or slope (`[sim.terrain] kind`).
     #[arg(long)]
     pub terrain: Option<String>,
-    /// Seed of the terrain and of the rollout.
+    /// Seed of the random terrain (rough, rubble) and of the rollout.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Parameter overrides (`[robot]`, `[sim]`, `[sim.terrain]`).
