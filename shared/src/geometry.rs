@@ -1,5 +1,5 @@
 //! Topology and build geometry of the six-bar spherical tensegrity (canonical NTRT `sixBarModel`
-//! numbering, `../shared/research/tensegrity.md` §2).
+//! numbering; docs/model.md).
 //!
 //! 12 nodes, 6 rods in three mutually orthogonal parallel pairs, 24 cables (4 per node). The
 //! icosahedron's 30 edges are the 24 cables plus 6 "gap" edges between the ends of parallel rods. Its
@@ -262,8 +262,8 @@ mod tests {
     }
 
     #[test]
-    fn closed_adjacency_matches_research_table() {
-        // tensegrity.md §2.4: 0 -> 2 via 1, 5 via 4, 13 via 16.
+    fn closed_adjacency_matches_ntrt() {
+        // NTRT `T6RollingController.cpp`, `node0AdjClose`: 0 -> 2 via 1, 5 via 4, 13 via 16.
         let mut n = closed_neighbours(0);
         n.sort();
         assert_eq!(n, [(1, 2), (4, 5), (16, 13)]);

@@ -1,5 +1,5 @@
 //! Physical parameters of the TT-4 and of the simulator, with the "TT-4 nominal" defaults of
-//! `../shared/research/tensegrity.md` §7 and the "Jianlan" set as a named alternative. Everything can
+//! docs/model.md (with the source of every number) and the "Jianlan" set as a named alternative. Everything can
 //! be overridden from TOML (`[robot]`, `[sim]`, `[sim.terrain]`); [`SimConfig::validate`] rejects
 //! impossible values with a message naming the field and the value.
 

@@ -93,7 +93,7 @@ fn initial_controllers_replay_the_hand_gait_after_the_warm_up() {
     let lg = initial_controller(&config, 0).unwrap();
     assert!(lg.gain.iter().all(|k| k.norm_max() == 0.0));
     assert!((&lg.cov[3] - 0.01 * Mat::<f64>::identity(DU, DU)).norm_max() < 1e-15);
-    // From base 0 the gait contracts cable 16 (0 → 5, tensegrity.md §5.1) at once.
+    // From base 0 the gait contracts cable 16 (0 → 5 in the lookup table of shared::controller::hand) at once.
     assert_eq!(lg.bias[0][16], config.sim.robot.rest_length_min_m);
     assert!(
         (0..DU)

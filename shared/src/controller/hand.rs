@@ -3,7 +3,8 @@
 //! toward the heading, until it lands there (or 3 s pass); release every cable to nominal; wait until
 //! the motors are back and the robot is at rest; repeat.
 //!
-//! The lookup table ([`LOOKUP`]) is the one of `tensegrity.md` §5.1; [`search_table`] rebuilds it by
+//! The lookup table ([`LOOKUP`]) is NTRT's (`T6RollingController.cpp`, its `node*AP` rows, branch
+//! `WorldImporter`, `src/dev/ezhu/6BarTensegrity/controllers/`); [`search_table`] rebuilds it by
 //! trying every bottom-triangle cable of every closed face in the simulator, and a test checks the
 //! two agree.
 
@@ -14,7 +15,7 @@ use crate::sim::Simulator;
 use crate::sim::start::HEADING;
 use crate::state::{ACTION_DIM, NODES, REST_OFFSET, VEL_OFFSET};
 
-/// Closed → closed steps of `tensegrity.md` §5.1: (from, to, cable to contract).
+/// Closed → closed steps of NTRT's table: (from, to, cable to contract).
 pub const LOOKUP: [(usize, usize, usize); 24] = [
     (0, 2, 0),
     (0, 5, 16),
@@ -98,7 +99,7 @@ impl HandEngineered {
             Some((next, step_cable(face, next)?))
         } else {
             // An open face: roll onto the better of its two closed neighbours by contracting the
-            // cable on the edge they share (tensegrity.md §5.1, open → closed recovery).
+            // cable on the edge they share (NTRT's open → closed recovery entries).
             let next = geometry::face_neighbours(face)
                 .into_iter()
                 .filter(|&g| geometry::is_closed(g))

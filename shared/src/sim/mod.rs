@@ -8,7 +8,7 @@
 //! overstretched — mark the simulator invalid with the reason; they never pass silently.
 //!
 //! Submodules: [`anchor`] (where cables attach to the rods, rod twist), [`cable`] (cable law and
-//! motor), [`terrain`] (flat and rough ground), [`start`] (settled start states on a base face),
+//! motor), [`terrain`] (flat, rough, steps, rubble and slope ground), [`start`] (settled start states on a base face),
 //! [`bench`](mod@bench) (steps/s against bare rapier).
 
 pub mod anchor;
