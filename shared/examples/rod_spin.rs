@@ -95,7 +95,7 @@ fn main() {
                     let n = sim.nodes();
                     for (r, s) in sim.rod_axial_spin().iter().enumerate() {
                         let (a, b) = RODS_NODES[r];
-                        let ax = [0, 1, 2].map(|k| (n[a][k] - n[b][k]));
+                        let ax = [0, 1, 2].map(|k| n[a][k] - n[b][k]);
                         let l = (ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2]).sqrt();
                         let wa = (wb[0] * ax[0] + wb[1] * ax[1] + wb[2] * ax[2]) / l;
                         rel = rel.max((s - wa).abs());
