@@ -8,9 +8,10 @@
 //! The learner's settings types are defined here ([`CStepParams`], [`SStepParams`],
 //! [`PriorParams`], [`Pi2Params`]); `tt4-learner`, which depends on this crate, re-exports them
 //! under its kernels' names (`CStepConfig`, …). Their `Default`s are the kernels' (cbfinn/gps's,
-//! gps-math §5, unless a doc says otherwise); [`TrainConfig::default`] follows them and the paper
-//! (T = 50 steps of 0.1 s, 15 samples per condition, the six belt bases, 3 × 128 ReLU) except
-//! where it or a field's doc says why it differs.
+//! unless a doc says otherwise; docs/algorithm.md, "Settings and defaults", lists both);
+//! [`TrainConfig::default`] follows them and the paper (T = 50 steps of 0.1 s, 15 samples per
+//! condition, the six belt bases, 3 × 128 ReLU) except where it or a field's doc says why it
+//! differs.
 
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
@@ -61,7 +62,7 @@ impl Default for InitParams {
     }
 }
 
-/// Which cost estimates drive the ε step-multiplier rule (gps-math §1d).
+/// Which cost estimates drive the ε step-multiplier rule (docs/algorithm.md, "ε adjustment").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StepRule {
@@ -72,8 +73,9 @@ pub enum StepRule {
     MonteCarlo,
 }
 
-/// C-step and step-size settings (gps-math §2f, §1d), the learner's
-/// `tt4_learner::c_step::CStepConfig`; defaults are cbfinn/gps's (gps-math §5).
+/// C-step and step-size settings (docs/algorithm.md, "C-step" and "ε adjustment"), the
+/// learner's `tt4_learner::c_step::CStepConfig`; defaults are cbfinn/gps's (docs/algorithm.md,
+/// "Settings and defaults").
 /// [`TrainConfig::default`] deviates in `kl_step` and the step-multiplier range.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -132,8 +134,8 @@ impl CStepParams {
     }
 }
 
-/// S-step hyperparameters (gps-math §1b), the learner's `tt4_learner::sstep::SStepConfig`;
-/// defaults are cbfinn/gps `policy_opt/config.py` (gps-math §5).
+/// S-step hyperparameters (docs/algorithm.md, "S-step"), the learner's
+/// `tt4_learner::sstep::SStepConfig`; defaults are cbfinn/gps `policy_opt/config.py`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SStepParams {
@@ -247,8 +249,9 @@ pub enum Pi2Feedback {
     Policy,
 }
 
-/// PI² settings (gps-math §4, §5), the learner's `tt4_learner::pi2::Pi2Config`; defaults are
-/// cbfinn/gps's TRAJ_OPT_PI2 plus the variance floor, and policy feedback ([`Pi2Feedback`]).
+/// PI² settings (docs/algorithm.md, "PI² update"), the learner's `tt4_learner::pi2::Pi2Config`;
+/// defaults are cbfinn/gps's TRAJ_OPT_PI2 plus the variance floor, and policy feedback
+/// ([`Pi2Feedback`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Pi2Params {
