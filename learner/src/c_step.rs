@@ -1,8 +1,8 @@
-//! The KL-constrained C-step of MDGPS (Algorithm 1, line 5; gps-math §2f) and the ε
-//! step-multiplier rule (line 7; §1d).
+//! The KL-constrained C-step of MDGPS (Algorithm 1, line 5; docs/algorithm.md, "C-step") and the
+//! ε step-multiplier rule (line 7; "ε adjustment").
 //!
 //! The C-step minimises E\[ℓ\] subject to KL(p ‖ π̄) ≤ ε, where π̄ is the **linearised global
-//! policy** (MDGPS, gps-math §2a) — not the previous local controller. It searches the dual
+//! policy** (MDGPS) — not the previous local controller. It searches the dual
 //! variable η: each trial runs the LQG backward pass on the augmented cost (C + ηM)/(η + ω), the
 //! forward pass, and the trajectory KL; η moves by ×10 until the constraint is bracketed, then by
 //! geometric bisection, until |KL − ε| < 0.1 ε.
@@ -212,7 +212,8 @@ pub fn laplace_cost(
     cost.expected_per_step(&marginals).iter().sum()
 }
 
-/// The five cost totals of the step rule, each averaged over conditions (gps-math §1d).
+/// The five cost totals of the step rule, each averaged over conditions (docs/algorithm.md,
+/// "ε adjustment").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepAdjustCosts {
     /// Laplace cost of last iteration's policy linearisation, under last iteration's model.
@@ -295,7 +296,8 @@ mod tests {
 
     #[test]
     fn bracket_reproduces_the_reference_trace() {
-        // gps-math §2f fixture F2: η = 1 → 0.1 → 0.01 → 0.001 → 0.00316 → 0.005623.
+        // The reference's trace for KL − ε of signs −, −, −, +, + (docs/algorithm.md, "C-step"):
+        // η = 1 → 0.1 → 0.01 → 0.001 → 0.00316 → 0.005623.
         let mut b = EtaBracket {
             min_eta: 1e-8,
             max_eta: 1e16,

@@ -1,5 +1,5 @@
 //! Quadratic expansion of the per-step cost around the samples, averaged over samples
-//! (cbfinn/gps `Algorithm._eval_cost`, gps-math §1a).
+//! (cbfinn/gps `Algorithm._eval_cost`; docs/algorithm.md, "Cost expansion").
 //!
 //! For each sample n and step t the cost is expanded at ŷ = [x; u] with gradient g and Hessian H,
 //! then re-expressed about the origin: C = H, c = g − Hŷ, c0 = l − gᵀŷ + ½ŷᵀHŷ. The model the LQG
@@ -146,7 +146,8 @@ impl QuadraticCost {
     }
 
     /// The Laplace (expected-cost) estimate E\[l_t\] = l0 + ½tr(Σ_t C_t) + ½μ_tᵀC_tμ_t + μ_tᵀc_t
-    /// per step under state-action marginals, exact for this quadratic model (gps-math §2e).
+    /// per step under state-action marginals, exact for this quadratic model (docs/algorithm.md,
+    /// "Expected cost").
     pub fn expected_per_step(&self, marginals: &TrajectoryMarginals) -> Vec<f64> {
         let (nx, nu) = (self.dim_x, self.dim_u);
         (0..self.horizon)
@@ -237,7 +238,8 @@ impl LocalCost for StepCost {
     }
 }
 
-/// The sample-averaged quadratic model of `cost` (gps-math §1a), plus the true per-sample costs
+/// The sample-averaged quadratic model of `cost` (docs/algorithm.md, "Cost expansion"), plus the
+/// true per-sample costs
 /// `costs[n·T + t]` (the `cs` array PI² and the Monte-Carlo step rule use).
 pub fn expand_cost<C: LocalCost + ?Sized>(
     cost: &C,

@@ -3,9 +3,10 @@
 //! samples of all conditions (Algorithm 1, line 3), plus the initial-state distribution.
 //!
 //! Follows `dynamics_lr_prior.py`, `dynamics_prior_gmm.py` and `gauss_fit_joint_prior` of
-//! cbfinn/gps (gps-math.md §3a–b, §1 step 2). Quirk decisions:
-//! - **One prior for all conditions**: the reference keeps one GMM per condition; the brief asks
-//!   for one over all conditions. `max_samples` therefore counts trajectories *per condition*, and
+//! cbfinn/gps (docs/algorithm.md, "Dynamics fit"). Quirk decisions:
+//! - **One prior for all conditions**: the reference keeps one GMM per condition; here one GMM
+//!   covers the recent samples of every condition, so each condition's fit borrows the transitions
+//!   seen from the other bases. `max_samples` therefore counts trajectories *per condition*, and
 //!   we keep `max_samples` of them (the reference keeps `max_samples − 1`, an off-by-one).
 //! - **Regularisation**: the reference assigns the scalar to the whole (dX+dU)² block, a rank-one
 //!   all-ones matrix; we add `regularisation · I` to the [x; u] block, the ridge it was meant to be.

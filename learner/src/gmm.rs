@@ -2,7 +2,8 @@
 //! (NIW) prior it induces for a batch of points: the prior of the dynamics fit (Algorithm 1, line 3)
 //! and of the policy linearisation (line 4).
 //!
-//! Follows `python/gps/utility/gmm.py` of cbfinn/gps (gps-math.md §3c). Quirk decisions:
+//! Follows `python/gps/utility/gmm.py` of cbfinn/gps (docs/algorithm.md, "GMM and NIW prior").
+//! Quirk decisions:
 //! - **Initialisation**: the reference gives every point a random label and divides each cluster's
 //!   scatter by K instead of the cluster size (an empty cluster gives NaN). We seed the means by
 //!   k-means++ (D² sampling, seeded ChaCha8), label each point by its nearest seed, and use the

@@ -1,5 +1,6 @@
 //! KL divergence between two linear-Gaussian trajectory distributions that share dynamics
-//! (gps-math §2d), and the quadratic KL penalty that augments the C-step cost (§2a).
+//! (docs/algorithm.md, "Trajectory KL"), and the quadratic KL penalty that augments the C-step
+//! cost ("LQG passes").
 //!
 //! Both controllers act on the same state marginals, so the trajectory KL is
 //! Σ_t E_{x ~ p_new,t}[KL(p_new(u|x) ‖ p_prev(u|x))]. With D = K_new − K_prev,

@@ -1,6 +1,6 @@
 //! LQG on linear-Gaussian dynamics: the backward pass on the (optionally KL-augmented) quadratic
 //! cost, which gives the new linear-Gaussian controller, and the forward pass, which gives the
-//! state-action marginals (gps-math §2a–2c).
+//! state-action marginals (docs/algorithm.md, "LQG passes").
 //!
 //! The backward pass is the C-step's inner loop (T steps of ≈ 5 MFLOP at dX = 96, dU = 24), so
 //! [`backward_into`] runs on a reusable [`LqgWorkspace`] and writes into an existing controller:

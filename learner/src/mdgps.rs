@@ -1,5 +1,5 @@
 //! One MDGPS / PIGPS iteration, top to bottom, as the paper's Algorithm 1 (cbfinn/gps
-//! `AlgorithmMDGPS.iteration`, gps-math §1; PIGPS §4c):
+//! `AlgorithmMDGPS.iteration`; docs/algorithm.md, "Iteration" and "PIGPS iteration"):
 //!
 //! 1. evaluate the cost of the samples and its quadratic model, per condition;
 //! 2. fit the dynamics (MDGPS): GMM prior over the recent samples of all conditions, then one
@@ -28,10 +28,12 @@
 //!   state — and a resumed run repeats an uninterrupted one bit for bit.
 //! - **One policy prior for all conditions**, like the dynamics prior: a GMM over [x; π(x)] of
 //!   every condition's current samples (the reference keeps one per condition). With 15 samples
-//!   per condition a per-condition GMM has 750 points for a 120-d mixture; pooled it has 4500.
-//! - A GMM prior is skipped while its NIW pseudo-count n0 = (points − 2 − D)/points (gps-math
-//!   §3c), negative below D + 2 points, would leave the fit less than one sample's worth
-//!   (N + n0 < 1) and can make the posterior covariance indefinite.
+//!   per condition a per-condition GMM has 750 points for a 120-d mixture; pooled over the default
+//!   12 conditions the prior keeps the last `policy_prior.max_samples` = 100 trajectories (5000
+//!   points).
+//! - A GMM prior is skipped while its NIW pseudo-count n0 = (points − 2 − D)/points
+//!   (docs/algorithm.md, "GMM and NIW prior"), negative below D + 2 points, would leave the fit
+//!   less than one sample's worth (N + n0 < 1) and can make the posterior covariance indefinite.
 //! - Every random draw (network init, GMM seeds, S-step shuffles) derives from the run seed and the
 //!   iteration; the S-step's Adam state lives within one S-step, as in `sstep`.
 
@@ -115,7 +117,8 @@ pub struct StepSeconds {
     pub s_step: f64,
 }
 
-/// The averaged costs of the last iteration that the ε rule compares against (gps-math §1d).
+/// The averaged costs of the last iteration that the ε rule compares against (docs/algorithm.md,
+/// "ε adjustment").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepMemory {
     pub prev_laplace: f64,

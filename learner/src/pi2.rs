@@ -1,5 +1,5 @@
 //! PI² update of a linear-Gaussian controller: the PIGPS C-step (Algorithm 2, eq. 3;
-//! gps-math §4a–b, cbfinn/gps `TrajOptPI2.update_pi2`).
+//! cbfinn/gps `TrajOptPI2.update_pi2`; docs/algorithm.md, "PI² update").
 //!
 //! For each step t independently: the cost-to-go S_i = Σ_{j≥t} c_ij of every sample, softmax
 //! weights p_i ∝ exp(−(S_i − min S)/η) at a temperature η (fixed, or the minimiser of the REPS
@@ -14,10 +14,10 @@
 //!   its optimality condition. Its derivative is ε − KL(p_η ‖ uniform), and that KL falls
 //!   monotonically with η, so bisection in log η finds the exact minimiser (the reference runs
 //!   L-BFGS-B from η = 10 with finite-difference gradients, which only approximates it).
-//! - Added: a variance floor. The reference has none, and its Cholesky-failure path is broken
-//!   (gps-math §4b). Here Σ_t is shifted by (floor − λ_min)·I whenever λ_min(Σ_t) < floor, so the
-//!   covariance stays positive definite when all weight collapses on one sample. With floor 0 a
-//!   singular covariance is an error.
+//! - Added: a variance floor. The reference has none, and its Cholesky-failure path is broken:
+//!   the retry recomputes η_t from the dual and discards the increase. Here Σ_t is shifted by
+//!   (floor − λ_min)·I whenever λ_min(Σ_t) < floor, so the covariance stays positive definite when
+//!   all weight collapses on one sample. With floor 0 a singular covariance is an error.
 
 use crate::cost_expansion::Samples;
 use faer::{Col, Mat, Side};

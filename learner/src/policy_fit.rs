@@ -2,7 +2,8 @@
 //! linear-Gaussian π̄_t(u | x) = N(K_t x + k_t, S_t) fitted per time step to (x, policy mean) pairs,
 //! with a normal-inverse-Wishart prior from a GMM over [x; π(x)].
 //!
-//! Follows `PolicyPriorGMM` and `_update_policy_fit` of cbfinn/gps (gps-math.md §1c). Quirk
+//! Follows `PolicyPriorGMM` and `_update_policy_fit` of cbfinn/gps (docs/algorithm.md, "Policy
+//! linearisation"). Quirk
 //! decisions:
 //! - **Prior data**: [`PolicyPrior::update`] refits on exactly the trajectories it is given (the
 //!   last `max_samples`), i.e. the reference's 'replace' mode. Its default 'add' mode re-evaluates

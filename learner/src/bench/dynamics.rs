@@ -1,6 +1,7 @@
 //! Benchmark of the dynamics numerics (Algorithm 1, line 3): the GMM prior update and the
 //! per-condition dynamics fits, on synthetic samples of a random stable linear system, with speed-up
-//! ratios against the numpy + OpenBLAS (one core) reference figures of the issue.
+//! ratios against reference figures for the same math in numpy + OpenBLAS on one core
+//! ([`REFERENCE_GMM_UPDATE_PER_CONDITION_S`], [`REFERENCE_DYNAMICS_FIT_PER_CONDITION_S`]).
 
 use crate::dynamics::{
     ConditionSamples, DynamicsPrior, DynamicsPriorConfig, LinearDynamics, SampleRef, fit_dynamics,
@@ -116,7 +117,8 @@ pub fn relative_fm_error(fit: &LinearDynamics, fm: MatRef<'_, f64>) -> f64 {
     e / steps as f64
 }
 
-/// Sizes of the benchmark (defaults: the issue's TT-4 sizes).
+/// Sizes of the benchmark (defaults: the TT-4's dX = 96, dU = 24, T = 50; six conditions of 15
+/// samples).
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
 #[serde(default)]
 pub struct DynamicsBenchConfig {

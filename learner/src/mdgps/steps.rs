@@ -22,9 +22,10 @@ pub(super) const SEED_POLICY_PRIOR: u64 = 0x5eed_0003;
 pub(super) const SEED_S_STEP: u64 = 0x5eed_0004;
 
 /// Whether a GMM fitted to `rows` points of dimension `dim` gives a usable NIW prior for fits on
-/// `n` samples: its pseudo-count n0 = strength·(rows − 2 − dim)/rows (gps-math §3c) is negative
-/// below dim + 2 rows, and the posterior covariance (N·S + Φ + …)/(N + n0) is only meaningful
-/// while N + n0 is worth at least one sample. Otherwise the fits use the samples and ridge alone.
+/// `n` samples: its pseudo-count n0 = strength·(rows − 2 − dim)/rows (docs/algorithm.md, "GMM and
+/// NIW prior") is negative below dim + 2 rows, and the posterior covariance
+/// (N·S + Φ + …)/(N + n0) is only meaningful while N + n0 is worth at least one sample. Otherwise
+/// the fits use the samples and ridge alone.
 pub(super) fn prior_is_proper(rows: usize, dim: usize, n: usize, strength: f64) -> bool {
     let n0 = strength * (rows as f64 - 2.0 - dim as f64) / rows.max(1) as f64;
     n as f64 + n0 >= 1.0

@@ -37,7 +37,7 @@ fn train_config_defaults_are_the_kernels_but_for_the_documented_deviations() {
         ..PolicyPriorConfig::default()
     };
     assert_eq!(c.policy_prior, policy_prior);
-    // The kernels' own defaults are cbfinn/gps's (gps-math §5).
+    // The kernels' own defaults are cbfinn/gps's (docs/algorithm.md, "Settings and defaults").
     let k = CStepConfig::default();
     let step = (k.kl_step, k.min_step_mult, k.max_step_mult);
     assert_eq!(step, (0.2, 0.01, 10.0));
