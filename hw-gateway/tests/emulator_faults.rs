@@ -222,9 +222,9 @@ fn a_dead_radio_relaxes_the_robot_within_three_cycles_and_the_link_recovers() {
     let cut = at(LinkEventKind::RadioCut, 0).unwrap();
     let relaxed = at(LinkEventKind::Mode(MotorMode::Relaxed), cut).unwrap();
     // The gateway misses frames due 1, 2 and 3 cycles after the last one (with half a cycle of
-    // grace): RELAX lands 3 robot cycles after the cut. Two threads' wake-ups on a loaded 2-core
-    // machine add up to two more robot cycles here; the exact third-cycle rule is pinned without
-    // timing noise by `link_safety::link_loss_relaxes_on_the_third_missed_cycle_…`.
+    // grace): RELAX lands 3 robot cycles after the cut. Two threads' wake-ups on a machine whose
+    // few cores are busy add up to two more robot cycles here; the exact third-cycle rule is
+    // pinned without timing noise by `link_safety::link_loss_relaxes_on_the_third_missed_cycle_…`.
     assert!(relaxed - cut <= 5, "cut at {cut}, relaxed at {relaxed}");
     let restored = at(LinkEventKind::RadioRestored, cut).unwrap();
     let commanded = at(LinkEventKind::Mode(MotorMode::Commanded), restored).unwrap();

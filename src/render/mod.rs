@@ -38,7 +38,7 @@ pub struct RenderOptions {
 
 /// Largest frame side (px): the GIF format's limit is 65535, memory and time run out well before.
 pub const MAX_SIDE_PX: u32 = 4096;
-/// Frames drawn at once: enough to keep both cores busy, few enough that memory stays small.
+/// Frames drawn at once: enough to keep several cores busy, few enough that memory stays small.
 const CHUNK_FRAMES: usize = 32;
 /// Frames in the film strip, at most.
 const STRIP_FRAMES: usize = 10;
