@@ -1,11 +1,11 @@
 //! Where the cables attach to the rods, and the rod twist that the attachment resists.
 //!
 //! A TT-4 cable ends at a rod's end cap, on the cap's rim, not on the rod's axis. With anchors on
-//! the axis (the first model of this simulator), spinning a rod about its own axis costs nothing:
+//! the axis (`cable_anchor_radius_m = 0`), spinning a rod about its own axis costs nothing:
 //! its axial inertia is that of a 25-mm tube (≈ 3.6e-5 kg m²) and no cable has a lever arm about
 //! the axis, so the capsule's end spheres roll on the ground like ball casters. The hardware cannot
 //! do that: a rod that turns winds its eight cables around its caps. With anchors on the rim
-//! ([`CableAnchor::Surface`], the default, as NTRT's `tgBulletSpringCable` moves its anchors to the
+//! (`cable_anchor_radius_m` > 0, the default 8 mm, as NTRT's `tgBulletSpringCable` moves its anchors to the
 //! rod's edge), a twist φ of a rod against its cables meets a restoring torque
 //! ≈ Σ T r sin θ · sin φ (T tension, r anchor radius, θ the cable's angle to the rod), about
 //! 0.84 N m/rad at the TT-4's pretension and r = 8 mm, against a ground-friction torque of at most
