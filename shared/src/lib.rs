@@ -16,6 +16,7 @@
 //! - [`ipc`]: iceoryx2 service names and zero-copy message types.
 //! - [`assignment`]: which worker samples which (condition, sample).
 //! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
+//! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
 pub mod assignment;
 pub mod config;
@@ -32,3 +33,4 @@ pub mod run;
 pub mod seed;
 pub mod sim;
 pub mod state;
+pub mod supervision;

@@ -11,6 +11,7 @@
 //!   restarts.json         worker restarts so far (written by the supervisor)
 //!   results.{md,json}, *.png   the final evaluation
 //!   logs/                 one log file per process
+//!   lock                  flock(2)ed while a supervisor or any process it started lives; holds its pid
 //! ```
 
 use crate::cost::CostParams;
@@ -95,6 +96,9 @@ impl RunDir {
     }
     pub fn logs(&self) -> PathBuf {
         self.0.join("logs")
+    }
+    pub fn lock(&self) -> PathBuf {
+        self.0.join("lock")
     }
 
     /// Reads `run.json`; errors name the file.

@@ -18,11 +18,12 @@
 //!
 //! Ports of [`IpcService`] are `!Send`: create endpoints in the thread that uses them.
 //!
-//! Submodules: [`names`] (domain, service names, QoS, stale cleanup), [`trajectory`],
+//! Submodules: [`names`] (domain, service names, QoS), [`cleanup`] (releasing a run's resources), [`trajectory`],
 //! [`controller`], [`policy`], [`control`] (commands and heartbeats), [`events`] (waiting) and
 //! [`mod@bench`] (`tt4-cluster bench ipc`).
 
 pub mod bench;
+pub mod cleanup;
 pub mod control;
 pub mod controller;
 pub mod events;
@@ -30,6 +31,7 @@ pub mod names;
 pub mod policy;
 pub mod trajectory;
 
+pub use cleanup::clean_stale_nodes;
 pub use control::{
     Command, CommandKind, CommandPublisher, CommandSubscriber, SamplingMode, StatusPublisher,
     StatusSubscriber, WorkerState, WorkerStatus,
@@ -39,7 +41,7 @@ pub use controller::{
     controller_flat_len,
 };
 pub use events::{EventWaiter, Wake, WakeSet, Wakeable, termination_requested};
-pub use names::{IpcConfig, RunDomain, clean_stale_nodes};
+pub use names::{IpcConfig, RunDomain};
 pub use policy::{PolicyHeader, PolicyLoan, PolicyPublisher, PolicySample, PolicySubscriber};
 pub use trajectory::{
     TrajectoryHeader, TrajectoryLayout, TrajectoryLoan, TrajectoryPublisher, TrajectorySample,

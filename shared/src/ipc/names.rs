@@ -331,9 +331,9 @@ impl RunDomain {
             .map_err(iox("creating node"))
     }
 
-    /// Removes the resources of this domain's dead nodes; see [`clean_stale_nodes`].
+    /// Removes the resources of this domain's dead nodes; see [`super::clean_stale_nodes`].
     pub fn clean_stale_nodes(&self) -> usize {
-        clean_stale_nodes(&self.config)
+        super::cleanup::clean_stale_nodes(&self.config)
     }
 
     /// Number of nodes of this domain whose process is gone but whose resources remain.
@@ -347,47 +347,6 @@ impl RunDomain {
         });
         if listed.is_ok() { dead } else { 0 }
     }
-}
-
-impl RunDomain {
-    /// Removes the 16-byte node counter iceoryx2 leaves per prefix in shared memory after the
-    /// last node is gone (finished tests and benchmarks). Removes nothing and returns false
-    /// while any node of the domain, alive or dead, is listed.
-    ///
-    /// # Safety
-    ///
-    /// No process may create a node in this domain concurrently (true for [`Self::isolated`]
-    /// domains once their users have finished).
-    pub unsafe fn remove_node_counter(&self) -> bool {
-        let mut nodes = 0;
-        let listed = Node::<IpcService>::list(&self.config, |_| {
-            nodes += 1;
-            CallbackProgression::Continue
-        });
-        if listed.is_err() || nodes > 0 {
-            return false;
-        }
-        // SAFETY: no node exists and the caller rules out concurrent creation.
-        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<IpcService>(&self.config) }
-            .unwrap_or(false)
-    }
-}
-
-/// Removes the stale resources (shared memory, node files, port registrations) of every dead
-/// node in the domain of `config` and returns how many nodes were cleaned. Nodes another
-/// process is cleaning, or that cannot be accessed, are skipped; if the node list cannot be
-/// read, nothing is cleaned and 0 is returned.
-pub fn clean_stale_nodes(config: &Config) -> usize {
-    let mut cleaned = 0;
-    let _ = Node::<IpcService>::list(config, |state| {
-        if let NodeState::Dead(view) = state
-            && view.try_remove_stale_resources().is_ok()
-        {
-            cleaned += 1;
-        }
-        CallbackProgression::Continue
-    });
-    cleaned
 }
 
 #[cfg(test)]
