@@ -1,14 +1,15 @@
 //! `tt4-cluster`: the command line and supervisor of the TT-4 guided-policy-search cluster.
 //!
 //! Modules: [`cli`] (one module per subcommand), [`eval`] (controller evaluation from the six belt
-//! bases), [`supervisor`] (child processes, restarts, signals), [`results`] and [`plots`] (the end
-//! of a run), [`render`] (GIFs of a rollout).
+//! bases), [`supervisor`] (child processes, restarts, signals), [`run_lock`] (one supervisor per
+//! run directory), [`results`] and [`plots`] (the end of a run), [`render`] (GIFs of a rollout).
 
 mod cli;
 mod eval;
 mod plots;
 mod render;
 mod results;
+mod run_lock;
 mod supervisor;
 
 use clap::{Parser, Subcommand};

@@ -3,12 +3,19 @@
 //! on Ctrl-C/SIGTERM (children get SIGTERM, then SIGKILL after a grace period; the run's shared
 //! memory is released).
 //!
+//! No child outlives the supervisor: dropping the [`Supervisor`] (any return from `up`, an error
+//! included) stops every child, and if the supervisor itself is killed each child gets SIGTERM
+//! from the kernel (Linux parent-death signal) or notices on its own
+//! ([`tt4_shared::supervision::supervisor_gone`]), stops and releases its shared memory.
+//!
 //! Each child has one thread blocked in `wait()` and the learner one more blocked reading its
 //! stdout, all reporting on one channel, so the supervisor never polls.
 
 use anyhow::{Context, Result, bail};
 use std::fs::File;
 use std::io::{BufRead, BufReader};
+use std::os::fd::RawFd;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, Sender, channel};
@@ -78,10 +85,14 @@ pub struct Supervisor {
     pids: Vec<(Role, u32)>,
     started: Instant,
     pub restarts: Vec<Restart>,
+    /// The run lock's descriptor, handed down to every child (see `crate::run_lock`).
+    lock_fd: RawFd,
 }
 
 impl Supervisor {
-    pub fn new(run_dir: RunDir) -> Result<Self> {
+    /// A supervisor of the run in `run_dir`, whose lock (held by the caller for at least the
+    /// supervisor's lifetime) is the descriptor `lock_fd`.
+    pub fn new(run_dir: RunDir, lock_fd: RawFd) -> Result<Self> {
         let exe = std::env::current_exe().context("locating the tt4-cluster executable")?;
         let (tx, rx) = channel();
         let signal_tx = tx.clone();
@@ -99,6 +110,7 @@ impl Supervisor {
             pids: Vec::new(),
             started: Instant::now(),
             restarts: Vec::new(),
+            lock_fd,
         })
     }
 
@@ -121,6 +133,20 @@ impl Supervisor {
         let log = self.log_file(role)?;
         let mut cmd = Command::new(&self.exe);
         cmd.args(args).stdin(Stdio::null()).stderr(log.try_clone()?);
+        let supervisor = std::process::id();
+        cmd.env(
+            tt4_shared::supervision::SUPERVISOR_PID_ENV,
+            supervisor.to_string(),
+        );
+        let lock_fd = self.lock_fd;
+        // SAFETY: the hook runs in the forked child before exec and only makes async-signal-safe
+        // system calls (prctl, getppid, fcntl); it allocates nothing, errors included.
+        unsafe {
+            cmd.pre_exec(move || {
+                set_parent_death_signal(supervisor)?;
+                crate::run_lock::RunLock::inherit_in_child(lock_fd)
+            });
+        }
         if role == Role::Learner {
             cmd.stdout(Stdio::piped());
         } else {
@@ -227,6 +253,43 @@ impl Supervisor {
         }
         true
     }
+}
+
+impl Drop for Supervisor {
+    /// Every way out of `up` (an error returned with `?` included) stops the children it started.
+    fn drop(&mut self) {
+        if !self.pids.is_empty() {
+            self.stop_all(Duration::from_secs(3));
+        }
+    }
+}
+
+/// In the forked child: asks the kernel for SIGTERM when the supervisor dies, then closes the
+/// race where it died before that request (the child was already re-parented).
+///
+/// SIGTERM rather than SIGKILL: the children catch it (iceoryx2's handler, installed right after
+/// they create their node) and exit cleanly, removing their shared memory, where SIGKILL would
+/// leave it behind with nobody left to clean. The signal fires when the spawning *thread* exits:
+/// the supervisor spawns from its main thread only.
+#[cfg(target_os = "linux")]
+fn set_parent_death_signal(supervisor: u32) -> std::io::Result<()> {
+    // SAFETY: prctl(2) and getppid(2) are async-signal-safe and touch no memory of ours.
+    unsafe {
+        if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+            return Err(std::io::Error::last_os_error());
+        }
+        if libc::getppid() as u32 != supervisor {
+            return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+        }
+    }
+    Ok(())
+}
+
+/// Elsewhere the children's own [`tt4_shared::supervision::supervisor_gone`] polling is the only
+/// defence.
+#[cfg(not(target_os = "linux"))]
+fn set_parent_death_signal(_supervisor: u32) -> std::io::Result<()> {
+    Ok(())
 }
 
 /// The arguments that start each role.

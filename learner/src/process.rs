@@ -18,6 +18,7 @@ use tt4_shared::ipc::{
 use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::run::RunDir;
 use tt4_shared::state::{NODES, VEL_OFFSET};
+use tt4_shared::supervision::supervisor_gone;
 
 /// One slot of the iteration's sample table.
 enum Slot {
@@ -79,6 +80,11 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
     );
     let domain = spec.domain()?;
     let node = domain.create_node("learner")?;
+    // Installs iceoryx2's SIGTERM capture now, so a SIGTERM (the supervisor's stop, or its
+    // death) is answered at the next wait by a clean exit that releases the shared memory.
+    if tt4_shared::ipc::termination_requested(&node) {
+        return Ok(());
+    }
     // Subscribers first: trajectories have no history.
     let trajectories = TrajectorySubscriber::new(&node, &domain)?;
     let status = StatusSubscriber::new(&node, &domain)?;
@@ -148,6 +154,9 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
                         return Ok(());
                     }
                     Wake::TimedOut | Wake::Events(_) => {}
+                }
+                if supervisor_gone() {
+                    bail!("the supervisor is gone: stopping");
                 }
                 while let Some(sample) = trajectories.receive()? {
                     let h = *sample.header();
@@ -241,8 +250,11 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
             .with_context(|| format!("{}: cannot append", metrics_path.display()))?;
         writeln!(f, "{text}")?;
         f.sync_data()?;
-        println!("{text}");
-        std::io::stdout().flush()?;
+        // The supervisor reads stdout; if it died the pipe is broken, and println! would panic.
+        let mut stdout = std::io::stdout().lock();
+        writeln!(stdout, "{text}")
+            .and_then(|()| stdout.flush())
+            .context("reporting to the supervisor (gone?) on stdout")?;
     }
     seq += 1;
     commands.send(&Command::shutdown(seq))?;

@@ -2,6 +2,7 @@
 //! learner and the workers under the supervisor, shows progress, and evaluates the result.
 
 use crate::results;
+use crate::run_lock::RunLock;
 use crate::supervisor::{self, Event, Role, Supervisor};
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -127,13 +128,7 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
             .clone()
             .unwrap_or_else(|| PathBuf::from("runs").join(utc_stamp())),
     );
-    if run_dir.spec().exists() {
-        bail!(
-            "{}: already holds a run; use --resume {} or another --run-dir",
-            run_dir.path().display(),
-            run_dir.path().display()
-        );
-    }
+    refuse_non_empty(&run_dir)?;
     let run_id = tt4_shared::ipc::now_unix_ns() ^ u64::from(std::process::id()) << 32;
     let domain = tt4_shared::ipc::RunDomain::from_run_id(run_id);
     let spec = RunSpec {
@@ -154,6 +149,44 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, TrainConfig, RunSpec, bool)> {
     Ok((run_dir, config, spec, false))
 }
 
+/// A new run starts in a missing or empty directory only: writing into another would overwrite
+/// its `config.toml` and policy and append to its metrics.
+fn refuse_non_empty(run_dir: &RunDir) -> Result<()> {
+    let dir = run_dir.path().display();
+    let mut entries = match std::fs::read_dir(run_dir.path()) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => bail!("{dir}: cannot read the run directory: {e}"),
+    };
+    if entries.next().is_none() {
+        return Ok(());
+    }
+    if run_dir.spec().exists() {
+        bail!("{dir}: already holds a run; use --resume {dir} or another --run-dir");
+    }
+    bail!("{dir}: not empty; a new run needs a missing or empty --run-dir");
+}
+
+/// Removes what the run left in shared memory: the resources of nodes that died without
+/// cleaning up, what iceoryx2 cannot clean, and its per-prefix node counter, once no node of the
+/// run is alive.
+fn release_shared_memory(spec: &RunSpec) {
+    let Ok(domain) = spec.domain() else { return };
+    let stale = domain.clean_stale_nodes();
+    // SAFETY: nothing creates nodes of this run concurrently: the caller holds the run lock, so
+    // no other supervisor uses the prefix, and its own children have all been stopped (while a
+    // child survives, it is listed alive and nothing is removed).
+    let leftover = unsafe { domain.remove_leftover_files() };
+    // SAFETY: as above.
+    unsafe { domain.remove_node_counter() };
+    if stale + leftover > 0 {
+        info!(
+            stale,
+            leftover, "removed the iceoryx2 resources of dead nodes"
+        );
+    }
+}
+
 pub fn up(args: UpArgs) -> Result<()> {
     if args.print_config {
         let config = match &args.resume {
@@ -170,15 +203,16 @@ pub fn up(args: UpArgs) -> Result<()> {
             run_dir.path().display()
         )
     })?;
+    // Before anything is written: a resumed run rewrites run.json.
+    let lock = RunLock::acquire(&run_dir)?;
     if !resume {
         write_atomic(&run_dir.config(), config.to_toml().as_bytes())?;
     }
     run_dir.write_spec(&spec)?;
-    let domain = spec.domain()?;
-    let stale = domain.clean_stale_nodes();
-    if stale > 0 {
-        info!(stale, "removed stale iceoryx2 resources of dead nodes");
-    }
+    // The supervisor's only iceoryx2 use is cleaning up this run.
+    spec.domain()?.make_process_global();
+    // What an earlier supervisor of this run left, if it was killed.
+    release_shared_memory(&spec);
     eprintln!(
         "tt4-cluster up: {} · {} workers · {} iterations × {} conditions × {} rollouts of {} steps → {}",
         format!("{:?}", config.algorithm).to_lowercase(),
@@ -190,7 +224,10 @@ pub fn up(args: UpArgs) -> Result<()> {
         run_dir.path().display()
     );
     let started = Instant::now();
-    train(&run_dir, &config, &spec, resume, &args)?;
+    let trained = train(&run_dir, &config, &spec, resume, &args, &lock);
+    // The supervisor, dropped inside `train`, has stopped every child whatever the outcome.
+    release_shared_memory(&spec);
+    trained?;
     let train_s = started.elapsed().as_secs_f64();
     if args.no_eval {
         return Ok(());
@@ -210,8 +247,9 @@ fn train(
     spec: &RunSpec,
     resume: bool,
     args: &UpArgs,
+    lock: &RunLock,
 ) -> Result<()> {
-    let mut sup = Supervisor::new(run_dir.clone())?;
+    let mut sup = Supervisor::new(run_dir.clone(), lock.fd())?;
     let mut learner_args = supervisor::learner_args(run_dir.path(), resume);
     learner_args.push("--iteration-timeout-s".into());
     learner_args.push(args.iteration_timeout_s.to_string());
@@ -269,11 +307,9 @@ fn train(
                         warn!("workers did not leave after shutdown; stopping them");
                         sup.stop_all(Duration::from_secs(3));
                     }
-                    let _ = spec.domain().map(|d| d.clean_stale_nodes());
                     return Ok(());
                 }
                 sup.stop_all(Duration::from_secs(3));
-                let _ = spec.domain().map(|d| d.clean_stale_nodes());
                 let log = run_dir.logs().join("learner.log");
                 // Its own last words, when it left any (a kill -9 leaves none).
                 let why = std::fs::read_to_string(&log)
@@ -335,9 +371,8 @@ fn train(
                 bar.finish_and_clear();
                 eprintln!("interrupted: stopping the cluster…");
                 sup.stop_all(Duration::from_secs(3));
-                let cleaned = spec.domain().map(|d| d.clean_stale_nodes()).unwrap_or(0);
                 bail!(
-                    "interrupted (cleaned {cleaned} stale nodes); continue with: tt4-cluster up --resume {}",
+                    "interrupted; continue with: tt4-cluster up --resume {}",
                     run_dir.path().display()
                 );
             }

@@ -3,7 +3,7 @@
 //! Lifetimes: the node owns every port; ports live for the process; a loan borrows the trajectory
 //! publisher until `send()` consumes it. The worker never busy-polls: it blocks in an
 //! [`EventWaiter`] on the command channel with a heartbeat timeout, and between rollouts it checks
-//! for SIGTERM (iceoryx2 captures it after the first wait).
+//! for SIGTERM (captured from node creation on) and for its supervisor having died.
 
 use crate::sampling::{self, RolloutContext};
 use anyhow::{Context, Result, bail};
@@ -25,6 +25,7 @@ use tt4_shared::run::RunDir;
 use tt4_shared::sim::Simulator;
 use tt4_shared::sim::start::HEADING;
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+use tt4_shared::supervision::supervisor_gone;
 
 /// Heartbeat period while idle.
 const HEARTBEAT: Duration = Duration::from_millis(500);
@@ -45,6 +46,11 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     }
     let domain = spec.domain()?;
     let node = domain.create_node(&format!("worker-{worker_id}"))?;
+    // Installs iceoryx2's SIGTERM capture now: from here on a SIGTERM (the supervisor's stop,
+    // or its death) ends the loop cleanly instead of killing the process with its resources.
+    if termination_requested(&node) {
+        return Ok(());
+    }
     let commands = CommandSubscriber::new(&node, &domain)?;
     let policies = PolicySubscriber::new(&node, &domain)?;
     let controllers = ControllerSubscriber::new(&node, &domain)?;
@@ -81,6 +87,10 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         match waiter.wait(&[&commands], HEARTBEAT)? {
             Wake::Stop => break,
             Wake::TimedOut | Wake::Events(_) => {}
+        }
+        if supervisor_gone() {
+            warn!(worker_id, "the supervisor is gone: stopping");
+            break;
         }
         let mut latest: Option<Command> = None;
         while let Some(c) = commands.receive()? {
@@ -181,8 +191,8 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         heartbeat.rollouts_done = 0;
         heartbeat.state = WorkerState::Sampling as u32;
         for &(m, s) in &items {
-            if termination_requested(&node) {
-                info!(worker_id, "stopping on signal");
+            if termination_requested(&node) || supervisor_gone() {
+                info!(worker_id, "stopping on signal or the supervisor's death");
                 return Ok(());
             }
             let warm = cmd.iteration > 0 && tt4_learner::mdgps::warmup_steps(&config, m) > 0;
