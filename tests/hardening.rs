@@ -1,0 +1,259 @@
+//! `up` leaves nothing behind and overwrites nothing: however the supervisor ends (giving up on a
+//! crashing worker, or killed itself), no process of the run and no shared-memory file of its
+//! prefix survives it; a non-empty run directory is refused untouched; and one run directory has
+//! one supervisor at a time.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+
+/// As in tests/cluster.rs: 2 conditions, 3 rollouts, 10 steps, a small network.
+fn tiny_config(dir: &Path, iterations: usize) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    let text = format!(
+        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n"
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn up(args: &[&str]) -> Command {
+    let mut c = Command::new(EXE);
+    c.arg("up").args(args).env("RUST_LOG", "warn");
+    c
+}
+
+/// `up ARGS --config CFG --run-dir RUN`.
+fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
+    let mut c = up(args);
+    c.arg("--config").arg(cfg).arg("--run-dir").arg(run);
+    c
+}
+
+fn spawn_piped(mut c: Command) -> Child {
+    c.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn resume(run: &Path) -> Command {
+    let mut c = up(&["--workers", "1", "--no-eval", "--resume"]);
+    c.arg(run);
+    c
+}
+
+/// Pids of the processes whose command line contains every one of `needles`.
+fn pids_with(needles: &[&str]) -> Vec<i32> {
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if needles.iter().all(|n| cmd.contains(n)) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Waits until some line of `RUN/metrics.jsonl` exists (the whole cluster is up and sampling).
+fn wait_for_first_iteration(run: &Path, timeout: Duration) {
+    let t0 = Instant::now();
+    while std::fs::read_to_string(run.join("metrics.jsonl")).map_or(true, |t| t.is_empty()) {
+        assert!(t0.elapsed() < timeout, "no iteration after {timeout:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn kill9(pid: i32) {
+    // SAFETY: kill(2); at worst the process is already gone.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+}
+
+fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("tt4-cluster up did not finish in {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// Files under /dev/shm and iceoryx2's /tmp/iceoryx2 whose name contains `prefix`.
+fn shm_files_of(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>) {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                walk(&path, prefix, found);
+            } else if entry.file_name().to_string_lossy().contains(prefix) {
+                found.push(path);
+            }
+        }
+    }
+    let mut found = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut found);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut found);
+    found
+}
+
+fn ipc_prefix(run: &Path) -> String {
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    spec["ipc_prefix"].as_str().unwrap().to_owned()
+}
+
+/// Within 2 s: no process whose command line names the run directory, no shared memory of its
+/// prefix.
+fn assert_nothing_left(run: &Path) {
+    let (run_s, prefix) = (run.display().to_string(), ipc_prefix(run));
+    let t0 = Instant::now();
+    loop {
+        let (pids, files) = (pids_with(&[&run_s]), shm_files_of(&prefix));
+        if pids.is_empty() && files.is_empty() {
+            return;
+        }
+        if t0.elapsed() > Duration::from_secs(2) {
+            for &pid in &pids {
+                kill9(pid);
+            }
+            panic!("left 2 s after the supervisor: processes {pids:?}, files {files:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_supervisor_that_gives_up_leaves_no_process_or_shared_memory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 10_000);
+    let child = spawn_piped(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
+    wait_for_first_iteration(&run, Duration::from_secs(120));
+    // The budget of 2 workers is 16 restarts: kill worker 0 whenever it is back until `up` quits.
+    let run_s = run.display().to_string();
+    let mut child = child;
+    let (mut killed, t0) = (Vec::new(), Instant::now());
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "still up after {killed:?}"
+        );
+        for pid in pids_with(&["worker", &run_s, "--worker-id 0"]) {
+            if !killed.contains(&pid) {
+                kill9(pid);
+                killed.push(pid);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = wait_with_timeout(child, Duration::from_secs(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("worker restarts: giving up"), "{stderr}");
+    assert_nothing_left(&run);
+}
+
+#[test]
+fn a_killed_supervisor_leaves_no_process_or_shared_memory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 10_000);
+    let child = spawn_piped(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
+    wait_for_first_iteration(&run, Duration::from_secs(120));
+    kill9(child.id() as i32);
+    wait_with_timeout(child, Duration::from_secs(1));
+    assert_nothing_left(&run);
+}
+
+/// Every file under `dir` with its bytes.
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut files = BTreeMap::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for entry in std::fs::read_dir(&d).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                todo.push(path.clone());
+                files.insert(path, Vec::new());
+            } else {
+                files.insert(path.clone(), std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    files
+}
+
+#[test]
+fn a_non_empty_run_directory_is_refused_and_left_untouched() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), 1);
+    // A finished run, and a directory that holds something else.
+    let run = tmp.path().join("run");
+    let out = up_with(&cfg, &run, &["--workers", "1", "--no-eval"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let other = tmp.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), "mine").unwrap();
+    for dir in [&run, &other] {
+        let before = snapshot(dir);
+        let out = up_with(&cfg, dir, &["--workers", "1", "--no-eval"])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{stderr}");
+        assert!(stderr.contains(&dir.display().to_string()), "{stderr}");
+        assert_eq!(snapshot(dir), before, "{} changed", dir.display());
+    }
+    // An empty directory is fine.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let out = up_with(&cfg, &empty, &["--workers", "1", "--no-eval"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn a_second_resume_of_a_running_run_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 10_000);
+    let mut first = spawn_piped(up_with(&cfg, &run, &["--workers", "1", "--no-eval"]));
+    wait_for_first_iteration(&run, Duration::from_secs(120));
+    let spec_before = std::fs::read(run.join("run.json")).unwrap();
+    let t0 = Instant::now();
+    let out = resume(&run).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let still_running = first.try_wait().unwrap().is_none();
+    kill9(first.id() as i32);
+    let _ = first.wait();
+    assert!(still_running, "the first up ended early");
+    assert!(!out.status.success(), "{stderr}");
+    assert!(t0.elapsed() < Duration::from_secs(5), "refused at once");
+    assert!(stderr.contains(&run.display().to_string()), "{stderr}");
+    assert!(stderr.contains(&format!("pid {}", first.id())), "{stderr}");
+    assert_eq!(std::fs::read(run.join("run.json")).unwrap(), spec_before);
+    assert_nothing_left(&run);
+}
