@@ -243,15 +243,26 @@ fn a_second_resume_of_a_running_run_is_refused() {
     let mut first = spawn_piped(up_with(&cfg, &run, &["--workers", "1", "--no-eval"]));
     wait_for_first_iteration(&run, Duration::from_secs(120));
     let spec_before = std::fs::read(run.join("run.json")).unwrap();
+    // Refused at once; a second up that runs instead is stopped rather than waited for.
+    let mut second = spawn_piped(resume(&run));
     let t0 = Instant::now();
-    let out = resume(&run).output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    while second.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let refused_at_once = second.try_wait().unwrap().is_some();
     let still_running = first.try_wait().unwrap().is_none();
-    kill9(first.id() as i32);
-    let _ = first.wait();
+    for up in [&mut second, &mut first] {
+        let _ = up.kill();
+        let _ = up.wait();
+    }
+    assert!(
+        refused_at_once,
+        "a second up --resume ran alongside the first"
+    );
+    let out = second.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(still_running, "the first up ended early");
     assert!(!out.status.success(), "{stderr}");
-    assert!(t0.elapsed() < Duration::from_secs(5), "refused at once");
     assert!(stderr.contains(&run.display().to_string()), "{stderr}");
     assert!(stderr.contains(&format!("pid {}", first.id())), "{stderr}");
     assert_eq!(std::fs::read(run.join("run.json")).unwrap(), spec_before);
