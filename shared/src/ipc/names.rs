@@ -1,5 +1,5 @@
 //! The per-run iceoryx2 domain: its file prefix, service names, the QoS every process must
-//! use identically, and the removal of stale resources left by dead nodes.
+//! use identically; releasing them is [`super::cleanup`].
 //!
 //! Isolation comes from iceoryx2's `global.prefix`, which prefixes every shared-memory object
 //! and node file. Two runs with different run ids (or two tests with [`RunDomain::isolated`])
