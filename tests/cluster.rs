@@ -2,34 +2,13 @@
 //! over iceoryx2 shared memory, on a tiny configuration.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+mod common;
 
-/// 2 iterations (or as given), 2 conditions, 3 rollouts, 1-s horizon, a small network.
-fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
-    let path = dir.join("tiny.toml");
-    let text = format!(
-        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n{extra}\n"
-    );
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-fn up(args: &[&str]) -> Command {
-    let mut c = Command::new(EXE);
-    c.arg("up").args(args).env("RUST_LOG", "warn");
-    c
-}
-
-/// `up ARGS --config CFG --run-dir RUN`.
-fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
-    let mut c = up(args);
-    c.arg("--config").arg(cfg).arg("--run-dir").arg(run);
-    c
-}
+use common::{EXE, tiny_config, up, up_with};
 
 fn run_ok(mut c: Command) -> Output {
     let out = c.output().expect("spawn tt4-cluster");

@@ -8,30 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+mod common;
 
-/// As in tests/cluster.rs: 2 conditions, 3 rollouts, 10 steps, a small network.
-fn tiny_config(dir: &Path, iterations: usize) -> PathBuf {
-    let path = dir.join("tiny.toml");
-    let text = format!(
-        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n"
-    );
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-fn up(args: &[&str]) -> Command {
-    let mut c = Command::new(EXE);
-    c.arg("up").args(args).env("RUST_LOG", "warn");
-    c
-}
-
-/// `up ARGS --config CFG --run-dir RUN`.
-fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
-    let mut c = up(args);
-    c.arg("--config").arg(cfg).arg("--run-dir").arg(run);
-    c
-}
+use common::{tiny_config, up, up_with};
 
 fn spawn_piped(mut c: Command) -> Child {
     c.stdout(Stdio::piped())
@@ -138,7 +117,7 @@ fn assert_nothing_left(run: &Path) {
 fn a_supervisor_that_gives_up_leaves_no_process_or_shared_memory() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
-    let cfg = tiny_config(tmp.path(), 10_000);
+    let cfg = tiny_config(tmp.path(), 10_000, "");
     let child = spawn_piped(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
     wait_for_first_iteration(&run, Duration::from_secs(120));
     // The budget of 2 workers is 16 restarts: kill worker 0 whenever it is back until `up` quits.
@@ -169,7 +148,7 @@ fn a_supervisor_that_gives_up_leaves_no_process_or_shared_memory() {
 fn a_killed_supervisor_leaves_no_process_or_shared_memory() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
-    let cfg = tiny_config(tmp.path(), 10_000);
+    let cfg = tiny_config(tmp.path(), 10_000, "");
     let child = spawn_piped(up_with(&cfg, &run, &["--workers", "2", "--no-eval"]));
     wait_for_first_iteration(&run, Duration::from_secs(120));
     kill9(child.id() as i32);
@@ -198,7 +177,7 @@ fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 #[test]
 fn a_non_empty_run_directory_is_refused_and_left_untouched() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = tiny_config(tmp.path(), 1);
+    let cfg = tiny_config(tmp.path(), 1, "");
     // A finished run, and a directory that holds something else.
     let run = tmp.path().join("run");
     let out = up_with(&cfg, &run, &["--workers", "1", "--no-eval"])
@@ -239,7 +218,7 @@ fn a_non_empty_run_directory_is_refused_and_left_untouched() {
 fn a_second_resume_of_a_running_run_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
-    let cfg = tiny_config(tmp.path(), 10_000);
+    let cfg = tiny_config(tmp.path(), 10_000, "");
     let mut first = spawn_piped(up_with(&cfg, &run, &["--workers", "1", "--no-eval"]));
     wait_for_first_iteration(&run, Duration::from_secs(120));
     let spec_before = std::fs::read(run.join("run.json")).unwrap();

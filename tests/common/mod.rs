@@ -1,0 +1,32 @@
+//! What the end-to-end tests of `up` share: the binary, a tiny training configuration and the
+//! `up` command line.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+pub const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+
+/// 2 conditions, 3 rollouts, 1-s horizon, a small network, `iterations` iterations, plus `extra`
+/// TOML lines; written into `dir`.
+pub fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    let text = format!(
+        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n{extra}\n"
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `tt4-cluster up ARGS`, logging warnings only.
+pub fn up(args: &[&str]) -> Command {
+    let mut c = Command::new(EXE);
+    c.arg("up").args(args).env("RUST_LOG", "warn");
+    c
+}
+
+/// `up ARGS --config CFG --run-dir RUN`.
+pub fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
+    let mut c = up(args);
+    c.arg("--config").arg(cfg).arg("--run-dir").arg(run);
+    c
+}
