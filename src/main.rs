@@ -1,11 +1,12 @@
 //! `tt4-cluster`: the command line and supervisor of the TT-4 guided-policy-search cluster.
 //!
 //! Modules: [`cli`] (one module per subcommand), [`eval`] (controller evaluation from the six belt
-//! bases), [`supervisor`] (child processes, restarts, signals), [`run_lock`] (one supervisor per
+//! bases), [`net`] (runs that span hosts, over Zenoh), [`supervisor`] (child processes, restarts, signals), [`run_lock`] (one supervisor per
 //! run directory), [`results`] and [`plots`] (the end of a run), [`render`] (GIFs of a rollout).
 
 mod cli;
 mod eval;
+mod net;
 mod plots;
 mod render;
 mod results;
@@ -44,6 +45,11 @@ enum Command {
     /// (internal) A worker process of a run.
     #[command(hide = true)]
     Worker(cli::cluster::WorkerArgs),
+    /// Take part in a run on another host (`up --listen`) with this host's workers.
+    Join(cli::net::JoinArgs),
+    /// (internal) The host bridge of a run that listens for other hosts.
+    #[command(hide = true)]
+    Bridge(cli::net::BridgeArgs),
     /// The paper's studies: observation spaces, and PIGPS vs MDGPS on rough terrain.
     #[command(subcommand)]
     Study(cli::study::StudyCommand),
@@ -62,7 +68,7 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -77,6 +83,8 @@ fn main() -> ExitCode {
         Command::Study(s) => cli::study::study(s),
         Command::Learner(a) => cli::cluster::learner(a),
         Command::Worker(a) => cli::cluster::worker(a),
+        Command::Join(a) => cli::net::join(a),
+        Command::Bridge(a) => cli::net::bridge(a),
         Command::Gateway(a) => cli::gateway::gateway(a),
         Command::EmulateRobot(a) => cli::gateway::emulate_robot(a),
         Command::Keygen(a) => cli::gateway::keygen(a),

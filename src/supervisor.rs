@@ -29,6 +29,8 @@ pub enum Role {
     Learner,
     Worker(usize),
     Gateway,
+    /// The host bridge of a multi-host run (`up --listen`).
+    Bridge,
 }
 
 impl std::fmt::Display for Role {
@@ -37,6 +39,7 @@ impl std::fmt::Display for Role {
             Role::Learner => write!(f, "learner"),
             Role::Worker(w) => write!(f, "worker {w}"),
             Role::Gateway => write!(f, "gateway"),
+            Role::Bridge => write!(f, "bridge"),
         }
     }
 }
@@ -53,6 +56,8 @@ pub enum Event {
     LearnerLine(String),
     /// Ctrl-C or SIGTERM.
     Signal,
+    /// The host-to-host link ended (a joined host lost the run's host), saying why.
+    LinkLost(String),
 }
 
 /// Describes an exit status the way a person wants to read it.
@@ -110,6 +115,7 @@ impl Supervisor {
             Role::Learner => "learner.log".to_string(),
             Role::Worker(w) => format!("worker-{w}.log"),
             Role::Gateway => "gateway.log".to_string(),
+            Role::Bridge => "bridge.log".to_string(),
         };
         let path = self.run_dir.logs().join(name);
         File::options()
@@ -165,6 +171,16 @@ impl Supervisor {
         self.pids.push((role, pid));
         info!(%role, pid, "started");
         Ok(pid)
+    }
+
+    /// A sender of events, for threads that watch something the supervisor must hear of.
+    pub fn sender(&self) -> Sender<Event> {
+        self.tx.clone()
+    }
+
+    /// Children alive.
+    pub fn alive(&self) -> usize {
+        self.pids.len()
     }
 
     /// Blocks until the next event.

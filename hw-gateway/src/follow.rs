@@ -433,6 +433,7 @@ mod tests {
             run_id: 7,
             ipc_prefix: "tt4_x_".into(),
             workers: 6,
+            first_worker_id: 0,
             config: tt4_shared::config::TrainConfig::default(),
         };
         let d = follow_domain(&run).unwrap();

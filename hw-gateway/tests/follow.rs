@@ -35,6 +35,7 @@ fn the_gateway_follows_policy_versions_and_publishes_hardware_trajectories() {
         run_id: isolated.run_id(),
         ipc_prefix: isolated.prefix().to_string(),
         workers: 1,
+        first_worker_id: 0,
         config: TrainConfig {
             obs_space: "acc6".into(),
             hidden: HIDDEN.to_vec(),

@@ -15,6 +15,7 @@
 //! - [`checkpoint`]: the learner's whole training state on disk (atomic writes).
 //! - [`metrics`]: `metrics.jsonl`, one typed line per iteration, crash-safe across resumes.
 //! - [`process`]: the learner process (collect over iceoryx2, iterate, checkpoint, metrics).
+//! - [`roster`]: the workers each round is dealt to, joined hosts included, and who left.
 //! - [`inprocess`]: training in one process on [`tt4_shared::sampling`] (tests, tuning, studies).
 //! - [`bench`](mod@bench): benchmarks of the numerics, reported by `tt4-cluster bench learner`.
 pub mod bench;
@@ -32,4 +33,5 @@ pub mod metrics;
 pub mod pi2;
 pub mod policy_fit;
 pub mod process;
+pub mod roster;
 pub mod sstep;

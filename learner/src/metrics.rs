@@ -27,6 +27,12 @@ pub struct MetricsLine {
     pub worker_restarts: usize,
     /// Mean CoM travel along the heading over one rollout of T steps (m), from the samples.
     pub mean_sample_distance_m: f64,
+    /// Joined hosts lost so far in the run (disconnected or killed; `up --listen`).
+    #[serde(default)]
+    pub hosts_lost: usize,
+    /// Rollouts of this iteration that a lost host owed, dealt again to the remaining workers.
+    #[serde(default)]
+    pub rollouts_reassigned: usize,
     pub report: IterationReport,
 }
 

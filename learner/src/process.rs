@@ -8,10 +8,12 @@
 
 use crate::mdgps::Mdgps;
 use crate::metrics::{MetricsLine, MetricsLog};
+use crate::roster::Members;
 use anyhow::{Context, Result, bail};
 use std::io::Write;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
+use tt4_shared::assignment::Roster;
 use tt4_shared::ipc::{
     Command, CommandPublisher, ControllerPublisher, EventWaiter, PolicyPublisher, SamplingMode,
     StatusSubscriber, TrajectorySample, TrajectorySubscriber, Wake,
@@ -39,8 +41,15 @@ fn sample_distance(x: &[f64], horizon: usize, period_s: f64) -> f64 {
         .sum()
 }
 
-/// Runs the learner of the run in `run_dir`; with `resume`, continues from its checkpoint.
-pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Result<()> {
+/// Runs the learner of the run in `run_dir`; with `resume`, continues from its checkpoint. With
+/// `wait_for_workers`, sampling starts once that many workers (this host's and joined hosts')
+/// take part.
+pub fn run(
+    run_dir: &RunDir,
+    resume: bool,
+    iteration_timeout: Duration,
+    wait_for_workers: usize,
+) -> Result<()> {
     let manifest = run_dir.read_manifest().map_err(anyhow::Error::msg)?;
     let config = &manifest.config;
     let mut mdgps = if resume && Mdgps::has_checkpoint(&run_dir.checkpoint()) {
@@ -76,7 +85,23 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
     let commands = CommandPublisher::new(&node, &domain)?;
     let policies = PolicyPublisher::new(&node, &domain, mdgps.policy().flat_len())?;
     let controllers = ControllerPublisher::new(&node, &domain, horizon)?;
+    let mut members = Members::new(&node, &domain, manifest.local_workers())?;
     let waiter = EventWaiter::new(&domain)?;
+    let waited = Instant::now();
+    while members.roster().len() < wait_for_workers {
+        if let Wake::Stop = waiter.wait(&[&members], Duration::from_millis(500))? {
+            return Ok(());
+        }
+        members.update()?;
+        if waited.elapsed() > iteration_timeout || supervisor_gone() {
+            bail!(
+                "only {} of the {wait_for_workers} workers waited for took part within \
+                 {iteration_timeout:?}",
+                members.roster().len()
+            );
+        }
+    }
+    let mut last_roster = members.roster();
     let started = Instant::now();
     let mut env_steps = log.env_steps_offset;
     // Sequence numbers must grow across resumes too: start from the wall clock.
@@ -102,27 +127,55 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
         // short conditions, answered by trajectories held in place in `slots`.
         let mut slots: Vec<Vec<Slot>> = (0..conditions).map(|_| Vec::new()).collect();
         let mut rejected = 0;
+        let mut reassigned = 0;
         let need = mdgps.min_valid_samples();
         let rounds = sample_in_rounds::<anyhow::Error>(k, conditions, samples, need, |req| {
             if req.round > 0 {
                 warn!(iteration = k, conditions = ?req.conditions, round = req.round, "replacement rollouts");
             }
-            seq += 1;
-            let mut cmd =
-                Command::start_iteration(seq, k as u32, plan.policy_version, mode, samples as u32)
-                    .with_first_sample(req.samples.start as u32);
+            let deal = |seq: u64, roster: Roster, owed: &[usize]| -> Result<Command> {
+                let mut cmd = Command::start_iteration(
+                    seq,
+                    k as u32,
+                    plan.policy_version,
+                    mode,
+                    samples as u32,
+                )
+                .with_first_sample(req.samples.start as u32)
+                .with_roster(roster);
+                for &m in owed {
+                    for w in roster.owners(m, conditions) {
+                        cmd.assign(w, m)?;
+                    }
+                }
+                Ok(cmd)
+            };
             for &m in req.conditions {
                 slots[m].resize_with(req.samples.end, || Slot::Empty);
-                for w in tt4_shared::assignment::owners(m, manifest.workers, conditions) {
-                    cmd.assign(w, m)?;
-                }
             }
-            commands.send(&cmd)?;
+            members.update()?;
+            let mut roster = members.roster();
+            let left = last_roster.without(roster);
+            if !left.is_empty() {
+                warn!(
+                    iteration = k,
+                    round = req.round,
+                    lost = ?left.ids(),
+                    "workers of a joined host left between rounds: this round is dealt over the \
+                     workers left"
+                );
+            }
+            seq += 1;
+            commands.send(&deal(seq, roster, req.conditions)?)?;
             let expected = req.conditions.len() * samples;
-            let deadline = Instant::now() + iteration_timeout;
+            let mut deadline = Instant::now() + iteration_timeout;
             let mut filled = 0;
             while filled < expected {
-                match waiter.wait(&[&trajectories, &status], Duration::from_millis(500))? {
+                let wake = waiter.wait(
+                    &[&trajectories, &status, &members],
+                    Duration::from_millis(500),
+                )?;
+                match wake {
                     Wake::Stop => return Err(anyhow::Error::new(Stopped)),
                     Wake::TimedOut | Wake::Events(_) => {}
                 }
@@ -154,6 +207,36 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
                     filled += 1;
                 }
                 while status.receive()?.is_some() {}
+                members.update()?;
+                let lost = members.lost_since(roster);
+                if !lost.is_empty() {
+                    // A joined host left mid-round: what its workers still owed is dealt again
+                    // over the workers left (duplicates of what did arrive are dropped above).
+                    let owed: Vec<(usize, usize)> = lost
+                        .ids()
+                        .into_iter()
+                        .flat_map(|w| roster.items_in(w, conditions, req.samples.clone()))
+                        .filter(|&(m, s)| {
+                            req.conditions.contains(&m) && matches!(slots[m][s], Slot::Empty)
+                        })
+                        .collect();
+                    let mut short: Vec<usize> = owed.iter().map(|&(m, _)| m).collect();
+                    short.sort_unstable();
+                    short.dedup();
+                    roster = members.roster();
+                    reassigned += owed.len();
+                    warn!(
+                        iteration = k,
+                        round = req.round,
+                        lost = ?lost.ids(),
+                        rollouts = owed.len(),
+                        conditions = ?short,
+                        "workers of a joined host left: their rollouts are reassigned"
+                    );
+                    seq += 1;
+                    commands.send(&deal(seq, roster, &short)?)?;
+                    deadline = Instant::now() + iteration_timeout;
+                }
                 // Late joiners (restarted workers) get the current command, policy and controllers.
                 commands.update_connections()?;
                 policies.update_connections()?;
@@ -166,6 +249,7 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
                     );
                 }
             }
+            last_roster = roster;
             env_steps += (expected * horizon) as u64;
             Ok(slots
                 .iter()
@@ -213,6 +297,8 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
             rollouts_rejected: rejected,
             worker_restarts: run_dir.read_restarts().len(),
             mean_sample_distance_m: mean_distance,
+            hosts_lost: members.hosts_lost(),
+            rollouts_reassigned: reassigned,
             report,
         };
         // The line before the checkpoint: see `metrics` for why this order is crash-safe.

@@ -2,6 +2,10 @@
 //! conditions, each condition's rollouts are split among the workers that own it. Every process
 //! computes the same split from (number of workers, conditions, samples), and every rollout's seed
 //! comes from (run seed, iteration, condition, sample), so results never depend on the split.
+//!
+//! The workers of a round are a [`Roster`] of worker ids: the host's own workers, plus those of
+//! joined hosts while they are connected. The split is made over the roster's members in
+//! ascending id order, so it is the same whichever host each id lives on.
 
 /// Workers that own condition index `m` (of `conditions`), ascending.
 pub fn owners(m: usize, workers: usize, conditions: usize) -> Vec<usize> {
@@ -36,9 +40,90 @@ pub fn items_in(
     out
 }
 
+/// The worker ids taking part in a round: bit w is worker w (ids below 64, the width of
+/// [`crate::ipc::Command`]'s condition mask).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Roster(pub u64);
+
+impl Roster {
+    /// Workers `first .. first + count`.
+    pub fn range(first: usize, count: usize) -> Self {
+        assert!(
+            first + count <= 64,
+            "worker ids {first}..{} exceed 63",
+            first + count
+        );
+        Self((first..first + count).fold(0, |bits, w| bits | 1 << w))
+    }
+
+    /// The members, ascending.
+    pub fn ids(&self) -> Vec<usize> {
+        (0..64).filter(|w| self.0 >> w & 1 == 1).collect()
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.count_ones() as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0 == 0
+    }
+
+    pub fn contains(&self, w: usize) -> bool {
+        w < 64 && self.0 >> w & 1 == 1
+    }
+
+    pub fn union(self, other: Self) -> Self {
+        Self(self.0 | other.0)
+    }
+
+    /// Members of `self` that `other` lacks.
+    pub fn without(self, other: Self) -> Self {
+        Self(self.0 & !other.0)
+    }
+
+    /// The members that own condition `m` (of `conditions`), ascending.
+    pub fn owners(&self, m: usize, conditions: usize) -> Vec<usize> {
+        let ids = self.ids();
+        owners(m, ids.len(), conditions)
+            .into_iter()
+            .map(|k| ids[k])
+            .collect()
+    }
+
+    /// The (condition, sample) pairs of `samples` that member `w` rolls out (none if `w` is not
+    /// a member).
+    pub fn items_in(
+        &self,
+        w: usize,
+        conditions: usize,
+        samples: std::ops::Range<usize>,
+    ) -> Vec<(usize, usize)> {
+        let ids = self.ids();
+        match ids.iter().position(|&id| id == w) {
+            Some(k) => items_in(k, ids.len(), conditions, samples),
+            None => Vec::new(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_roster_splits_like_the_same_number_of_local_workers() {
+        // Workers {0, 5, 6} (one local, two on a joined host) split as workers {0, 1, 2} do.
+        let roster = Roster(1 | 1 << 5 | 1 << 6);
+        let dense = Roster::range(0, 3);
+        for (w, k) in [(0, 0), (5, 1), (6, 2)] {
+            assert_eq!(roster.items_in(w, 6, 0..5), dense.items_in(k, 6, 0..5));
+        }
+        assert_eq!(roster.owners(4, 6), vec![5]);
+        assert!(roster.items_in(1, 6, 0..5).is_empty());
+        assert_eq!(roster.without(Roster::range(5, 2)), Roster(1));
+        assert_eq!(Roster::range(0, 64).len(), 64);
+    }
 
     fn all(workers: usize, conditions: usize, samples: usize) -> Vec<(usize, usize)> {
         let mut v: Vec<_> = (0..workers)

@@ -27,13 +27,27 @@ pub struct RunManifest {
     pub run_id: u64,
     /// iceoryx2 file prefix of the run's domain.
     pub ipc_prefix: String,
-    /// Number of worker processes.
+    /// Number of worker processes on this host.
     pub workers: usize,
+    /// Id of this host's first worker: its workers are `first_worker_id .. first_worker_id +
+    /// workers`. 0 on the host that runs the learner; a joined host's ids follow
+    /// (`tt4-cluster join`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub first_worker_id: usize,
     /// The resolved training configuration (embedded defaults, then `--config`, then the flags).
     pub config: TrainConfig,
 }
 
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
 impl RunManifest {
+    /// The worker ids of this host.
+    pub fn local_workers(&self) -> crate::assignment::Roster {
+        crate::assignment::Roster::range(self.first_worker_id, self.workers)
+    }
+
     /// The IPC sizes every process of the run derives identically from the manifest. The learner
     /// holds a whole iteration (M · N trajectories) in place in shared memory.
     pub fn ipc_config(&self) -> crate::ipc::IpcConfig {

@@ -67,6 +67,24 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One iteration's trajectories handed from a joined host to the learner over Zenoh on
+    /// loopback (through the real bridges) vs inside one host over iceoryx2, in one run.
+    Net {
+        /// Trajectories per iteration (12 conditions × 15 rollouts).
+        #[arg(long, default_value_t = 180)]
+        trajectories: usize,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 50)]
+        horizon: usize,
+        /// Timed handoffs per path (the median is reported).
+        #[arg(long, default_value_t = 10)]
+        repetitions: usize,
+        /// Loopback TCP port of the Zenoh link.
+        #[arg(long, default_value_t = 17447)]
+        port: u16,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
@@ -160,6 +178,34 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             println!(
                 "sensor frame encode + decode: {:.2} µs with HMAC-SHA256, {:.2} µs without",
                 c.hmac_sha256_us, c.none_us
+            );
+            Ok(())
+        }
+        BenchCommand::Net {
+            trajectories,
+            horizon,
+            repetitions,
+            port,
+            json,
+        } => {
+            let r = crate::net::bench::run(trajectories, horizon, repetitions, port)?;
+            if json {
+                return super::print_json(&r);
+            }
+            println!(
+                "{} trajectories of {} steps ({:.1} MB on the wire, {} B each), median of {}:",
+                r.trajectories,
+                r.horizon,
+                r.wire_bytes_per_iteration as f64 / 1e6,
+                r.wire_bytes_per_trajectory,
+                r.repetitions
+            );
+            println!("  iceoryx2, one host:            {:8.2} ms", r.iceoryx2_ms);
+            println!(
+                "  Zenoh bridges, loopback TCP:   {:8.2} ms ({:.0} MB/s, {:.1}× iceoryx2)",
+                r.zenoh_ms,
+                r.zenoh_mb_per_s,
+                r.zenoh_ms / r.iceoryx2_ms
             );
             Ok(())
         }

@@ -15,6 +15,8 @@ pub struct LearnerArgs {
     resume: bool,
     #[arg(long, default_value_t = 600)]
     iteration_timeout_s: u64,
+    #[arg(long, default_value_t = 0)]
+    wait_for_workers: usize,
 }
 
 #[derive(Args)]
@@ -32,6 +34,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
         &run_dir,
         a.resume,
         Duration::from_secs(a.iteration_timeout_s),
+        a.wait_for_workers,
     );
     release_if_orphaned(&run_dir);
     result

@@ -2,6 +2,7 @@
 pub mod bench;
 pub mod cluster;
 pub mod gateway;
+pub mod net;
 pub mod render;
 pub mod robustness;
 pub mod sim;

@@ -49,6 +49,17 @@ pub struct UpArgs {
     /// --gateway: run the robot link without authentication (loopback robot address only).
     #[arg(long, requires = "gateway")]
     gateway_insecure_no_key: bool,
+    /// Let workers on other hosts take part (`tt4-cluster join`): listen on this Zenoh
+    /// endpoint, e.g. tcp/0.0.0.0:7447. Without it nothing is reachable from outside.
+    #[arg(long)]
+    listen: Option<String>,
+    /// --listen: start sampling once this many workers in all (this host's and joined hosts')
+    /// take part; later joins and losses change the next round's workers.
+    #[arg(long, requires = "listen")]
+    wait_for_workers: Option<usize>,
+    /// --listen: authenticate the hosts with this pre-shared key file (`tt4-cluster keygen`).
+    #[arg(long, requires = "listen")]
+    link_key: Option<PathBuf>,
     /// Skip the final evaluation against the baselines.
     #[arg(long)]
     no_eval: bool,
@@ -158,6 +169,7 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, RunManifest, bool)> {
         run_id,
         ipc_prefix: domain.prefix().to_string(),
         workers: args.workers,
+        first_worker_id: 0,
         config,
     };
     Ok((run_dir, manifest, false))
@@ -184,7 +196,7 @@ fn refuse_non_empty(run_dir: &RunDir) -> Result<()> {
 /// Removes what the run left in shared memory: the resources of nodes that died without
 /// cleaning up, what iceoryx2 cannot clean, and its per-prefix node counter, once no node of the
 /// run is alive.
-fn release_shared_memory(manifest: &RunManifest) {
+pub(crate) fn release_shared_memory(manifest: &RunManifest) {
     let Ok(domain) = manifest.domain() else {
         return;
     };
@@ -283,6 +295,37 @@ fn check_checkpoint(run_dir: &RunDir, config: &TrainConfig) -> Result<()> {
     Ok(())
 }
 
+/// The bridge's arguments for `--listen` (the key made absolute: the bridge may be restarted).
+/// A listener beyond loopback without a key is allowed (a trusted cluster network) but warned
+/// about: whoever reaches the port can feed the run.
+fn listen_args(args: &UpArgs, run_dir: &RunDir) -> Result<Option<Vec<String>>> {
+    let Some(listen) = &args.listen else {
+        return Ok(None);
+    };
+    let mut v = vec![
+        "bridge".to_string(),
+        "--run-dir".into(),
+        run_dir.path().display().to_string(),
+        "--listen".into(),
+        listen.clone(),
+    ];
+    match &args.link_key {
+        Some(p) => {
+            tt4_hw_gateway::auth::load_keys(p)?;
+            let p =
+                std::path::absolute(p).with_context(|| format!("--link-key {}", p.display()))?;
+            v.extend(["--link-key".into(), p.display().to_string()]);
+        }
+        None if !crate::net::is_loopback(listen) => warn!(
+            %listen,
+            "listening beyond loopback without --link-key: any host that reaches this port can \
+             join the run and send it trajectories"
+        ),
+        None => {}
+    }
+    Ok(Some(v))
+}
+
 fn train(
     run_dir: &RunDir,
     manifest: &RunManifest,
@@ -304,12 +347,31 @@ fn train(
     let mut learner_args = supervisor::learner_args(run_dir.path(), resume);
     learner_args.push("--iteration-timeout-s".into());
     learner_args.push(args.iteration_timeout_s.to_string());
+    if let Some(n) = args.wait_for_workers {
+        learner_args.extend(["--wait-for-workers".into(), n.to_string()]);
+    }
     sup.spawn(Role::Learner, &learner_args)?;
     for w in 0..manifest.workers {
         sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
     }
     if let Some(g) = &gateway {
         sup.spawn(Role::Gateway, &gateway_args(g))?;
+    }
+    let bridge_args = listen_args(args, run_dir)?;
+    if let Some(b) = &bridge_args {
+        sup.spawn(Role::Bridge, b)?;
+        let hash = crate::net::handshake::config_hash(&manifest.config);
+        eprintln!(
+            "listening for other hosts; on each: tt4-cluster join {} --workers N --run-id {:016x} \
+             --config-hash {hash}{}",
+            args.listen.as_deref().unwrap_or_default(),
+            manifest.run_id,
+            if args.link_key.is_some() {
+                " --link-key FILE"
+            } else {
+                ""
+            }
+        );
     }
     let config = &manifest.config;
     let rollout_s = config.horizon as f64 * config.sim.sim.control_period_s;
@@ -346,6 +408,7 @@ fn train(
                     // The gateway follows the run until it ends; the workers leave on the
                     // learner's shutdown command.
                     sup.terminate(Role::Gateway);
+                    sup.terminate(Role::Bridge);
                     if !sup.wait_all(Duration::from_secs(10)) {
                         warn!("workers did not leave after shutdown; stopping them");
                         sup.stop_all(Duration::from_secs(3));
@@ -409,13 +472,15 @@ fn train(
                 bar.suspend(|| eprintln!("{role} (pid {pid}) died: {why}; restarting it"));
                 sup.record_restart(role, pid, why)?;
                 supervisor::check_restart_budget(sup.restarts.len(), max_restarts)?;
-                let args = match (role, &gateway) {
-                    (Role::Worker(w), _) => supervisor::worker_args(run_dir.path(), w),
-                    (Role::Gateway, Some(g)) => gateway_args(g),
+                let args = match (role, &gateway, &bridge_args) {
+                    (Role::Worker(w), _, _) => supervisor::worker_args(run_dir.path(), w),
+                    (Role::Gateway, Some(g), _) => gateway_args(g),
+                    (Role::Bridge, _, Some(b)) => b.clone(),
                     _ => continue,
                 };
                 sup.spawn(role, &args)?;
             }
+            Event::LinkLost(_) => {}
             Event::Signal => {
                 bar.finish_and_clear();
                 eprintln!("interrupted: stopping the cluster…");

@@ -6,10 +6,9 @@
 //! for SIGTERM (captured from node creation on) and for its supervisor having died.
 
 use anyhow::{Context, Result, bail};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
-use tt4_shared::assignment;
 use tt4_shared::ipc::{
     Command, CommandKind, CommandSubscriber, ControllerSubscriber, EventWaiter, PolicySubscriber,
     SamplingMode, StatusPublisher, TrajectoryHeader, TrajectoryPublisher, Wake, WorkerState,
@@ -32,10 +31,11 @@ const INPUT_TIMEOUT: Duration = Duration::from_secs(60);
 pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     let manifest = run_dir.read_manifest().map_err(anyhow::Error::msg)?;
     let config = &manifest.config;
-    if worker_id >= manifest.workers {
+    if !manifest.local_workers().contains(worker_id) {
         bail!(
-            "worker id {worker_id} out of range: the run has {} workers",
-            manifest.workers
+            "worker id {worker_id} out of range: this host's workers are {}..{}",
+            manifest.first_worker_id,
+            manifest.first_worker_id + manifest.workers
         );
     }
     let domain = manifest.domain()?;
@@ -69,6 +69,9 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     let mut last_seq = 0;
     let mut local: HashMap<usize, LinearGaussian> = HashMap::new();
     let mut local_iteration: Option<u32> = None;
+    // What this worker already delivered in the current iteration: a command that deals a
+    // round again (a joined host left) need not have it rolled twice.
+    let mut rolled: HashSet<(usize, usize)> = HashSet::new();
     info!(worker_id, pid = std::process::id(), "worker up");
     loop {
         status.send(&heartbeat)?;
@@ -97,20 +100,25 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
             }
         }
         let mode = cmd.sampling_mode().context("unknown sampling mode")?;
-        // A replacement round assigns only the conditions that still lack valid rollouts.
+        // A replacement round assigns only the conditions that still lack valid rollouts; the
+        // samples of each are split over the command's roster (this host's workers and those
+        // of joined hosts).
         let first = cmd.first_sample as usize;
+        let roster = cmd.roster();
         let assigned: Vec<usize> = cmd.conditions_for(worker_id).collect();
-        let items: Vec<(usize, usize)> = assignment::items_in(
-            worker_id,
-            manifest.workers,
-            config.conditions.len(),
-            first..first + cmd.samples_per_condition as usize,
-        )
-        .into_iter()
-        .filter(|(m, _)| assigned.contains(m))
-        .collect();
+        let items: Vec<(usize, usize)> = roster
+            .items_in(
+                worker_id,
+                config.conditions.len(),
+                first..first + cmd.samples_per_condition as usize,
+            )
+            .into_iter()
+            .filter(|(m, _)| assigned.contains(m))
+            .collect();
         if let Some(m) = assigned.iter().find(|&&m| {
-            !assignment::owners(m, manifest.workers, config.conditions.len()).contains(&worker_id)
+            !roster
+                .owners(m, config.conditions.len())
+                .contains(&worker_id)
         }) {
             bail!(
                 "command {} assigns condition {m} to worker {worker_id}, which does not own it",
@@ -121,6 +129,7 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         // (published once per iteration: a replacement round of the same iteration reuses them).
         if local_iteration != Some(cmd.iteration) {
             local.clear();
+            rolled.clear();
             local_iteration = Some(cmd.iteration);
         }
         let plan = SamplingPlan {
@@ -182,6 +191,9 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
         heartbeat.rollouts_done = 0;
         heartbeat.state = WorkerState::Sampling as u32;
         for &(m, s) in &items {
+            if !rolled.insert((m, s)) {
+                continue;
+            }
             if termination_requested(&node) || supervisor_gone() {
                 info!(worker_id, "stopping on signal or the supervisor's death");
                 return Ok(());

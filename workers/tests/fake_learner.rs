@@ -23,6 +23,7 @@ fn manifest(prefix: &str, workers: usize) -> RunManifest {
         ipc_prefix: prefix.into(),
         run_id: 7,
         workers,
+        first_worker_id: 0,
         config: TrainConfig {
             seed: 11,
             horizon: 5,
@@ -76,7 +77,8 @@ fn worker_samples_its_assignment_into_shared_memory() {
     // Worker 1 of 2 owns condition 1 (base 5) and both of its samples.
     let dir = run_dir.clone();
     let worker = std::thread::spawn(move || tt4_workers::worker::run(&dir, 1));
-    let mut cmd = Command::start_iteration(1, 0, 0, SamplingMode::LocalController, 2);
+    let mut cmd = Command::start_iteration(1, 0, 0, SamplingMode::LocalController, 2)
+        .with_roster(tt4_shared::assignment::Roster::range(0, 2));
     cmd.assign(0, 0).unwrap();
     cmd.assign(1, 1).unwrap();
     let mut got = Vec::new();

@@ -4,7 +4,9 @@
 //! sent by copy.
 
 use super::events::{Wakeable, receive_within};
-use super::names::{COMMAND, MAX_CONDITIONS, MAX_WORKERS, STATUS, open_event, service_name};
+use super::names::{
+    COMMAND, MAX_CONDITIONS, MAX_WORKERS, MEMBERSHIP, STATUS, open_event, service_name,
+};
 use super::{EVENT_DATA, IpcError, IpcNode, IpcService, RunDomain, iox, now_unix_ns};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -34,7 +36,7 @@ pub enum SamplingMode {
     LocalController = 1,
 }
 
-/// A learner → workers command. `#[repr(C)]`, 552 bytes.
+/// A learner → workers command. `#[repr(C)]`, 560 bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("tt4::ipc::Command")]
@@ -56,6 +58,9 @@ pub struct Command {
     pub first_sample: u32,
     /// Explicit padding (zero).
     pub reserved: u32,
+    /// The workers of this round (bit w: worker w), over which every condition's samples are
+    /// split ([`crate::assignment::Roster`]).
+    pub roster: u64,
     /// Bit m of word w: worker w samples condition m.
     pub condition_mask: [u64; MAX_WORKERS],
 }
@@ -78,6 +83,7 @@ impl Command {
             samples_per_condition,
             first_sample: 0,
             reserved: 0,
+            roster: 0,
             condition_mask: [0; MAX_WORKERS],
         }
     }
@@ -94,6 +100,17 @@ impl Command {
     pub fn with_first_sample(mut self, first: u32) -> Self {
         self.first_sample = first;
         self
+    }
+
+    /// The same command over the workers of `roster`.
+    pub fn with_roster(mut self, roster: crate::assignment::Roster) -> Self {
+        self.roster = roster.0;
+        self
+    }
+
+    /// The workers of this round.
+    pub fn roster(&self) -> crate::assignment::Roster {
+        crate::assignment::Roster(self.roster)
     }
 
     /// Assigns `condition` to `worker`.
@@ -378,6 +395,72 @@ impl Wakeable for StatusSubscriber {
     }
 }
 
+/// Which workers of joined hosts take part in the run, as the host bridge of a multi-host run
+/// sees them (`tt4-cluster up --listen`). The latest message is what counts (history 1).
+/// `#[repr(C)]`, 32 bytes.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tt4::ipc::Membership")]
+pub struct Membership {
+    /// Increases with every change.
+    pub seq: u64,
+    /// Worker ids of the joined hosts connected now (a [`crate::assignment::Roster`]).
+    pub remote: u64,
+    /// Hosts that joined since the bridge started.
+    pub hosts_joined: u32,
+    /// Hosts lost (disconnected or killed) since the bridge started.
+    pub hosts_lost: u32,
+    /// Explicit padding (zero).
+    pub reserved: u64,
+}
+
+/// The host bridge's membership sender.
+#[derive(Debug)]
+pub struct MembershipPublisher(CopySender<Membership>);
+
+impl MembershipPublisher {
+    pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
+        sender(node, domain, MEMBERSHIP, true).map(Self)
+    }
+
+    pub fn send(&self, membership: &Membership) -> Result<usize, IpcError> {
+        self.0.send(*membership)
+    }
+
+    /// Delivers the latest membership to a learner that started since the last send.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        self.0
+            .publisher
+            .update_connections()
+            .map_err(iox("updating membership connections"))
+    }
+}
+
+/// The learner's membership receiver.
+#[derive(Debug)]
+pub struct MembershipSubscriber(CopyReceiver<Membership>);
+
+impl MembershipSubscriber {
+    pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
+        receiver(node, domain, MEMBERSHIP, true).map(Self)
+    }
+
+    /// The newest membership received since the last call, if any.
+    pub fn receive_latest(&self) -> Result<Option<Membership>, IpcError> {
+        let mut latest = None;
+        while let Some(m) = self.0.receive()? {
+            latest = Some(m);
+        }
+        Ok(latest)
+    }
+}
+
+impl Wakeable for MembershipSubscriber {
+    fn listener(&self) -> &Listener<IpcService> {
+        &self.0.listener
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -397,7 +480,8 @@ mod tests {
         assert_eq!(c.kind(), Some(CommandKind::StartIteration));
         assert_eq!(c.sampling_mode(), Some(SamplingMode::LocalController));
         assert_eq!(Command::shutdown(8).kind(), Some(CommandKind::Shutdown));
-        assert_eq!(std::mem::size_of::<Command>(), 552);
+        assert_eq!(std::mem::size_of::<Command>(), 560);
         assert_eq!(std::mem::size_of::<WorkerStatus>(), 32);
+        assert_eq!(std::mem::size_of::<Membership>(), 32);
     }
 }

@@ -16,6 +16,7 @@
 //! | [`names::POLICY`] | learner → workers | [`PolicyHeader`] + `[f32]` | latest wins, history 1 |
 //! | [`names::COMMAND`] | learner → workers | [`Command`] | history 1 |
 //! | [`names::STATUS`] | worker → learner | [`WorkerStatus`] (heartbeat) | safe overflow |
+//! | [`names::MEMBERSHIP`] | host bridge → learner | [`Membership`] (joined hosts' workers) | history 1 |
 //!
 //! Ports of [`IpcService`] are `!Send`: create endpoints in the thread that uses them.
 //!
@@ -34,8 +35,9 @@ pub mod trajectory;
 
 pub use cleanup::clean_stale_nodes;
 pub use control::{
-    Command, CommandKind, CommandPublisher, CommandSubscriber, SamplingMode, StatusPublisher,
-    StatusSubscriber, WorkerState, WorkerStatus,
+    Command, CommandKind, CommandPublisher, CommandSubscriber, Membership, MembershipPublisher,
+    MembershipSubscriber, SamplingMode, StatusPublisher, StatusSubscriber, WorkerState,
+    WorkerStatus,
 };
 pub use controller::{
     ControllerHeader, ControllerLoan, ControllerPublisher, ControllerSample, ControllerSubscriber,

@@ -32,6 +32,8 @@ pub const POLICY: &str = "tt4/policy";
 pub const COMMAND: &str = "tt4/command";
 /// Worker status and heartbeats, worker → learner.
 pub const STATUS: &str = "tt4/status";
+/// Which joined hosts' workers take part, host bridge → learner (multi-host runs).
+pub const MEMBERSHIP: &str = "tt4/membership";
 /// Event service announcing new controller updates (any condition), learner → workers.
 pub const CONTROLLER_EVENT: &str = "tt4/controller";
 
@@ -51,7 +53,7 @@ pub const MAX_CONDITIONS: usize = 64;
 ///
 /// Shared memory is preallocated (and zeroed) per publisher: `subscribers × (buffer + borrowed)
 /// + history + loans` chunks. The largest is each controller publisher: about
-/// `2 (max_workers + 2) + 2` chunks of `T · 2904 · 8` bytes (23 KB per control step).
+/// `2 (max_workers + 3) + 2` chunks of `T · 2904 · 8` bytes (23 KB per control step).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IpcConfig {
@@ -115,15 +117,16 @@ impl IpcConfig {
     }
 
     /// Nodes per service: every worker twice (a restarted one before its dead predecessor is
-    /// cleaned), plus learner, supervisor and spares.
+    /// cleaned), plus learner, supervisor, the host bridge of a multi-host run and spares.
     fn max_nodes(&self) -> usize {
-        2 * self.max_workers + 4
+        2 * self.max_workers + 6
     }
 
     pub(crate) fn trajectory_qos(&self) -> PubSubQos {
         PubSubQos {
-            // Every worker twice (restarts), plus the hardware gateway and a spare.
-            max_publishers: 2 * self.max_workers + 2,
+            // Every worker twice (restarts), plus the hardware gateway, the host bridge (the
+            // joined hosts' trajectories) and a spare.
+            max_publishers: 2 * self.max_workers + 3,
             max_subscribers: 2,
             max_nodes: self.max_nodes(),
             buffer: self.trajectory_buffer,
@@ -151,8 +154,8 @@ impl IpcConfig {
         PubSubQos {
             max_publishers: 2,
             // Every worker twice (a restarted one before its dead predecessor is cleaned), the
-            // hardware gateway and a spare.
-            max_subscribers: 2 * self.max_workers + 2,
+            // hardware gateway, the host bridge and a spare.
+            max_subscribers: 2 * self.max_workers + 3,
             max_nodes: self.max_nodes(),
             buffer,
             borrowed,
@@ -163,7 +166,8 @@ impl IpcConfig {
 
     pub(crate) fn learner_events(&self) -> EventQos {
         EventQos {
-            max_notifiers: 2 * self.max_workers,
+            // Every worker twice, the host bridge and a spare.
+            max_notifiers: 2 * self.max_workers + 2,
             max_listeners: 4,
             max_nodes: self.max_nodes(),
         }
@@ -172,7 +176,7 @@ impl IpcConfig {
     pub(crate) fn workers_events(&self) -> EventQos {
         EventQos {
             max_notifiers: 4,
-            max_listeners: 2 * self.max_workers + 2,
+            max_listeners: 2 * self.max_workers + 3,
             max_nodes: self.max_nodes(),
         }
     }

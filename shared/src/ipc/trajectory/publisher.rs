@@ -168,6 +168,12 @@ impl TrajectoryLoan<'_> {
         self.layout
     }
 
+    /// The whole payload (X, U, O, cost), to fill from a copy made elsewhere (the host
+    /// bridge of a multi-host run).
+    pub fn payload_mut(&mut self) -> &mut [f64] {
+        self.sample.payload_mut()
+    }
+
     /// X, T × 96 row-major.
     pub fn x_mut(&mut self) -> &mut [f64] {
         &mut self.sample.payload_mut()[self.layout.x()]

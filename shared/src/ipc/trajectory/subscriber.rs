@@ -126,6 +126,11 @@ impl TrajectorySample {
         self.layout
     }
 
+    /// The whole payload (X, U, O, cost) in place.
+    pub fn payload(&self) -> &[f64] {
+        self.sample.payload()
+    }
+
     /// X, T × 96 row-major.
     pub fn x(&self) -> &[f64] {
         &self.sample.payload()[self.layout.x()]
