@@ -150,11 +150,11 @@ fn one_local_and_two_joined_workers_train_exactly_as_three_local_ones() {
 fn a_joined_host_killed_mid_run_has_its_rollouts_dealt_again_and_may_rejoin() {
     let tmp = tempfile::tempdir().unwrap();
     // Longer rollouts and more of them, so the kill lands while the joined host samples.
-    let cfg = tiny_config(tmp.path(), 4, "");
+    let cfg = tiny_config(tmp.path(), 3, "");
     let text = std::fs::read_to_string(&cfg)
         .unwrap()
-        .replace("horizon = 10", "horizon = 40")
-        .replace("samples_per_condition = 3", "samples_per_condition = 6");
+        .replace("horizon = 10", "horizon = 60")
+        .replace("samples_per_condition = 3", "samples_per_condition = 9");
     std::fs::write(&cfg, text).unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let run = tmp.path().join("run");
@@ -181,6 +181,8 @@ fn a_joined_host_killed_mid_run_has_its_rollouts_dealt_again_and_may_rejoin() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+    // Into the second iteration's sampling (about 2 s of it on an idle machine).
+    std::thread::sleep(Duration::from_millis(500));
     // The joined host's processes, all at once, as a power cut would.
     let needle = host_b.display().to_string();
     let victims = pids_with(&needle);
@@ -199,7 +201,7 @@ fn a_joined_host_killed_mid_run_has_its_rollouts_dealt_again_and_may_rejoin() {
     assert_ok(&up, "up --listen after a joined host was killed");
     let rejoined = finish(rejoined, Duration::from_secs(60), "the second join");
     let m = metrics(&run);
-    assert_eq!(iterations(&m), vec![0, 1, 2, 3]);
+    assert_eq!(iterations(&m), vec![0, 1, 2]);
     assert!(m.last().unwrap()["hosts_lost"].as_u64().unwrap() >= 1);
     let learner = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
     assert!(
@@ -214,6 +216,13 @@ fn a_joined_host_killed_mid_run_has_its_rollouts_dealt_again_and_may_rejoin() {
     if bridge.matches("host joined").count() >= 2 {
         assert_ok(&rejoined, "the second join");
     }
+    // Whoever rolled each sample out, the iterations learned the same as on one host.
+    let local = tmp.path().join("local");
+    let out = up_with(&cfg, &local, &["--workers", "1", "--no-eval"])
+        .output()
+        .unwrap();
+    assert_ok(&out, "the same run on one host");
+    assert_eq!(reports(&m), reports(&metrics(&local)));
 }
 
 #[test]
@@ -261,4 +270,59 @@ fn a_join_with_another_configuration_hash_is_refused_on_both_sides() {
     );
     // Nothing of the refused host's was started.
     assert!(!tmp.path().join("host-b/logs").exists());
+}
+
+#[test]
+fn with_a_link_key_only_hosts_holding_it_take_part() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), 1, "");
+    let (key, other) = (tmp.path().join("link.key"), tmp.path().join("other.key"));
+    for k in [&key, &other] {
+        let out = Command::new(EXE).arg("keygen").arg(k).output().unwrap();
+        assert_ok(&out, "keygen");
+    }
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let run = tmp.path().join("run");
+    let key_s = key.display().to_string();
+    let up = spawn(up_with(
+        &cfg,
+        &run,
+        &[
+            "--workers",
+            "1",
+            "--no-eval",
+            "--listen",
+            &endpoint,
+            "--link-key",
+            &key_s,
+            "--wait-for-workers",
+            "2",
+        ],
+    ));
+    let other_s = other.display().to_string();
+    let out = join(
+        &endpoint,
+        &tmp.path().join("intruder"),
+        &["--workers", "1", "--link-key", &other_s],
+    )
+    .output()
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a host with another key joined: {stderr}"
+    );
+    assert!(stderr.contains("the same --link-key"), "{stderr}");
+    let joined = spawn(join(
+        &endpoint,
+        &tmp.path().join("host-b"),
+        &["--workers", "1", "--link-key", &key_s],
+    ));
+    let up = finish(up, Duration::from_secs(120), "up --listen --link-key");
+    assert_ok(&up, "up --listen --link-key");
+    assert_ok(
+        &finish(joined, Duration::from_secs(60), "join"),
+        "join with the key",
+    );
+    assert_eq!(metrics(&run).len(), 1);
 }

@@ -150,7 +150,8 @@ mod tests {
         assert_eq!(check(&request(), &run()), Ok(()));
         let unpinned = JoinRequest::new("b".into(), 2, None, None);
         assert_eq!(check(&unpinned, &run()), Ok(()));
-        let cases: [(fn(&mut JoinRequest), &str); 4] = [
+        type Spoil = fn(&mut JoinRequest);
+        let cases: [(Spoil, &str); 4] = [
             (
                 |r| r.version = "tt4-cluster 0.0.9 (wire 1)".into(),
                 "binary version",

@@ -106,7 +106,7 @@ pub fn open_session(
     config[endpoints] = serde_json::json!({ "endpoints": [endpoint] });
     if endpoints == "connect" {
         // A joining host that cannot reach the run's host fails at once, saying so.
-        config["connect"]["timeout_ms"] = 10_000.into();
+        config["connect"]["timeout_ms"] = 5_000.into();
         config["connect"]["exit_on_failure"] = true.into();
     }
     if let Some(path) = key {
@@ -123,10 +123,19 @@ pub fn open_session(
     }
     let config = zenoh::Config::from_json5(&config.to_string())
         .map_err(|e| anyhow::anyhow!("{endpoint}: Zenoh configuration: {e}"))?;
+    let hint = match (&link, key) {
+        (Link::Listen(_), _) => "",
+        (Link::Connect(_), None) => {
+            " (is `up --listen` running there, and does it ask for no --link-key?)"
+        }
+        (Link::Connect(_), Some(_)) => {
+            " (is `up --listen` running there, with the same --link-key?)"
+        }
+    };
     zenoh::open(config)
         .wait()
         .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("opening the Zenoh link on {endpoint}"))
+        .with_context(|| format!("opening the Zenoh link on {endpoint}{hint}"))
 }
 
 /// Writes a file only its owner may read, through a temporary file created with that mode.

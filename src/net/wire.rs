@@ -90,7 +90,7 @@ impl<'a> Reader<'a> {
         Ok(())
     }
     fn rest_f32s(&mut self) -> Result<Vec<f32>> {
-        if self.bytes.len() % 4 != 0 {
+        if !self.bytes.len().is_multiple_of(4) {
             bail!("{} message has a ragged tail", self.what);
         }
         let out = self
@@ -270,7 +270,8 @@ mod tests {
         assert!(e.contains("wire version 99"), "{e}");
         let bytes = command(&Command::shutdown(1));
         assert!(read_command(&bytes[..20]).is_err());
-        let (_, r) = read_trajectory_header(&trajectory(&Default::default(), &[1.0, 2.0])).unwrap();
+        let bytes = trajectory(&Default::default(), &[1.0, 2.0]);
+        let (_, r) = read_trajectory_header(&bytes).unwrap();
         assert!(read_values_into(r, &mut [0.0; 3]).is_err());
     }
 }
