@@ -82,6 +82,12 @@ pub enum BenchCommand {
         /// Loopback TCP port of the Zenoh link.
         #[arg(long, default_value_t = 17447)]
         port: u16,
+        /// Also project this run's iteration time onto 1, 2, 4 and 8 hosts.
+        #[arg(long)]
+        run: Option<PathBuf>,
+        /// Cores of each projected host.
+        #[arg(long, default_value_t = 2)]
+        cores_per_host: usize,
         #[arg(long)]
         json: bool,
     },
@@ -186,9 +192,18 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             horizon,
             repetitions,
             port,
+            run,
+            cores_per_host,
             json,
         } => {
-            let r = crate::net::bench::run(trajectories, horizon, repetitions, port)?;
+            let mut r = crate::net::bench::run(trajectories, horizon, repetitions, port)?;
+            if let Some(dir) = &run {
+                r.projection = Some(crate::net::bench::project(
+                    dir,
+                    r.zenoh_ms / 1e3,
+                    cores_per_host.max(1),
+                )?);
+            }
             if json {
                 return super::print_json(&r);
             }
@@ -207,6 +222,22 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 r.zenoh_mb_per_s,
                 r.zenoh_ms / r.iceoryx2_ms
             );
+            if let Some(p) = &r.projection {
+                println!(
+                    "projected iteration of {} ({:.0} rollouts of {:.3} core-s, learner {:.2} s), hosts of {} cores:",
+                    run.as_ref().map_or(String::new(), |d| d.display().to_string()),
+                    p.rollouts,
+                    p.rollout_core_s,
+                    p.learner_s,
+                    p.cores_per_host
+                );
+                for row in &p.rows {
+                    println!(
+                        "  {} host(s): sampling {:6.2} s + learner {:.2} s = {:6.2} s ({:.2}×)",
+                        row.hosts, row.sampling_s, p.learner_s, row.iteration_s, row.speedup
+                    );
+                }
+            }
             Ok(())
         }
         BenchCommand::Ipc { samples, json } => {

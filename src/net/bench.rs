@@ -39,6 +39,82 @@ pub struct NetBenchReport {
     pub zenoh_ms: f64,
     /// Throughput of the Zenoh path (MB/s of wire bytes).
     pub zenoh_mb_per_s: f64,
+    /// Iteration times projected from a run's metrics (`--run`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub projection: Option<Projection>,
+}
+
+/// An iteration's time on 1, 2, 4, 8 hosts, from one run's measured rollout and learner times.
+#[derive(Debug, Clone, Serialize)]
+pub struct Projection {
+    /// Core-seconds of one rollout (the run's sampling time × the cores it used / rollouts).
+    pub rollout_core_s: f64,
+    /// Rollouts per iteration.
+    pub rollouts: f64,
+    /// The learner's serial part of an iteration (s).
+    pub learner_s: f64,
+    pub cores_per_host: usize,
+    pub rows: Vec<ProjectedHosts>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ProjectedHosts {
+    pub hosts: usize,
+    pub sampling_s: f64,
+    pub iteration_s: f64,
+    /// Against one host.
+    pub speedup: f64,
+}
+
+/// Projects the iteration time of the run in `run` onto hosts of `cores_per_host` cores: the
+/// rollouts spread over every core, the learner's part stays serial, and on more than one host
+/// the whole iteration's trajectories are charged the measured Zenoh handoff `handoff_s` (an
+/// upper bound: most of it overlaps with sampling).
+pub fn project(run: &std::path::Path, handoff_s: f64, cores_per_host: usize) -> Result<Projection> {
+    let dir = tt4_shared::run::RunDir::new(run);
+    let manifest = dir.read_manifest().map_err(anyhow::Error::msg)?;
+    let lines = tt4_learner::metrics::read(&dir.metrics())?;
+    if lines.is_empty() {
+        bail!("{}: no iterations to project from", dir.metrics().display());
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let used = manifest.workers.min(cores) as f64;
+    let n = lines.len() as f64;
+    let mut last_steps = 0;
+    let mut rollouts = 0.0;
+    for l in &lines {
+        rollouts += (l.env_steps - last_steps) as f64 / manifest.config.horizon as f64;
+        last_steps = l.env_steps;
+    }
+    let rollouts = rollouts / n;
+    let sampling = lines.iter().map(|l| l.sampling_s).sum::<f64>() / n;
+    let learner_s = lines.iter().map(|l| l.learner_s).sum::<f64>() / n;
+    let rollout_core_s = sampling * used / rollouts;
+    let time = |hosts: usize| {
+        let sampling_s = rollouts * rollout_core_s / (hosts * cores_per_host) as f64
+            + if hosts > 1 { handoff_s } else { 0.0 };
+        (sampling_s, sampling_s + learner_s)
+    };
+    let one = time(1).1;
+    let rows = [1, 2, 4, 8]
+        .into_iter()
+        .map(|hosts| {
+            let (sampling_s, iteration_s) = time(hosts);
+            ProjectedHosts {
+                hosts,
+                sampling_s,
+                iteration_s,
+                speedup: one / iteration_s,
+            }
+        })
+        .collect();
+    Ok(Projection {
+        rollout_core_s,
+        rollouts,
+        learner_s,
+        cores_per_host,
+        rows,
+    })
 }
 
 /// Measures `repetitions` handoffs of `trajectories` trajectories of `horizon` steps each way,
@@ -152,6 +228,7 @@ pub fn run(
         iceoryx2_ms: iceoryx2_s * 1e3,
         zenoh_ms: zenoh_s * 1e3,
         zenoh_mb_per_s: (per * trajectories) as f64 / zenoh_s / 1e6,
+        projection: None,
     })
 }
 
