@@ -85,6 +85,13 @@ fn pids_with(needle: &str) -> Vec<i32> {
     out
 }
 
+/// `up` with one local worker, listening on `endpoint`, plus `extra` flags.
+fn up_listening(cfg: &Path, run: &Path, endpoint: &str, extra: &[&str]) -> Child {
+    let mut args = vec!["--workers", "1", "--no-eval", "--listen", endpoint];
+    args.extend_from_slice(extra);
+    spawn(up_with(cfg, run, &args))
+}
+
 fn iterations(m: &[Value]) -> Vec<u64> {
     m.iter().map(|l| l["iteration"].as_u64().unwrap()).collect()
 }
@@ -103,19 +110,7 @@ fn one_local_and_two_joined_workers_train_exactly_as_three_local_ones() {
     let run = tmp.path().join("spread");
     // Sampling starts only once the joined host's two workers take part, so both hosts roll
     // out every iteration.
-    let up = spawn(up_with(
-        &cfg,
-        &run,
-        &[
-            "--workers",
-            "1",
-            "--no-eval",
-            "--listen",
-            &endpoint,
-            "--wait-for-workers",
-            "3",
-        ],
-    ));
+    let up = up_listening(&cfg, &run, &endpoint, &["--wait-for-workers", "3"]);
     let joined = spawn(join(
         &endpoint,
         &tmp.path().join("host-b"),
@@ -158,19 +153,7 @@ fn a_joined_host_killed_mid_run_has_its_rollouts_dealt_again_and_may_rejoin() {
     std::fs::write(&cfg, text).unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let run = tmp.path().join("run");
-    let up = spawn(up_with(
-        &cfg,
-        &run,
-        &[
-            "--workers",
-            "1",
-            "--no-eval",
-            "--listen",
-            &endpoint,
-            "--wait-for-workers",
-            "3",
-        ],
-    ));
+    let up = up_listening(&cfg, &run, &endpoint, &["--wait-for-workers", "3"]);
     let host_b = tmp.path().join("host-b");
     let mut joined = spawn(join(&endpoint, &host_b, &["--workers", "2"]));
     let t0 = Instant::now();
@@ -231,11 +214,7 @@ fn a_join_with_another_configuration_hash_is_refused_on_both_sides() {
     let cfg = tiny_config(tmp.path(), 30, "");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let run = tmp.path().join("run");
-    let up = spawn(up_with(
-        &cfg,
-        &run,
-        &["--workers", "1", "--no-eval", "--listen", &endpoint],
-    ));
+    let up = up_listening(&cfg, &run, &endpoint, &[]);
     // The bridge must be listening: retry while nothing answers at all.
     let t0 = Instant::now();
     let out = loop {
@@ -284,21 +263,12 @@ fn with_a_link_key_only_hosts_holding_it_take_part() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let run = tmp.path().join("run");
     let key_s = key.display().to_string();
-    let up = spawn(up_with(
+    let up = up_listening(
         &cfg,
         &run,
-        &[
-            "--workers",
-            "1",
-            "--no-eval",
-            "--listen",
-            &endpoint,
-            "--link-key",
-            &key_s,
-            "--wait-for-workers",
-            "2",
-        ],
-    ));
+        &endpoint,
+        &["--link-key", &key_s, "--wait-for-workers", "2"],
+    );
     let other_s = other.display().to_string();
     let out = join(
         &endpoint,

@@ -225,7 +225,8 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             if let Some(p) = &r.projection {
                 println!(
                     "projected iteration of {} ({:.0} rollouts of {:.3} core-s, learner {:.2} s), hosts of {} cores:",
-                    run.as_ref().map_or(String::new(), |d| d.display().to_string()),
+                    run.as_ref()
+                        .map_or(String::new(), |d| d.display().to_string()),
                     p.rollouts,
                     p.rollout_core_s,
                     p.learner_s,

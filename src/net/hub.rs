@@ -57,7 +57,12 @@ pub fn run(run_dir: &RunDir, listen: &str, key: Option<&Path>) -> Result<()> {
             manifest.config.conditions.len(),
         );
         let (resend, stop) = (resend.clone(), stop.clone());
-        std::thread::spawn(move || relay_out(&domain, &session, &keys, conditions, &resend, &stop))
+        std::thread::spawn(move || {
+            stop_all_on_error(
+                &stop,
+                relay_out(&domain, &session, &keys, conditions, &resend, &stop),
+            )
+        })
     };
     let inn = {
         let (domain, session, keys, manifest) = (
@@ -67,7 +72,9 @@ pub fn run(run_dir: &RunDir, listen: &str, key: Option<&Path>) -> Result<()> {
             manifest.clone(),
         );
         let stop = stop.clone();
-        std::thread::spawn(move || relay_in(&domain, &session, &keys, &manifest, &stop))
+        std::thread::spawn(move || {
+            stop_all_on_error(&stop, relay_in(&domain, &session, &keys, &manifest, &stop))
+        })
     };
     info!(%listen, config_hash = handshake::config_hash(&manifest.config), "bridge up");
     let admitted = admit(&manifest, &domain, &session, &keys, &resend, &stop);
@@ -84,6 +91,16 @@ pub fn run(run_dir: &RunDir, listen: &str, key: Option<&Path>) -> Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("closing the Zenoh link: {e}"))?;
     admitted
+}
+
+/// A relay that fails stops the whole bridge, which exits with its error: the supervisor
+/// restarts it, and the joined hosts, seeing the run's host leave, stop rather than sample into
+/// a relay that no longer delivers.
+fn stop_all_on_error(stop: &AtomicBool, result: Result<()>) -> Result<()> {
+    if result.is_err() {
+        stop.store(true, Ordering::SeqCst);
+    }
+    result
 }
 
 /// iceoryx2 → Zenoh: what the learner publishes, once per joined host; everything last sent is
