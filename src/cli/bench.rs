@@ -67,6 +67,30 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One iteration's trajectories handed from a joined host to the learner over Zenoh on
+    /// loopback (through the real bridges) vs inside one host over iceoryx2, in one run.
+    Net {
+        /// Trajectories per iteration (12 conditions × 15 rollouts).
+        #[arg(long, default_value_t = 180)]
+        trajectories: usize,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 50)]
+        horizon: usize,
+        /// Timed handoffs per path (the median is reported).
+        #[arg(long, default_value_t = 10)]
+        repetitions: usize,
+        /// Loopback TCP port of the Zenoh link.
+        #[arg(long, default_value_t = 17447)]
+        port: u16,
+        /// Also project this run's iteration time onto 1, 2, 4 and 8 hosts.
+        #[arg(long)]
+        run: Option<PathBuf>,
+        /// Cores of each projected host.
+        #[arg(long, default_value_t = 2)]
+        cores_per_host: usize,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
@@ -161,6 +185,60 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 "sensor frame encode + decode: {:.2} µs with HMAC-SHA256, {:.2} µs without",
                 c.hmac_sha256_us, c.none_us
             );
+            Ok(())
+        }
+        BenchCommand::Net {
+            trajectories,
+            horizon,
+            repetitions,
+            port,
+            run,
+            cores_per_host,
+            json,
+        } => {
+            let mut r = crate::net::bench::run(trajectories, horizon, repetitions, port)?;
+            if let Some(dir) = &run {
+                r.projection = Some(crate::net::bench::project(
+                    dir,
+                    r.zenoh_ms / 1e3,
+                    cores_per_host.max(1),
+                )?);
+            }
+            if json {
+                return super::print_json(&r);
+            }
+            println!(
+                "{} trajectories of {} steps ({:.1} MB on the wire, {} B each), median of {}:",
+                r.trajectories,
+                r.horizon,
+                r.wire_bytes_per_iteration as f64 / 1e6,
+                r.wire_bytes_per_trajectory,
+                r.repetitions
+            );
+            println!("  iceoryx2, one host:            {:8.2} ms", r.iceoryx2_ms);
+            println!(
+                "  Zenoh bridges, loopback TCP:   {:8.2} ms ({:.0} MB/s, {:.1}× iceoryx2)",
+                r.zenoh_ms,
+                r.zenoh_mb_per_s,
+                r.zenoh_ms / r.iceoryx2_ms
+            );
+            if let Some(p) = &r.projection {
+                println!(
+                    "projected iteration of {} ({:.0} rollouts of {:.3} core-s, learner {:.2} s), hosts of {} cores:",
+                    run.as_ref()
+                        .map_or(String::new(), |d| d.display().to_string()),
+                    p.rollouts,
+                    p.rollout_core_s,
+                    p.learner_s,
+                    p.cores_per_host
+                );
+                for row in &p.rows {
+                    println!(
+                        "  {} host(s): sampling {:6.2} s + learner {:.2} s = {:6.2} s ({:.2}×)",
+                        row.hosts, row.sampling_s, p.learner_s, row.iteration_s, row.speedup
+                    );
+                }
+            }
             Ok(())
         }
         BenchCommand::Ipc { samples, json } => {
