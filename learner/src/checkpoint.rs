@@ -22,12 +22,12 @@
 
 mod manifest;
 
+use crate::dynamics::SampleWindow;
 use crate::mdgps::{Mdgps, StepMemory, TrainingCost};
 use anyhow::{Context, Result, bail, ensure};
 use faer::{Col, Mat};
 use manifest::{FORMAT, MANIFEST, Manifest, VERSION, read_verified, sha256_hex, sync_dir};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-use std::collections::VecDeque;
 use std::path::Path;
 use tt4_shared::config::TrainConfig;
 use tt4_shared::linear_gaussian::LinearGaussian;
@@ -152,8 +152,8 @@ impl Mdgps {
             t.push_mats(format!("local.{m}.chol_cov"), lg.chol_cov());
             t.push_mats(format!("local.{m}.inv_cov"), lg.inv_cov());
         }
-        for (m, w) in self.window.iter().enumerate() {
-            for (j, (x, u)) in w.iter().enumerate() {
+        for m in 0..self.window.conditions() {
+            for (j, (x, u)) in self.window.trajectories(m).enumerate() {
                 t.push_mats(format!("window.{m}.{j}.x"), std::slice::from_ref(x));
                 t.push_mats(format!("window.{m}.{j}.u"), std::slice::from_ref(u));
             }
@@ -264,13 +264,13 @@ impl Mdgps {
             }
             local.push(lg);
         }
-        let mut window = vec![VecDeque::new(); m_];
-        for (m, w) in window.iter_mut().enumerate() {
+        let mut window = SampleWindow::new(m_, config.dynamics.prior.max_samples);
+        for m in 0..m_ {
             let mut j = 0;
             while r.tensors.tensor(&format!("window.{m}.{j}.x")).is_ok() {
                 let x = r.mats(&format!("window.{m}.{j}.x"), 1, t_, DX)?.remove(0);
                 let u = r.mats(&format!("window.{m}.{j}.u"), 1, t_, DU)?.remove(0);
-                w.push_back((x, u));
+                window.push(m, x, u);
                 j += 1;
             }
         }

@@ -7,7 +7,8 @@
 //! - **One prior for all conditions**: the reference keeps one GMM per condition; here one GMM
 //!   covers the recent samples of every condition, so each condition's fit borrows the transitions
 //!   seen from the other bases. `max_samples` therefore counts trajectories *per condition*, and
-//!   we keep `max_samples` of them (the reference keeps `max_samples − 1`, an off-by-one).
+//!   the [`SampleWindow`] keeps `max_samples` of them (the reference keeps `max_samples − 1`, an
+//!   off-by-one).
 //! - **Regularisation**: the reference assigns the scalar to the whole (dX+dU)² block, a rank-one
 //!   all-ones matrix; we add `regularisation · I` to the [x; u] block, the ridge it was meant to be.
 //! - **Conditioning mean**: kept. f_t is conditioned on the empirical mean, not the NIW posterior
@@ -31,7 +32,6 @@ use faer::linalg::triangular_solve::{
 };
 use faer::{Accum, Col, ColMut, Mat, MatRef, Par};
 use rayon::prelude::*;
-use std::collections::VecDeque;
 
 /// Fitted time-varying linear-Gaussian dynamics of one condition.
 ///
@@ -57,15 +57,9 @@ pub const INITIAL_STATE_VAR: f64 = 1e-6;
 pub use tt4_shared::config::PriorParams as DynamicsPriorConfig;
 
 mod conditional;
+mod window;
 pub use conditional::{ConditionalFit, MIN_RELATIVE_PIVOT, NotPositiveDefinite};
-
-/// One trajectory of a condition: states x (T × dX) and actions u (T × dU).
-#[derive(Clone, Copy, Debug)]
-pub struct SampleRef<'a> {
-    pub condition: usize,
-    pub x: MatRef<'a, f64>,
-    pub u: MatRef<'a, f64>,
-}
+pub use window::SampleWindow;
 
 /// The samples of one condition, for [`fit_dynamics_conditions`].
 #[derive(Clone, Copy, Debug)]
@@ -95,8 +89,9 @@ pub struct DynamicsPrior {
     pub config: DynamicsPriorConfig,
     gmm: Gmm,
     dims: Option<(usize, usize)>,
-    /// Stored (x, u) trajectories, oldest first, per condition.
-    stored: Vec<VecDeque<(Mat<f64>, Mat<f64>)>>,
+    /// Per condition, the mean and floored variance of x_0 over its trajectories in the window
+    /// of the last update; None for a condition without any.
+    x0_moments: Vec<Option<(Col<f64>, Col<f64>)>>,
 }
 
 impl DynamicsPrior {
@@ -105,7 +100,7 @@ impl DynamicsPrior {
             config,
             gmm: Gmm::new(2, seed),
             dims: None,
-            stored: Vec::new(),
+            x0_moments: Vec::new(),
         }
     }
 
@@ -117,53 +112,35 @@ impl DynamicsPrior {
         &self.gmm
     }
 
-    /// Trajectories currently stored for `condition`.
-    pub fn num_stored(&self, condition: usize) -> usize {
-        self.stored.get(condition).map_or(0, VecDeque::len)
-    }
-
-    /// Stores `samples`, drops the oldest beyond `max_samples` per condition and refits the GMM
-    /// (warm start unless the cluster count changes). Clusters are fitted in parallel.
-    pub fn update(&mut self, samples: &[SampleRef<'_>]) -> Result<EmReport, DynamicsError> {
+    /// Refits the GMM (warm start unless the cluster count changes) to the transitions of every
+    /// trajectory in `window`, and takes each condition's initial-state moments from it. The
+    /// window is read in place; the prior keeps none of it. Clusters are fitted in parallel.
+    pub fn update(&mut self, window: &SampleWindow) -> Result<EmReport, DynamicsError> {
         let dims = self
             .dims
-            .or(samples.first().map(|s| (s.x.ncols(), s.u.ncols())));
-        for s in samples {
-            let (dx, du) = dims.expect("samples is not empty");
-            if s.x.ncols() != dx
-                || s.u.ncols() != du
-                || s.x.nrows() != s.u.nrows()
-                || s.x.nrows() < 2
-            {
-                let (x, u) = (s.x.shape(), s.u.shape());
+            .or(window.all().next().map(|(x, u)| (x.ncols(), u.ncols())));
+        for (x, u) in window.all() {
+            let (dx, du) = dims.expect("the window is not empty");
+            if x.ncols() != dx || u.ncols() != du || x.nrows() != u.nrows() || x.nrows() < 2 {
+                let (x, u) = (x.shape(), u.shape());
                 let msg = format!("sample x {x:?}, u {u:?}; prior has dX = {dx}, dU = {du}, T ≥ 2");
                 return Err(DynamicsError::Shape(msg));
             }
         }
         self.dims = dims;
-        for s in samples {
-            if self.stored.len() <= s.condition {
-                self.stored.resize_with(s.condition + 1, VecDeque::new);
-            }
-            let kept = &mut self.stored[s.condition];
-            kept.push_back((s.x.to_owned(), s.u.to_owned()));
-            while kept.len() > self.config.max_samples.max(1) {
-                kept.pop_front();
-            }
-        }
         let (dx, du) = self.dims.ok_or(DynamicsError::TooFewSamples(0))?;
-        let trajectories = || self.stored.iter().flatten();
-        let rows: usize = trajectories().map(|(x, _)| x.nrows() - 1).sum();
+        self.x0_moments = (0..window.conditions())
+            .map(|m| {
+                let x0: Vec<_> = window.trajectories(m).map(|(x, _)| x.as_ref()).collect();
+                (!x0.is_empty()).then(|| initial_moments(&x0))
+            })
+            .collect();
+        let rows: usize = window.all().map(|(x, _)| x.nrows() - 1).sum();
         let mut data = Mat::<f64>::zeros(rows, 2 * dx + du);
         let mut r = 0;
-        for (x, u) in trajectories() {
+        for (x, u) in window.all() {
             for t in 0..x.nrows() - 1 {
-                write_transition(
-                    x.as_ref(),
-                    u.as_ref(),
-                    t,
-                    data.as_mut().row_mut(r).transpose_mut(),
-                );
+                write_transition(x, u, t, data.as_mut().row_mut(r).transpose_mut());
                 r += 1;
             }
         }
@@ -180,18 +157,17 @@ impl DynamicsPrior {
         Ok(prior)
     }
 
-    /// The NIW prior on x_0 of `condition` from its stored trajectories: μ0 = their mean x_0,
-    /// Φ = n0·diag(max(var, 1e-6)), m = n0 = dX·strength. None if nothing is stored.
+    /// The NIW prior on x_0 of `condition` from its trajectories in the window of the last
+    /// update: μ0 = their mean x_0, Φ = n0·diag(max(var, 1e-6)), m = n0 = dX·strength. None
+    /// if the window held none.
     pub fn initial_state(&self, condition: usize) -> Option<NiwPrior> {
-        let kept = self.stored.get(condition).filter(|k| !k.is_empty())?;
-        let x0: Vec<_> = kept.iter().map(|(x, _)| x.as_ref()).collect();
-        let (mu0, var) = initial_moments(&x0);
+        let (mu0, var) = self.x0_moments.get(condition)?.as_ref()?;
         let n0 = var.nrows() as f64 * self.config.strength;
         let phi = Mat::from_fn(var.nrows(), var.nrows(), |i, j| {
             if i == j { n0 * var[i] } else { 0.0 }
         });
         Some(NiwPrior {
-            mu0,
+            mu0: mu0.clone(),
             phi,
             m: n0,
             n0,

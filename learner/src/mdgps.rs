@@ -40,13 +40,11 @@
 mod steps;
 
 use crate::c_step::{self, CStepProblem, StepAdjustCosts};
-use crate::dynamics::LinearDynamics;
+use crate::dynamics::{LinearDynamics, SampleWindow};
 use crate::pi2::{Pi2Problem, pi2_update_conditions};
 use anyhow::{Context, Result};
-use faer::Mat;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
 use std::time::Instant;
 use steps::{ConditionBatch, PolicyShift, SEED_POLICY_INIT};
 use tt4_shared::config::{Algorithm, Pi2Feedback, TrainConfig};
@@ -117,8 +115,9 @@ pub struct Mdgps {
     pub(crate) eta: Vec<f64>,
     pub(crate) step_mult: Vec<f64>,
     pub(crate) memory: Option<StepMemory>,
-    /// (x: T × dX, u: T × dU) of the last `dynamics.prior.max_samples` samples per condition.
-    pub(crate) window: Vec<VecDeque<(Mat<f64>, Mat<f64>)>>,
+    /// The last `dynamics.prior.max_samples` trajectories of each condition, which the dynamics
+    /// prior is fitted to.
+    pub(crate) window: SampleWindow,
 }
 
 /// The new local controllers of a C-step, with its KL (MDGPS) and convergence per condition.
@@ -166,7 +165,7 @@ impl Mdgps {
             eta: vec![1.0; m],
             step_mult: vec![1.0; m],
             memory: None,
-            window: vec![VecDeque::new(); m],
+            window: SampleWindow::new(m, config.dynamics.prior.max_samples),
         })
     }
 

@@ -4,8 +4,8 @@
 //! ([`REFERENCE_GMM_UPDATE_PER_CONDITION_S`], [`REFERENCE_DYNAMICS_FIT_PER_CONDITION_S`]).
 
 use crate::dynamics::{
-    ConditionSamples, DynamicsPrior, DynamicsPriorConfig, LinearDynamics, SampleRef, fit_dynamics,
-    fit_dynamics_conditions,
+    ConditionSamples, DynamicsPrior, DynamicsPriorConfig, LinearDynamics, SampleWindow,
+    fit_dynamics, fit_dynamics_conditions,
 };
 use crate::gmm::EmReport;
 use faer::{Col, ColRef, Mat, MatRef};
@@ -220,17 +220,13 @@ fn time_min<R>(repeats: usize, mut f: impl FnMut() -> R) -> (f64, f64, R) {
     (wall, cpu, out.expect("at least one run"))
 }
 
-/// Borrowed views of per-condition (x, u) trajectories, tagged with their condition.
-pub(crate) fn sample_refs(batch: &[Vec<(Mat<f64>, Mat<f64>)>]) -> Vec<SampleRef<'_>> {
-    let per = batch.iter().enumerate();
-    per.flat_map(|(m, s)| {
-        s.iter().map(move |(x, u)| SampleRef {
-            condition: m,
-            x: x.as_ref(),
-            u: u.as_ref(),
-        })
-    })
-    .collect()
+/// Appends the (x, u) trajectories of each condition m = `batch[m]` to `window`.
+pub(crate) fn extend_window(window: &mut SampleWindow, batch: &[Vec<(Mat<f64>, Mat<f64>)>]) {
+    for (m, trajectories) in batch.iter().enumerate() {
+        for (x, u) in trajectories {
+            window.push(m, x.clone(), u.clone());
+        }
+    }
 }
 
 /// Runs the benchmark. Panics if a fit fails (synthetic data is always well-posed).
@@ -240,23 +236,26 @@ pub fn run(config: &DynamicsBenchConfig) -> DynamicsBenchReport {
     let gen_batch =
         |seed| sys.sample_conditions(c.conditions, c.samples_per_condition, c.horizon, 0.05, seed);
     let (first, second) = (gen_batch(c.seed + 1), gen_batch(c.seed + 2));
-    let (first_refs, second_refs) = (sample_refs(&first), sample_refs(&second));
     let prior_cfg = DynamicsPriorConfig::default();
+    let mut window = SampleWindow::new(c.conditions, prior_cfg.max_samples);
+    extend_window(&mut window, &first);
 
     let (cold_s, cold_cpu, (cold_em, _)) = time_min(c.repeats, || {
         let mut prior = DynamicsPrior::new(prior_cfg, c.seed);
-        (prior.update(&first_refs).expect("cold GMM update"), prior)
+        (prior.update(&window).expect("cold GMM update"), prior)
     });
     let mut prior = DynamicsPrior::new(prior_cfg, c.seed);
-    prior.update(&first_refs).expect("cold GMM update");
+    prior.update(&window).expect("cold GMM update");
+    extend_window(&mut window, &second);
     let (warm_s, warm_cpu, (warm_em, prior)) = time_min(c.repeats, || {
         let mut p = prior.clone();
-        (p.update(&second_refs).expect("warm GMM update"), p)
+        (p.update(&window).expect("warm GMM update"), p)
     });
+    let mut one = SampleWindow::new(1, prior_cfg.max_samples);
+    extend_window(&mut one, &first[..1]);
     let (one_s, one_cpu, one_em) = time_min(c.repeats, || {
         let mut p = DynamicsPrior::new(prior_cfg, c.seed);
-        p.update(&first_refs[..c.samples_per_condition])
-            .expect("one-condition GMM update")
+        p.update(&one).expect("one-condition GMM update")
     });
 
     let xs: Vec<Vec<MatRef<'_, f64>>> = second
@@ -284,10 +283,7 @@ pub fn run(config: &DynamicsBenchConfig) -> DynamicsBenchReport {
     DynamicsBenchReport {
         config: c,
         rayon_threads: rayon::current_num_threads(),
-        gmm_points: (0..c.conditions)
-            .map(|m| prior.num_stored(m))
-            .sum::<usize>()
-            * (c.horizon - 1),
+        gmm_points: (0..c.conditions).map(|m| window.count(m)).sum::<usize>() * (c.horizon - 1),
         gmm_dim: gmm.dim(),
         gmm_clusters: gmm.num_clusters(),
         gmm_update_all_cold_s: cold_s,

@@ -1,10 +1,13 @@
 use super::*;
-use crate::bench::dynamics::{SyntheticLinearSystem, relative_fm_error, sample_refs};
+use crate::bench::dynamics::{SyntheticLinearSystem, extend_window, relative_fm_error};
 
 type Batch = Vec<Vec<(Mat<f64>, Mat<f64>)>>;
 
-fn refs(batch: &Batch) -> Vec<SampleRef<'_>> {
-    sample_refs(batch)
+/// The window of the default prior over `batch`.
+fn window(batch: &Batch) -> SampleWindow {
+    let mut w = SampleWindow::new(batch.len(), DynamicsPriorConfig::default().max_samples);
+    extend_window(&mut w, batch);
+    w
 }
 
 fn fit(
@@ -51,7 +54,7 @@ fn fit_recovers_linear_system_with_error_falling_in_n() {
         .map(|&n| {
             let batch = sys.sample_conditions(1, n, 10, 1.0, n as u64);
             let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 2);
-            prior.update(&refs(&batch)).unwrap();
+            prior.update(&window(&batch)).unwrap();
             let dynamics = fit(&batch, 0, &prior, 1e-6).unwrap();
             let fv_err = dynamics.fv[..9]
                 .iter()
@@ -85,7 +88,7 @@ fn prior_keeps_fit_with_fewer_samples_than_dimensions_well_posed() {
         Err(DynamicsError::NotPositiveDefinite { t: 0 })
     ));
     let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 6);
-    prior.update(&refs(&batch)).unwrap();
+    prior.update(&window(&batch)).unwrap();
     let dynamics = fit(&batch, 0, &prior, 0.0).unwrap();
     let err = relative_fm_error(&dynamics, sys.fm().as_ref());
     assert!(err < 0.1, "F error with prior {err}");
@@ -99,7 +102,7 @@ fn chunked_grouped_priors_equal_one_inference_per_step() {
     let sys = SyntheticLinearSystem::random(3, 2, 0.05, 20);
     let batch = sys.sample_conditions(2, 6, 12, 0.5, 21);
     let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 22);
-    prior.update(&refs(&batch)).unwrap();
+    prior.update(&window(&batch)).unwrap();
     let (n, steps) = (6, 11);
     let pts = Mat::from_fn(n * steps, 8, |r, j| {
         let (x, u) = &batch[0][r % n];
@@ -130,7 +133,7 @@ fn initial_state_is_the_niw_posterior_of_this_condition() {
     let sys = SyntheticLinearSystem::random(3, 1, 0.01, 8);
     let batch = sys.sample_conditions(2, 5, 4, 0.3, 9);
     let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 1);
-    prior.update(&refs(&batch)).unwrap();
+    prior.update(&window(&batch)).unwrap();
     let dynamics = fit(&batch, 1, &prior, 1e-6).unwrap();
     let x0: Vec<_> = batch[1].iter().map(|(x, _)| x.as_ref()).collect();
     let (mean, var) = initial_moments(&x0);
@@ -145,7 +148,7 @@ fn initial_state_is_the_niw_posterior_of_this_condition() {
 }
 
 #[test]
-fn prior_keeps_the_most_recent_max_samples_per_condition() {
+fn the_window_keeps_the_most_recent_max_samples_per_condition() {
     let sys = SyntheticLinearSystem::random(2, 1, 0.01, 3);
     let batch = sys.sample_conditions(2, 7, 5, 0.1, 4);
     let config = DynamicsPriorConfig {
@@ -153,12 +156,17 @@ fn prior_keeps_the_most_recent_max_samples_per_condition() {
         min_samples_per_cluster: 10,
         ..Default::default()
     };
+    let mut window = SampleWindow::new(2, config.max_samples);
+    let (early, late) = batch[1].split_at(2);
+    extend_window(&mut window, &[batch[0].clone(), early.to_vec()]);
+    assert_eq!((window.count(0), window.count(1)), (5, 2));
     let mut prior = DynamicsPrior::new(config, 0);
-    let r = refs(&batch);
-    prior.update(&r[..9]).unwrap();
-    assert_eq!((prior.num_stored(0), prior.num_stored(1)), (5, 2));
-    prior.update(&r[9..]).unwrap();
-    assert_eq!((prior.num_stored(0), prior.num_stored(1)), (5, 5));
+    prior.update(&window).unwrap();
+    for (x, u) in late {
+        window.push(1, x.clone(), u.clone());
+    }
+    assert_eq!((window.count(0), window.count(1)), (5, 5));
+    prior.update(&window).unwrap();
     // 10 trajectories × 4 transitions / 10 per cluster.
     assert_eq!(prior.gmm().num_clusters(), 4);
     let p0 = prior.initial_state(0).unwrap();
@@ -171,7 +179,7 @@ fn conditions_in_parallel_equal_sequential_fits() {
     let sys = SyntheticLinearSystem::random(5, 2, 0.02, 10);
     let batch = sys.sample_conditions(3, 8, 6, 0.5, 11);
     let mut prior = DynamicsPrior::new(DynamicsPriorConfig::default(), 12);
-    prior.update(&refs(&batch)).unwrap();
+    prior.update(&window(&batch)).unwrap();
     let xs: Vec<Vec<_>> = batch
         .iter()
         .map(|s| s.iter().map(|(x, _)| x.as_ref()).collect())

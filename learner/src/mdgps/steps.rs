@@ -3,7 +3,7 @@
 
 use super::Mdgps;
 use crate::cost_expansion::{QuadraticCost, Samples, expand_cost};
-use crate::dynamics::{ConditionSamples, DynamicsPrior, SampleRef};
+use crate::dynamics::{ConditionSamples, DynamicsPrior};
 use crate::dynamics::{LinearDynamics, fit_dynamics_conditions};
 use crate::policy_fit::{PolicyPrior, fit_policy_linearisation};
 use crate::sstep::{self, SStepReport};
@@ -124,37 +124,24 @@ impl Mdgps {
         Ok(batch)
     }
 
-    /// Step 2: refit the dynamics prior on the window, then fit each condition's dynamics.
+    /// Step 2: the batch joins the window, the dynamics prior is refitted on the window, then
+    /// each condition's dynamics are fitted to its batch.
     pub(super) fn fit_dynamics(&mut self, batch: &[ConditionBatch]) -> Result<Vec<LinearDynamics>> {
         let t_ = self.config.horizon;
-        let keep = self.config.dynamics.prior.max_samples;
-        for (w, b) in self.window.iter_mut().zip(batch) {
+        for (m, b) in batch.iter().enumerate() {
             for (x, u) in b.x_refs(t_).into_iter().zip(b.u_refs(t_)) {
-                w.push_back((x.to_owned(), u.to_owned()));
-            }
-            while w.len() > keep {
-                w.pop_front();
+                self.window.push(m, x.to_owned(), u.to_owned());
             }
         }
-        let refs: Vec<SampleRef> = self
-            .window
-            .iter()
-            .enumerate()
-            .flat_map(|(m, w)| {
-                w.iter().map(move |(x, u)| SampleRef {
-                    condition: m,
-                    x: x.as_ref(),
-                    u: u.as_ref(),
-                })
-            })
-            .collect();
         let seed = self.seed(SEED_DYNAMICS_PRIOR, 0);
         let mut prior = DynamicsPrior::new(self.config.dynamics.prior, seed);
-        let rows: usize = self.window.iter().map(|w| w.len() * (t_ - 1)).sum();
+        let rows = self.window.all().count() * (t_ - 1);
         let fewest = batch.iter().map(|b| b.n).min().unwrap_or(0);
         let strength = self.config.dynamics.prior.strength;
         if prior_is_proper(rows, 2 * DX + DU, fewest, strength) {
-            prior.update(&refs).context("dynamics prior (GMM) update")?;
+            prior
+                .update(&self.window)
+                .context("dynamics prior (GMM) update")?;
         }
         let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.x_refs(t_)).collect();
         let us: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.u_refs(t_)).collect();
