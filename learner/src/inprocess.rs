@@ -1,15 +1,18 @@
 //! Sampling and training in one process: every condition's rollouts run with rayon through the
 //! same [`Sampler`] the worker processes use, invalid rollouts are dropped and counted (with the
-//! same replacement rounds as the cluster), and [`Mdgps::iterate`] learns from the rest. Used by
+//! same replacement rounds as the cluster), the rest are copied into their condition's
+//! [`SampleStore`] as the cluster's learner copies them out of shared memory, and
+//! [`Mdgps::iterate`] learns from the stores. Used by
 //! unit tests, tuning (`examples/train.rs`) and `tt4-cluster study`; the multiprocess cluster runs
 //! the same iteration on samples gathered over shared memory.
 
 use crate::mdgps::{IterationReport, Mdgps};
+use crate::samples::SampleStore;
 use anyhow::Result;
 use rayon::prelude::*;
 use serde::Serialize;
 use tt4_shared::config::TrainConfig;
-use tt4_shared::rollout::{RolloutSummary, Trajectory, TrajectoryView};
+use tt4_shared::rollout::{RolloutSummary, Trajectory};
 use tt4_shared::sampling::{self, SamplingError};
 
 /// One iteration as seen in-process: the learner's report and what the rollouts did.
@@ -32,21 +35,12 @@ pub struct Sampler {
     inner: sampling::Sampler,
 }
 
-/// The samples of one iteration: `valid[m]` are condition m's valid trajectories.
+/// The samples of one iteration: `valid[m]` holds condition m's valid trajectories, as
+/// [`Mdgps::iterate`] takes them.
 pub struct IterationSamples {
-    pub valid: Vec<Vec<Trajectory>>,
+    pub valid: Vec<SampleStore>,
     pub rejected: usize,
     pub distance_m: Vec<f64>,
-}
-
-impl IterationSamples {
-    /// The valid samples as the learner takes them ([`Mdgps::iterate`]).
-    pub fn views(&self) -> Vec<Vec<&dyn TrajectoryView>> {
-        self.valid
-            .iter()
-            .map(|v| v.iter().map(|t| t as &dyn TrajectoryView).collect())
-            .collect()
-    }
 }
 
 impl Sampler {
@@ -65,7 +59,10 @@ impl Sampler {
         let m_ = config.conditions.len();
         let all: Vec<usize> = (0..m_).collect();
         self.inner.prepare(&plan, learner.policy(), &all)?;
-        let mut valid: Vec<Vec<Trajectory>> = (0..m_).map(|_| Vec::new()).collect();
+        let dim_o = self.inner.observation_space().dim();
+        let mut valid: Vec<SampleStore> = (0..m_)
+            .map(|_| SampleStore::new(config.horizon, dim_o))
+            .collect();
         let mut distance = vec![0.0; m_];
         let mut rejected = 0;
         let need = learner.min_valid_samples();
@@ -82,9 +79,9 @@ impl Sampler {
                     continue;
                 }
                 distance[m] += summary.distance_m;
-                valid[m].push(traj);
+                valid[m].push(&traj)?;
             }
-            Ok(valid.iter().map(Vec::len).collect())
+            Ok(valid.iter().map(SampleStore::len).collect())
         })?;
         for (d, v) in distance.iter_mut().zip(&valid) {
             *d /= v.len().max(1) as f64;
@@ -139,7 +136,7 @@ pub fn continue_in_process(
     let mut iterations = Vec::new();
     while learner.iteration() < learner.config().iterations {
         let samples = sampler.sample(&learner)?;
-        let report = learner.iterate(&samples.views(), samples.rejected)?;
+        let report = learner.iterate(&samples.valid, samples.rejected)?;
         let summary = IterationSummary {
             report,
             distance_m: samples.distance_m,

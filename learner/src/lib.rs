@@ -11,6 +11,7 @@
 //! - [`pi2`]: PI² update of a linear-Gaussian controller (PIGPS C-step).
 //! - [`sstep`]: the S-step: supervised, precision-weighted training of the global MLP policy.
 //! - [`lqr`]: the LQR baseline controller for the TT-4 (linearised about the rest pose on each base).
+//! - [`samples`]: a condition's samples of an iteration, copied once into contiguous arrays.
 //! - [`mdgps`]: one MDGPS / PIGPS iteration, top to bottom, as in the paper's Algorithm 1.
 //! - [`checkpoint`]: the learner's whole training state on disk (atomic writes).
 //! - [`metrics`]: `metrics.jsonl`, one typed line per iteration, crash-safe across resumes.
@@ -32,4 +33,5 @@ pub mod metrics;
 pub mod pi2;
 pub mod policy_fit;
 pub mod process;
+pub mod samples;
 pub mod sstep;

@@ -42,6 +42,7 @@ mod steps;
 use crate::c_step::{self, CStepProblem, StepAdjustCosts};
 use crate::dynamics::{LinearDynamics, SampleWindow};
 use crate::pi2::{Pi2Problem, pi2_update_conditions};
+use crate::samples::SampleStore;
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -51,7 +52,6 @@ use tt4_shared::config::{Algorithm, Pi2Feedback, TrainConfig};
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::obs::ObservationSpace;
-use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::state::ACTION_DIM as DU;
 
@@ -211,21 +211,14 @@ impl Mdgps {
     /// Steps 1–2 alone on `samples[m]`, the valid samples of condition m: the dynamics the
     /// C-step would use, fitted exactly as in [`Self::iterate`] (the window keeps the samples).
     /// For measuring the fit, see [`crate::bench::dynamics_error`].
-    pub fn fit_dynamics_to(
-        &mut self,
-        samples: &[Vec<&dyn TrajectoryView>],
-    ) -> Result<Vec<LinearDynamics>> {
+    pub fn fit_dynamics_to(&mut self, samples: &[SampleStore]) -> Result<Vec<LinearDynamics>> {
         let batch = self.evaluate_cost(samples)?;
         self.fit_dynamics(&batch)
     }
 
     /// One iteration on `samples[m]`, the valid samples of condition m (`rejected` were dropped
     /// by the caller as invalid rollouts).
-    pub fn iterate(
-        &mut self,
-        samples: &[Vec<&dyn TrajectoryView>],
-        rejected: usize,
-    ) -> Result<IterationReport> {
+    pub fn iterate(&mut self, samples: &[SampleStore], rejected: usize) -> Result<IterationReport> {
         let mdgps = self.config.algorithm == Algorithm::Mdgps;
         let mut sec = StepSeconds::default();
         // 1. The cost of the samples and its quadratic model.
@@ -273,7 +266,7 @@ impl Mdgps {
             c_step_failed: c.failed,
             s_step_loss_start: s.loss_start,
             s_step_loss: s.loss_end,
-            samples_used: batch.iter().map(|b| b.n).sum(),
+            samples_used: batch.iter().map(ConditionBatch::n).sum(),
             samples_rejected: rejected,
             seconds: sec,
         })
@@ -358,7 +351,7 @@ impl Mdgps {
         let problems: Vec<Pi2Problem> = (0..batch.len())
             .map(|m| Pi2Problem {
                 prev: &self.local[m],
-                samples: batch[m].samples(self.config.horizon),
+                samples: batch[m].samples.xu(),
                 costs: &batch[m].cs,
             })
             .collect();

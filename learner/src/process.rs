@@ -1,31 +1,34 @@
 //! The learner process: per iteration it publishes the policy or local controllers to sample from,
-//! commands the workers, collects every (condition, sample) of the iteration — holding each
-//! trajectory in place in shared memory, tolerating duplicates from restarted workers, counting
-//! invalid rollouts and asking for replacement rounds where a condition is left short
+//! commands the workers, collects every (condition, sample) of the iteration — copying each
+//! trajectory into its condition's [`SampleStore`] as it arrives and releasing its shared memory
+//! at once, tolerating duplicates from restarted workers, counting invalid rollouts and asking
+//! for replacement rounds where a condition is left short
 //! ([`tt4_shared::sampling::rounds`]) —, runs the MDGPS iteration on them, then appends a line to
 //! `metrics.jsonl` ([`crate::metrics`]), checkpoints atomically, and prints the line on stdout for
 //! the supervisor.
 
 use crate::mdgps::Mdgps;
 use crate::metrics::{MetricsLine, MetricsLog};
+use crate::samples::SampleStore;
 use anyhow::{Context, Result, bail};
 use std::io::Write;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 use tt4_shared::ipc::{
     Command, CommandPublisher, ControllerPublisher, EventWaiter, PolicyPublisher, SamplingMode,
-    StatusSubscriber, TrajectorySample, TrajectorySubscriber, Wake,
+    StatusSubscriber, TrajectorySubscriber, Wake,
 };
-use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::run::RunDir;
 use tt4_shared::sampling::sample_in_rounds;
 use tt4_shared::state::{NODES, VEL_OFFSET};
 use tt4_shared::supervision::supervisor_gone;
 
-/// One slot of the iteration's sample table.
+/// What arrived for one (condition, sample) of the iteration.
+#[derive(Clone, Copy, PartialEq, Eq)]
 enum Slot {
     Empty,
-    Valid(TrajectorySample),
+    /// Copied into the condition's store at the sample's position.
+    Valid,
     Rejected,
 }
 
@@ -99,8 +102,12 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
             SamplingMode::LocalController
         };
         // Sample: the rounds of `sampling::rounds`, each a command to the workers that own the
-        // short conditions, answered by trajectories held in place in `slots`.
+        // short conditions, answered by trajectories copied into `stores` as they arrive.
         let mut slots: Vec<Vec<Slot>> = (0..conditions).map(|_| Vec::new()).collect();
+        let dim_o = mdgps.observation_space().dim();
+        let mut stores: Vec<SampleStore> = (0..conditions)
+            .map(|_| SampleStore::new(horizon, dim_o))
+            .collect();
         let mut rejected = 0;
         let need = mdgps.min_valid_samples();
         let rounds = sample_in_rounds::<anyhow::Error>(k, conditions, samples, need, |req| {
@@ -139,17 +146,25 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
                     {
                         continue;
                     }
-                    if !matches!(slots[m][s], Slot::Empty) {
+                    if slots[m][s] != Slot::Empty {
                         continue; // a restarted worker re-sent what its predecessor delivered
                     }
-                    slots[m][s] = match h.is_valid() && sample.all_finite() {
-                        true => Slot::Valid(sample),
-                        false => {
-                            let reason = h.invalid_reason();
-                            rejected += 1;
-                            warn!(condition = m, sample = s, ?reason, "rollout rejected");
-                            Slot::Rejected
-                        }
+                    let valid = h.is_valid() && sample.all_finite();
+                    if valid {
+                        stores[m]
+                            .put(s, &sample)
+                            .with_context(|| format!("condition {m}"))?;
+                    }
+                    // The copy is all the learner keeps: the chunk returns to the worker's pool
+                    // now, not at the end of the iteration.
+                    drop(sample);
+                    slots[m][s] = if valid {
+                        Slot::Valid
+                    } else {
+                        let reason = h.invalid_reason();
+                        rejected += 1;
+                        warn!(condition = m, sample = s, ?reason, "rollout rejected");
+                        Slot::Rejected
                     };
                     filled += 1;
                 }
@@ -169,7 +184,7 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
             env_steps += (expected * horizon) as u64;
             Ok(slots
                 .iter()
-                .map(|row| row.iter().filter(|s| matches!(s, Slot::Valid(_))).count())
+                .map(|row| row.iter().filter(|&&s| s == Slot::Valid).count())
                 .collect())
         });
         match rounds {
@@ -181,28 +196,18 @@ pub fn run(run_dir: &RunDir, resume: bool, iteration_timeout: Duration) -> Resul
             Err(e) => return Err(e),
         }
         let sampling_s = t_iter.elapsed().as_secs_f64();
-        let views: Vec<Vec<&dyn TrajectoryView>> = slots
-            .iter()
-            .map(|row| {
-                row.iter()
-                    .filter_map(|s| match s {
-                        Slot::Valid(t) => Some(t as &dyn TrajectoryView),
-                        _ => None,
-                    })
-                    .collect()
-            })
-            .collect();
+        // The rejected rollouts' positions were never filled.
+        for (store, row) in stores.iter_mut().zip(&slots) {
+            store.retain(|s| row[s] == Slot::Valid);
+        }
         let period = config.sim.sim.control_period_s;
-        let dists: Vec<f64> = views
+        let dists: Vec<f64> = stores
             .iter()
-            .flatten()
-            .map(|t| sample_distance(t.x(), horizon, period))
+            .flat_map(|st| (0..st.len()).map(|i| sample_distance(st.x_of(i), horizon, period)))
             .collect();
         let mean_distance = dists.iter().sum::<f64>() / dists.len().max(1) as f64;
         let t_learn = Instant::now();
-        let report = mdgps.iterate(&views, rejected)?;
-        drop(views);
-        drop(slots);
+        let report = mdgps.iterate(&stores, rejected)?;
         let line = MetricsLine {
             iteration: k,
             wall_s: log.wall_offset_s + started.elapsed().as_secs_f64(),

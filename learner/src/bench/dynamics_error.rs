@@ -17,12 +17,12 @@
 use crate::dynamics::LinearDynamics;
 use crate::inprocess::Sampler;
 use crate::mdgps::Mdgps;
+use crate::samples::SampleStore;
 use anyhow::{Result, ensure};
 use serde::Serialize;
 use std::time::Instant;
 use tt4_shared::config::TrainConfig;
 use tt4_shared::params::TerrainKind;
-use tt4_shared::rollout::Trajectory;
 use tt4_shared::state::{ACTION_DIM as DU, REST_OFFSET, STATE_DIM as DX, VEL_OFFSET};
 
 /// XOR-ed into the run seed for the held-out rollouts.
@@ -74,13 +74,14 @@ impl Sums {
     }
 }
 
-/// The one-step residuals of `dynamics` on the trajectories `trajs` (T rows each).
-fn residual_sums(dynamics: &LinearDynamics, trajs: &[Trajectory], horizon: usize) -> Sums {
+/// The one-step residuals of `dynamics` on the trajectories of `store`.
+fn residual_sums(dynamics: &LinearDynamics, store: &SampleStore) -> Sums {
     let mut s = Sums::default();
-    for traj in trajs {
-        for t in 0..horizon - 1 {
-            let (x, u) = (&traj.x[t * DX..(t + 1) * DX], &traj.u[t * DU..(t + 1) * DU]);
-            let next = &traj.x[(t + 1) * DX..(t + 2) * DX];
+    for i in 0..store.len() {
+        let (xs, us) = (store.x_of(i), store.u_of(i));
+        for t in 0..store.horizon() - 1 {
+            let (x, u) = (&xs[t * DX..(t + 1) * DX], &us[t * DU..(t + 1) * DU]);
+            let next = &xs[(t + 1) * DX..(t + 2) * DX];
             let (fm, fv) = (&dynamics.fm[t], &dynamics.fv[t]);
             for i in 0..DX {
                 let mut pred = fv[i];
@@ -134,17 +135,16 @@ pub fn measure(
     let mut sampler = Sampler::new(&config)?;
     let fitted = sampler.sample(&learner)?;
     let held = sampler.sample(&held_learner)?;
-    let dynamics = learner.fit_dynamics_to(&fitted.views())?;
-    let t_ = config.horizon;
+    let dynamics = learner.fit_dynamics_to(&fitted.valid)?;
     let (mut in_sample, mut held_out) = (Sums::default(), Sums::default());
     let mut per_condition = Vec::new();
     for (m, d) in dynamics.iter().enumerate() {
-        in_sample.add(residual_sums(d, &fitted.valid[m], t_));
-        let h = residual_sums(d, &held.valid[m], t_);
+        in_sample.add(residual_sums(d, &fitted.valid[m]));
+        let h = residual_sums(d, &held.valid[m]);
         per_condition.push(h.relative());
         held_out.add(h);
     }
-    let count = |v: &[Vec<Trajectory>]| v.iter().map(Vec::len).sum::<usize>();
+    let count = |v: &[SampleStore]| v.iter().map(SampleStore::len).sum::<usize>();
     let distance: f64 = fitted
         .distance_m
         .iter()

@@ -2,17 +2,17 @@
 //! iteration itself reads in mdgps.rs.
 
 use super::Mdgps;
-use crate::cost_expansion::{QuadraticCost, Samples, expand_cost};
+use crate::cost_expansion::{QuadraticCost, expand_cost};
 use crate::dynamics::{ConditionSamples, DynamicsPrior};
 use crate::dynamics::{LinearDynamics, fit_dynamics_conditions};
 use crate::policy_fit::{PolicyPrior, fit_policy_linearisation};
+use crate::samples::SampleStore;
 use crate::sstep::{self, SStepReport};
 use anyhow::{Context, Result, bail};
 use faer::{Mat, MatRef};
 use rayon::prelude::*;
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpScratch;
-use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
 
 /// Seed domains, so that e.g. the S-step shuffle never equals a GMM seed.
@@ -39,12 +39,9 @@ pub(super) struct PolicyShift {
     pub(super) delta: Mat<f64>,
 }
 
-/// One condition's samples as contiguous row-major copies (row n·T + t), with the cost model.
-pub(super) struct ConditionBatch {
-    pub(super) n: usize,
-    pub(super) x: Vec<f64>,
-    pub(super) u: Vec<f64>,
-    pub(super) o: Vec<f64>,
+/// One condition's samples, borrowed from its store, with their cost model.
+pub(super) struct ConditionBatch<'a> {
+    pub(super) samples: &'a SampleStore,
     pub(super) quadratic: QuadraticCost,
     /// True per-step costs, `cs[n·T + t]`.
     pub(super) cs: Vec<f64>,
@@ -52,76 +49,57 @@ pub(super) struct ConditionBatch {
     pub(super) mc_cost: f64,
 }
 
-impl ConditionBatch {
-    pub(super) fn samples(&self, t_: usize) -> Samples<'_> {
-        Samples::new(self.n, t_, DX, DU, &self.x, &self.u)
-    }
-    pub(super) fn x_refs(&self, t_: usize) -> Vec<MatRef<'_, f64>> {
-        self.x
-            .chunks_exact(t_ * DX)
-            .map(|c| MatRef::from_row_major_slice(c, t_, DX))
-            .collect()
-    }
-    pub(super) fn u_refs(&self, t_: usize) -> Vec<MatRef<'_, f64>> {
-        self.u
-            .chunks_exact(t_ * DU)
-            .map(|c| MatRef::from_row_major_slice(c, t_, DU))
-            .collect()
+impl ConditionBatch<'_> {
+    /// Number of samples.
+    pub(super) fn n(&self) -> usize {
+        self.samples.len()
     }
 }
 
 impl Mdgps {
-    /// Step 1: contiguous copies, the sample-averaged quadratic cost model and the true costs.
-    pub(super) fn evaluate_cost(
+    /// Step 1: the sample-averaged quadratic cost model and the true costs of each condition's
+    /// samples, read in place from its store.
+    pub(super) fn evaluate_cost<'a>(
         &self,
-        samples: &[Vec<&dyn TrajectoryView>],
-    ) -> Result<Vec<ConditionBatch>> {
+        stores: &'a [SampleStore],
+    ) -> Result<Vec<ConditionBatch<'a>>> {
         let (t_, d_o) = (self.config.horizon, self.obs.dim());
-        if samples.len() != self.config.conditions.len() {
+        if stores.len() != self.config.conditions.len() {
             bail!(
-                "{} sample lists for {} conditions",
-                samples.len(),
+                "{} sample stores for {} conditions",
+                stores.len(),
                 self.config.conditions.len()
             );
         }
         let need = self.min_valid_samples();
-        // Trajectory views need not be Sync (shared-memory samples): copy sequentially.
-        let mut batch = Vec::with_capacity(samples.len());
-        for (m, list) in samples.iter().enumerate() {
-            if list.len() < need {
+        for (m, s) in stores.iter().enumerate() {
+            if (s.horizon(), s.dim_o()) != (t_, d_o) {
                 bail!(
-                    "condition {m} has {} valid samples; at least {need} needed",
-                    list.len()
+                    "condition {m}: samples of T = {}, dO = {} for T = {t_}, dO = {d_o}",
+                    s.horizon(),
+                    s.dim_o()
                 );
             }
-            let mut b = ConditionBatch {
-                n: list.len(),
-                x: Vec::with_capacity(list.len() * t_ * DX),
-                u: Vec::with_capacity(list.len() * t_ * DU),
-                o: Vec::with_capacity(list.len() * t_ * d_o),
-                quadratic: QuadraticCost::zeros(0, DX, DU),
-                cs: Vec::new(),
-                mc_cost: 0.0,
-            };
-            for (i, s) in list.iter().enumerate() {
-                let lens = (s.x().len(), s.u().len(), s.o().len());
-                if lens != (t_ * DX, t_ * DU, t_ * d_o) {
-                    bail!(
-                        "condition {m} sample {i}: (x, u, o) lengths {lens:?} do not match \
-                         T = {t_}, dO = {d_o}"
-                    );
-                }
-                b.x.extend_from_slice(s.x());
-                b.u.extend_from_slice(s.u());
-                b.o.extend_from_slice(s.o());
+            if s.len() < need {
+                bail!(
+                    "condition {m} has {} valid samples; at least {need} needed",
+                    s.len()
+                );
             }
-            batch.push(b);
         }
-        batch.par_iter_mut().for_each(|b| {
-            (b.quadratic, b.cs) = expand_cost(&self.cost, &b.samples(t_));
-            b.mc_cost = b.cs.iter().sum::<f64>() / b.n as f64;
-        });
-        Ok(batch)
+        Ok(stores
+            .par_iter()
+            .map(|s| {
+                let (quadratic, cs) = expand_cost(&self.cost, &s.xu());
+                let mc_cost = cs.iter().sum::<f64>() / s.len() as f64;
+                ConditionBatch {
+                    samples: s,
+                    quadratic,
+                    cs,
+                    mc_cost,
+                }
+            })
+            .collect())
     }
 
     /// Step 2: the batch joins the window, the dynamics prior is refitted on the window, then
@@ -129,22 +107,22 @@ impl Mdgps {
     pub(super) fn fit_dynamics(&mut self, batch: &[ConditionBatch]) -> Result<Vec<LinearDynamics>> {
         let t_ = self.config.horizon;
         for (m, b) in batch.iter().enumerate() {
-            for (x, u) in b.x_refs(t_).into_iter().zip(b.u_refs(t_)) {
+            for (x, u) in b.samples.x_refs().into_iter().zip(b.samples.u_refs()) {
                 self.window.push(m, x.to_owned(), u.to_owned());
             }
         }
         let seed = self.seed(SEED_DYNAMICS_PRIOR, 0);
         let mut prior = DynamicsPrior::new(self.config.dynamics.prior, seed);
         let rows = self.window.all().count() * (t_ - 1);
-        let fewest = batch.iter().map(|b| b.n).min().unwrap_or(0);
+        let fewest = batch.iter().map(ConditionBatch::n).min().unwrap_or(0);
         let strength = self.config.dynamics.prior.strength;
         if prior_is_proper(rows, 2 * DX + DU, fewest, strength) {
             prior
                 .update(&self.window)
                 .context("dynamics prior (GMM) update")?;
         }
-        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.x_refs(t_)).collect();
-        let us: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.u_refs(t_)).collect();
+        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.x_refs()).collect();
+        let us: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.u_refs()).collect();
         let conds: Vec<ConditionSamples> = xs
             .iter()
             .zip(&us)
@@ -156,32 +134,26 @@ impl Mdgps {
 
     /// Step 4: π̄_m = the policy linearised around condition m's samples.
     pub(super) fn linearise_policy(&self, batch: &[ConditionBatch]) -> Result<Vec<LinearGaussian>> {
-        let (t_, d_o) = (self.config.horizon, self.obs.dim());
+        let t_ = self.config.horizon;
         let var = self.policy.variance();
         let pol_cov = Mat::from_fn(DU, DU, |i, j| if i == j { var[i] as f64 } else { 0.0 });
-        let means: Vec<Mat<f64>> = batch
-            .par_iter()
-            .map(|b| {
-                let rows = b.n * t_;
-                let obs = MatRef::from_row_major_slice(&b.o, rows, d_o);
-                let mut mu = Mat::<f64>::zeros(rows, DU);
-                let mut scratch = MlpScratch::new(&self.policy, rows);
-                self.policy.forward_batch(obs, &mut scratch, mu.as_mut());
-                mu
-            })
-            .collect();
+        let means: Vec<Mat<f64>> = batch.par_iter().map(|b| self.policy_means(b)).collect();
         let mus: Vec<Vec<MatRef<'_, f64>>> = batch
             .iter()
             .zip(&means)
-            .map(|(b, mu)| (0..b.n).map(|i| mu.as_ref().subrows(i * t_, t_)).collect())
+            .map(|(b, mu)| {
+                (0..b.n())
+                    .map(|i| mu.as_ref().subrows(i * t_, t_))
+                    .collect()
+            })
             .collect();
-        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.x_refs(t_)).collect();
+        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.x_refs()).collect();
         let config = self.config.policy_prior;
         let seed = self.seed(SEED_POLICY_PRIOR, 0);
         let mut prior = PolicyPrior::new(config, seed);
         let (all_x, all_mu) = (xs.concat(), mus.concat());
         let kept = all_x.len().min(config.max_samples);
-        let fewest = batch.iter().map(|b| b.n).min().unwrap_or(0);
+        let fewest = batch.iter().map(ConditionBatch::n).min().unwrap_or(0);
         if prior_is_proper(kept * t_, DX + DU, fewest, config.strength) {
             prior
                 .update(&all_x, &all_mu)
@@ -199,8 +171,8 @@ impl Mdgps {
     /// π(o) of every sample row of a batch (rows n·T + t).
     pub(super) fn policy_means(&self, b: &ConditionBatch) -> Mat<f64> {
         let (t_, d_o) = (self.config.horizon, self.obs.dim());
-        let rows = b.n * t_;
-        let obs = MatRef::from_row_major_slice(&b.o, rows, d_o);
+        let rows = b.n() * t_;
+        let obs = MatRef::from_row_major_slice(b.samples.o(), rows, d_o);
         let mut out = Mat::<f64>::zeros(rows, DU);
         let mut scratch = MlpScratch::new(&self.policy, rows);
         self.policy.forward_batch(obs, &mut scratch, out.as_mut());
@@ -213,18 +185,18 @@ impl Mdgps {
     pub(super) fn pi2_shift(&self, b: &ConditionBatch, temperatures: &[f64]) -> PolicyShift {
         let t_ = self.config.horizon;
         let pi = self.policy_means(b);
-        let ctg = crate::pi2::cost_to_go(&b.cs, b.n, t_);
-        let (mut s, mut w) = (vec![0.0; b.n], vec![0.0; b.n]);
+        let ctg = crate::pi2::cost_to_go(&b.cs, b.n(), t_);
+        let (mut s, mut w) = (vec![0.0; b.n()], vec![0.0; b.n()]);
         let mut shift = Mat::<f64>::zeros(t_, DU);
         for t in 0..t_ {
-            for n in 0..b.n {
+            for n in 0..b.n() {
                 s[n] = ctg[n * t_ + t];
             }
             crate::pi2::softmax_weights(&s, temperatures[t], &mut w);
-            for n in 0..b.n {
+            for n in 0..b.n() {
                 let row = n * t_ + t;
                 for j in 0..DU {
-                    shift[(t, j)] += w[n] * (b.u[row * DU + j] - pi[(row, j)]);
+                    shift[(t, j)] += w[n] * (b.samples.u()[row * DU + j] - pi[(row, j)]);
                 }
             }
         }
@@ -246,14 +218,14 @@ impl Mdgps {
         pass: u64,
     ) -> SStepReport {
         let (t_, d_o) = (self.config.horizon, self.obs.dim());
-        let total: usize = batch.iter().map(|b| b.n * t_).sum();
+        let total: usize = batch.iter().map(|b| b.n() * t_).sum();
         let mut obs = Mat::<f64>::zeros(total, d_o);
         let mut mean = Mat::<f64>::zeros(total, DU);
         let mut precision = Vec::with_capacity(total);
         let (zeros, mut u) = ([0.0; DU], [0.0; DU]);
         let mut r = 0;
         for (m, (b, lg)) in batch.iter().zip(controllers).enumerate() {
-            for i in 0..b.n {
+            for i in 0..b.n() {
                 for t in 0..t_ {
                     let row = i * t_ + t;
                     match shift.map(|s| &s[m]) {
@@ -263,14 +235,14 @@ impl Mdgps {
                             }
                         }
                         None => {
-                            lg.act(t, &b.x[row * DX..(row + 1) * DX], &zeros, &mut u);
+                            lg.act(t, &b.samples.x()[row * DX..(row + 1) * DX], &zeros, &mut u);
                             for j in 0..DU {
                                 mean[(r, j)] = u[j];
                             }
                         }
                     }
                     for j in 0..d_o {
-                        obs[(r, j)] = b.o[row * d_o + j];
+                        obs[(r, j)] = b.samples.o()[row * d_o + j];
                     }
                     precision.push(lg.inv_cov()[t].as_ref());
                     r += 1;

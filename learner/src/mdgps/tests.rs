@@ -5,7 +5,9 @@ use crate::cost_expansion::QuadraticCost;
 use crate::dynamics::DynamicsPriorConfig;
 use crate::pi2::{Pi2Config, Pi2Temperature};
 use crate::policy_fit::PolicyPriorConfig;
+use crate::samples::SampleStore;
 use crate::sstep::SStepConfig;
+use tt4_shared::rollout::Trajectory;
 use tt4_shared::state::STATE_DIM as DX;
 
 /// The kernels take the configuration's settings types as they are; `TrainConfig::default` keeps
@@ -79,21 +81,24 @@ fn the_pi2_shift_weights_the_samples_exploration_noise() {
     let config = crate::inprocess::tests::tiny_config();
     let learner = Mdgps::new(&config).unwrap();
     let (t_, d_o, n) = (config.horizon, learner.obs.dim(), 3);
-    let o: Vec<f64> = (0..n * t_ * d_o).map(|i| (i as f64 * 0.37).sin()).collect();
-    let u: Vec<f64> = (0..n * t_ * DU).map(|i| (i as f64 * 0.11).cos()).collect();
+    let mut store = SampleStore::new(t_, d_o);
+    for i in 0..n {
+        let mut s = Trajectory::zeros(t_, d_o);
+        let at = |k: usize, d: usize| (i * t_ * d + k) as f64;
+        s.o = (0..t_ * d_o).map(|k| (at(k, d_o) * 0.37).sin()).collect();
+        s.u = (0..t_ * DU).map(|k| (at(k, DU) * 0.11).cos()).collect();
+        store.push(&s).unwrap();
+    }
     // Sample 1 is cheapest at every step.
     let cs: Vec<f64> = (0..n * t_).map(|r| [1.0, -2.0, 0.5][r / t_]).collect();
     let b = ConditionBatch {
-        n,
-        x: vec![0.0; n * t_ * DX],
-        u,
-        o,
+        samples: &store,
         quadratic: QuadraticCost::zeros(0, DX, DU),
         cs,
         mc_cost: 0.0,
     };
     let pi = learner.policy_means(&b);
-    let noise = |row: usize, j: usize| b.u[row * DU + j] - pi[(row, j)];
+    let noise = |row: usize, j: usize| store.u()[row * DU + j] - pi[(row, j)];
     let greedy = learner.pi2_shift(&b, &vec![1e-9; t_]).delta;
     let flat = learner.pi2_shift(&b, &vec![1e12; t_]).delta;
     for t in 0..t_ {
