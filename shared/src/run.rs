@@ -34,14 +34,11 @@ pub struct RunManifest {
 }
 
 impl RunManifest {
-    /// The IPC sizes every process of the run derives identically from the manifest. The learner
-    /// holds a whole iteration (M · N trajectories) in place in shared memory.
+    /// The IPC sizes every process of the run derives identically from the manifest.
     pub fn ipc_config(&self) -> crate::ipc::IpcConfig {
-        let c = &self.config;
         crate::ipc::IpcConfig {
             max_workers: self.workers.max(1),
-            conditions: c.conditions.len(),
-            trajectories_held: c.conditions.len() * c.samples_per_condition + 4,
+            conditions: self.config.conditions.len(),
             ..Default::default()
         }
     }

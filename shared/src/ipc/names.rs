@@ -61,8 +61,8 @@ pub struct IpcConfig {
     pub conditions: usize,
     /// Trajectories each worker may have queued at the learner before back-pressure applies.
     pub trajectory_buffer: usize,
-    /// Trajectories the learner may hold borrowed at once: a whole iteration (M · N), so the
-    /// MDGPS iteration reads every sample in place in shared memory.
+    /// Trajectories a subscriber may hold borrowed at once. The learner copies each sample out
+    /// and releases it before taking the next, so a few suffice whatever the iteration's size.
     pub trajectories_held: usize,
     /// How long (ms) a trajectory `send()` waits for a full learner queue before failing.
     pub send_timeout_ms: u64,

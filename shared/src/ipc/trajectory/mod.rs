@@ -1,8 +1,8 @@
 //! The trajectory channels: workers → learner, and the gateway's robot rollouts
 //! ([`TrajectoryStream`]). A worker loans a sample, the rollout writes X
 //! (T × 96), U (T × 24), O (T × dO) and the per-step cost (T) straight into it, and `send()`
-//! hands the chunk to the learner, which reads the same memory in place: no serialisation and
-//! no intermediate buffer.
+//! hands the chunk to the learner, which reads the same memory in place — once, into the
+//! condition's sample store — and releases it: no serialisation and no intermediate buffer.
 //!
 //! Payload: one `[f64]` of [`TrajectoryLayout::len`] values holding four consecutive blocks,
 //! X, U, O (each row-major, one row per control step) and cost. Metadata lives in the
