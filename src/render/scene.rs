@@ -244,62 +244,32 @@ fn draw_blocks<'a>(root: &Area<'a>, view: &View<'_>, size: (u32, u32)) -> DrawRe
         let shade = ((b.max[2] / top_z) * (BLOCK_SHADES - 1) as f64).round() as usize;
         let top = block_top(shade.min(BLOCK_SHADES - 1));
         let (lo, hi) = (b.min, b.max);
-        let corner = |x: usize, y: usize, z: usize| {
-            [[lo[0], hi[0]][x], [lo[1], hi[1]][y], [lo[2], hi[2]][z]]
+        // The face where coordinate `axis` is at its min (side 0) or max (side 1): its corners
+        // run (0, 0), (1, 0), (1, 1), (0, 1) over the other two axes in index order.
+        let face = |axis: usize, side: usize| {
+            let (p, q) = match axis {
+                0 => (1, 2),
+                1 => (0, 2),
+                _ => (0, 1),
+            };
+            [(0, 0), (1, 0), (1, 1), (0, 1)].map(|(i, j)| {
+                let mut k = [side; 3];
+                (k[p], k[q]) = (i, j);
+                [
+                    [lo[0], hi[0]][k[0]],
+                    [lo[1], hi[1]][k[1]],
+                    [lo[2], hi[2]][k[2]],
+                ]
+            })
         };
         // Each face: corners and whether the eye is on its outer side.
         let e = cam.eye;
         let candidates = [
-            (
-                [
-                    corner(0, 0, 1),
-                    corner(1, 0, 1),
-                    corner(1, 1, 1),
-                    corner(0, 1, 1),
-                ],
-                e[2] > hi[2],
-                top,
-            ),
-            (
-                [
-                    corner(0, 0, 0),
-                    corner(1, 0, 0),
-                    corner(1, 0, 1),
-                    corner(0, 0, 1),
-                ],
-                e[1] < lo[1],
-                darker(top, SIDE_Y),
-            ),
-            (
-                [
-                    corner(0, 1, 0),
-                    corner(1, 1, 0),
-                    corner(1, 1, 1),
-                    corner(0, 1, 1),
-                ],
-                e[1] > hi[1],
-                darker(top, SIDE_Y),
-            ),
-            (
-                [
-                    corner(0, 0, 0),
-                    corner(0, 1, 0),
-                    corner(0, 1, 1),
-                    corner(0, 0, 1),
-                ],
-                e[0] < lo[0],
-                darker(top, SIDE_X),
-            ),
-            (
-                [
-                    corner(1, 0, 0),
-                    corner(1, 1, 0),
-                    corner(1, 1, 1),
-                    corner(1, 0, 1),
-                ],
-                e[0] > hi[0],
-                darker(top, SIDE_X),
-            ),
+            (face(2, 1), e[2] > hi[2], top),
+            (face(1, 0), e[1] < lo[1], darker(top, SIDE_Y)),
+            (face(1, 1), e[1] > hi[1], darker(top, SIDE_Y)),
+            (face(0, 0), e[0] < lo[0], darker(top, SIDE_X)),
+            (face(0, 1), e[0] > hi[0], darker(top, SIDE_X)),
         ];
         for (corners, visible, colour) in candidates {
             if !visible {
