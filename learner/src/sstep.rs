@@ -16,7 +16,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use train::{Adam, TrainingSet, Workspace};
+use train::{AdamSteps, TrainingSet, Workspace};
 use tt4_shared::mlp::MlpPolicy;
 
 pub use train::{FLUSH, FLUSH_SECOND_MOMENT};
@@ -119,8 +119,13 @@ pub fn s_step_weighted(
 
     let mut order: Vec<usize> = (0..n).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
-    let mut adam = Adam::new(policy.network_len());
-    train::run_iterations(&data, policy, &order, batch, &mut ws, &mut adam, config);
+    let steps = AdamSteps {
+        data: &data,
+        order: &order,
+        batch,
+        config,
+    };
+    steps.run(policy, &mut ws);
 
     let loss_end = data.mean_loss(policy, &mut ws);
     let weight_sum: f64 = weights.iter().sum();

@@ -257,14 +257,14 @@ impl Workspace {
 }
 
 /// Adam with bias correction (Kingma & Ba; the TF/Caffe solver of cbfinn/gps).
-pub(super) struct Adam {
+struct Adam {
     m: Vec<f32>,
     v: Vec<f32>,
     t: i32,
 }
 
 impl Adam {
-    pub(super) fn new(len: usize) -> Self {
+    fn new(len: usize) -> Self {
         Self {
             m: vec![0.0; len],
             v: vec![0.0; len],
@@ -287,71 +287,65 @@ impl Adam {
     }
 }
 
-/// `config.iterations` Adam steps on minibatches of `batch` tuples taken in turn from `order`.
-pub(super) fn run_iterations(
-    data: &TrainingSet,
-    policy: &mut MlpPolicy,
-    order: &[usize],
-    batch: usize,
-    ws: &mut Workspace,
-    adam: &mut Adam,
-    config: &SStepConfig,
-) {
-    // The element-wise loops (bias, ReLU, P e, Adam) take about half the time when compiled for
-    // the baseline x86-64 target; recompiling them for the running CPU's vector width halves it.
-    // No float contraction happens in Rust, so every path computes bit-identical results.
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F, checked just above.
-            return unsafe { iterations_avx512(data, policy, order, batch, ws, adam, config) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { iterations_avx2(data, policy, order, batch, ws, adam, config) };
-        }
-    }
-    iterations(data, policy, order, batch, ws, adam, config);
+/// The Adam steps of one S-step: `config.iterations` minibatches of `batch` tuples of `data`,
+/// taken in turn from `order`.
+pub(super) struct AdamSteps<'a> {
+    pub(super) data: &'a TrainingSet,
+    pub(super) order: &'a [usize],
+    pub(super) batch: usize,
+    pub(super) config: &'a SStepConfig,
 }
 
-/// `iterations` compiled for one target feature, so the inlined loop uses its wider registers.
-macro_rules! iterations_with_feature {
-    ($name:ident, $feature:literal) => {
+impl AdamSteps<'_> {
+    /// Trains `policy`; Adam's moments start at zero and live within the call, as in `sstep`.
+    pub(super) fn run(&self, policy: &mut MlpPolicy, ws: &mut Workspace) {
+        // The element-wise loops (bias, ReLU, P e, Adam) take about half the time when compiled
+        // for the baseline x86-64 target; recompiling them for the running CPU's vector width
+        // halves it. No float contraction happens in Rust, so every path computes bit-identical
+        // results.
         #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $feature)]
-        fn $name(
-            data: &TrainingSet,
-            policy: &mut MlpPolicy,
-            order: &[usize],
-            batch: usize,
-            ws: &mut Workspace,
-            adam: &mut Adam,
-            config: &SStepConfig,
-        ) {
-            iterations(data, policy, order, batch, ws, adam, config);
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F, checked just above.
+                return unsafe { self.run_avx512(policy, ws) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.run_avx2(policy, ws) };
+            }
+        }
+        self.run_inlined(policy, ws);
+    }
+
+    /// The training loop; inlined into each target-feature variant below.
+    #[inline(always)]
+    fn run_inlined(&self, policy: &mut MlpPolicy, ws: &mut Workspace) {
+        let (order, batch, config) = (self.order, self.batch, self.config);
+        let mut adam = Adam::new(policy.network_len());
+        // Batch i takes order[s..s + batch] with s = i·batch mod (⌊N/batch⌋·batch), as cbfinn/gps.
+        let span = order.len() / batch * batch;
+        for i in 0..config.iterations {
+            let start = (i * batch) % span;
+            let indices = &order[start..start + batch];
+            self.data
+                .gradient(policy, indices, config.weight_decay as f32, ws);
+            adam.step(policy.network_params_mut(), &ws.grad, config);
+        }
+    }
+}
+
+/// [`AdamSteps::run_inlined`] compiled for one target feature, so the loop uses its wider
+/// registers.
+macro_rules! run_with_feature {
+    ($name:ident, $feature:literal) => {
+        impl AdamSteps<'_> {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = $feature)]
+            fn $name(&self, policy: &mut MlpPolicy, ws: &mut Workspace) {
+                self.run_inlined(policy, ws);
+            }
         }
     };
 }
-iterations_with_feature!(iterations_avx512, "avx512f");
-iterations_with_feature!(iterations_avx2, "avx2");
-
-/// The training loop; inlined into each target-feature variant above.
-#[inline(always)]
-fn iterations(
-    data: &TrainingSet,
-    policy: &mut MlpPolicy,
-    order: &[usize],
-    batch: usize,
-    ws: &mut Workspace,
-    adam: &mut Adam,
-    config: &SStepConfig,
-) {
-    // Batch i takes order[s..s + batch] with s = i·batch mod (⌊N/batch⌋·batch), as cbfinn/gps.
-    let span = order.len() / batch * batch;
-    for i in 0..config.iterations {
-        let start = (i * batch) % span;
-        let indices = &order[start..start + batch];
-        data.gradient(policy, indices, config.weight_decay as f32, ws);
-        adam.step(policy.network_params_mut(), &ws.grad, config);
-    }
-}
+run_with_feature!(run_avx512, "avx512f");
+run_with_feature!(run_avx2, "avx2");
