@@ -8,7 +8,7 @@
 
 use super::{PriorParams, TrainConfig};
 use crate::params::ParamError;
-use crate::params::bounds::{at_most, count_at_most};
+use crate::params::bounds::{at_most, at_most_each};
 
 /// `iterations` (GPS iterations; 15 by default).
 pub const MAX_ITERATIONS: usize = 10_000;
@@ -74,25 +74,13 @@ pub const MAX_COVARIANCE_DAMPING: f64 = 100.0;
 impl PriorParams {
     fn validate_bounds(&self, table: &str) -> Result<(), ParamError> {
         let f = |name: &str| format!("{table}.{name}");
-        let rows = MAX_PRIOR_ROWS_PER_CLUSTER;
-        count_at_most(
-            &f("max_samples"),
-            self.max_samples,
-            MAX_PRIOR_SAMPLES,
-            "trajectories",
-        )?;
-        count_at_most(
-            &f("max_clusters"),
-            self.max_clusters,
-            MAX_PRIOR_CLUSTERS,
-            "clusters",
-        )?;
-        count_at_most(
-            &f("min_samples_per_cluster"),
-            self.min_samples_per_cluster,
-            rows,
-            "rows",
-        )?;
+        #[rustfmt::skip]
+        let counts = [
+            (f("max_samples"),             self.max_samples,             MAX_PRIOR_SAMPLES,          "trajectories"),
+            (f("max_clusters"),            self.max_clusters,            MAX_PRIOR_CLUSTERS,         "clusters"),
+            (f("min_samples_per_cluster"), self.min_samples_per_cluster, MAX_PRIOR_ROWS_PER_CLUSTER, "rows"),
+        ];
+        at_most_each(&counts)?;
         at_most(&f("strength"), self.strength, MAX_PRIOR_STRENGTH, "")
     }
 }
@@ -100,17 +88,15 @@ impl PriorParams {
 impl TrainConfig {
     /// The upper bounds above; the lower ones are [`TrainConfig::validate`]'s own checks.
     pub(super) fn validate_bounds(&self) -> Result<(), ParamError> {
-        count_at_most("iterations", self.iterations, MAX_ITERATIONS, "iterations")?;
-        count_at_most("horizon", self.horizon, MAX_HORIZON_STEPS, "control steps")?;
-        let n = self.samples_per_condition;
-        count_at_most(
-            "samples_per_condition",
-            n,
-            MAX_SAMPLES_PER_CONDITION,
-            "rollouts",
-        )?;
-        let m = self.conditions.len();
-        count_at_most("conditions", m, MAX_CONDITIONS, "entries")?;
+        let (m, n) = (self.conditions.len(), self.samples_per_condition);
+        #[rustfmt::skip]
+        let counts = [
+            ("iterations",            self.iterations, MAX_ITERATIONS,            "iterations"),
+            ("horizon",               self.horizon,    MAX_HORIZON_STEPS,         "control steps"),
+            ("samples_per_condition", n,               MAX_SAMPLES_PER_CONDITION, "rollouts"),
+            ("conditions",            m,               MAX_CONDITIONS,            "entries"),
+        ];
+        at_most_each(&counts)?;
         // Each factor is bounded, so the product cannot overflow.
         let steps = m * n * self.horizon;
         if steps > MAX_STEPS_PER_ITERATION {
@@ -122,7 +108,7 @@ impl TrainConfig {
             return Err(ParamError::new("samples_per_condition", n, &why));
         }
         if let Some(&w) = self.warmup_steps.iter().find(|&&w| w > MAX_WARMUP_STEPS) {
-            count_at_most("warmup_steps", w, MAX_WARMUP_STEPS, "control steps")?;
+            at_most("warmup_steps", w, MAX_WARMUP_STEPS, "control steps")?;
         }
         let hidden = format!("{:?}", self.hidden);
         if self.hidden.len() > MAX_HIDDEN_LAYERS {
@@ -133,85 +119,65 @@ impl TrainConfig {
             let why = format!("every width must be at most {MAX_HIDDEN_WIDTH} units");
             return Err(ParamError::new("hidden", hidden, &why));
         }
-        let w = MAX_COST_WEIGHT;
         let v = self.cost.velocity_weight;
-        if v.abs() > w {
-            let why = format!("its magnitude must be at most {w:?} (cost per m/s)");
+        if v.abs() > MAX_COST_WEIGHT {
+            let why = format!("its magnitude must be at most {MAX_COST_WEIGHT:?} (cost per m/s)");
             return Err(ParamError::new(
                 "cost.velocity_weight",
                 format!("{v:?}"),
                 &why,
             ));
         }
-        at_most(
-            "cost.action_weight",
-            self.cost.action_weight,
-            w,
-            "(cost per m²)",
-        )?;
-        let lat = self.lateral_velocity_weight;
-        at_most("lateral_velocity_weight", lat, w, "(cost per (m/s)²)")?;
-        let scale = self.policy_noise_scale;
-        at_most("policy_noise_scale", scale, MAX_POLICY_NOISE_SCALE, "")?;
-        at_most("obs_noise_std", self.obs_noise_std, MAX_OBS_NOISE_STD, "")?;
-        let var = MAX_ACTION_VARIANCE_M2;
-        at_most("init.variance_m2", self.init.variance_m2, var, "m²")?;
-        at_most("pi2.variance_floor", self.pi2.variance_floor, var, "m²")?;
-        let ridge = self.dynamics.regularisation;
-        at_most("dynamics.regularisation", ridge, MAX_REGULARISATION, "")?;
+        let (w, var) = (MAX_COST_WEIGHT, MAX_ACTION_VARIANCE_M2);
+        #[rustfmt::skip]
+        let bounds = [
+            ("cost.action_weight",      self.cost.action_weight,      w,                      "(cost per m²)"),
+            ("lateral_velocity_weight", self.lateral_velocity_weight, w,                      "(cost per (m/s)²)"),
+            ("policy_noise_scale",      self.policy_noise_scale,      MAX_POLICY_NOISE_SCALE, ""),
+            ("obs_noise_std",           self.obs_noise_std,           MAX_OBS_NOISE_STD,      ""),
+            ("init.variance_m2",        self.init.variance_m2,        var,                    "m²"),
+            ("pi2.variance_floor",      self.pi2.variance_floor,      var,                    "m²"),
+            ("dynamics.regularisation", self.dynamics.regularisation, MAX_REGULARISATION,     ""),
+        ];
+        at_most_each(&bounds)?;
         self.dynamics.prior.validate_bounds("dynamics.prior")?;
         self.policy_prior.validate_bounds("policy_prior")?;
         self.validate_learner_bounds()
     }
 
     fn validate_learner_bounds(&self) -> Result<(), ParamError> {
-        let c = &self.c_step;
-        let dual = MAX_DUAL_ITERATIONS;
-        count_at_most(
-            "c_step.max_iterations",
-            c.max_iterations,
-            dual,
-            "iterations",
-        )?;
-        at_most("c_step.max_eta", c.max_eta, MAX_ETA, "")?;
-        at_most("c_step.eta_failure_limit", c.eta_failure_limit, MAX_ETA, "")?;
-        at_most("c_step.eta_failure_delta", c.eta_failure_delta, MAX_ETA, "")?;
-        at_most("c_step.kl_step", c.kl_step, MAX_KL_STEP, "nats per step")?;
-        at_most("c_step.kl_tolerance", c.kl_tolerance, MAX_KL_TOLERANCE, "")?;
-        at_most("c_step.max_step_mult", c.max_step_mult, MAX_STEP_MULT, "")?;
-        at_most("c_step.max_mult", c.max_mult, MAX_STEP_MULT, "")?;
-        at_most("c_step.max_ent", c.max_ent, MAX_ENTROPY_WEIGHT, "")?;
-        let s = &self.s_step;
-        let adam = MAX_ADAM_PARAMETER;
-        count_at_most(
-            "s_step.iterations",
-            s.iterations,
-            MAX_SSTEP_ITERATIONS,
-            "steps",
-        )?;
-        count_at_most("s_step.batch_size", s.batch_size, MAX_BATCH_SIZE, "tuples")?;
-        at_most("s_step.learning_rate", s.learning_rate, adam, "")?;
-        at_most("s_step.epsilon", s.epsilon, adam, "")?;
-        at_most("s_step.weight_decay", s.weight_decay, adam, "")?;
-        at_most("s_step.ent_reg", s.ent_reg, MAX_ENTROPY_WEIGHT, "")?;
-        let p = &self.pi2;
+        let (c, s, p) = (&self.c_step, &self.s_step, &self.pi2);
+        #[rustfmt::skip]
+        let counts = [
+            ("c_step.max_iterations", c.max_iterations, MAX_DUAL_ITERATIONS,  "iterations"),
+            ("s_step.iterations",     s.iterations,     MAX_SSTEP_ITERATIONS, "steps"),
+            ("s_step.batch_size",     s.batch_size,     MAX_BATCH_SIZE,       "tuples"),
+        ];
+        at_most_each(&counts)?;
+        let (adam, entropy) = (MAX_ADAM_PARAMETER, MAX_ENTROPY_WEIGHT);
+        #[rustfmt::skip]
+        let bounds = [
+            ("c_step.max_eta",           c.max_eta,            MAX_ETA,                ""),
+            ("c_step.eta_failure_limit", c.eta_failure_limit,  MAX_ETA,                ""),
+            ("c_step.eta_failure_delta", c.eta_failure_delta,  MAX_ETA,                ""),
+            ("c_step.kl_step",           c.kl_step,            MAX_KL_STEP,            "nats per step"),
+            ("c_step.kl_tolerance",      c.kl_tolerance,       MAX_KL_TOLERANCE,       ""),
+            ("c_step.max_step_mult",     c.max_step_mult,      MAX_STEP_MULT,          ""),
+            ("c_step.max_mult",          c.max_mult,           MAX_STEP_MULT,          ""),
+            ("c_step.max_ent",           c.max_ent,            entropy,                ""),
+            ("s_step.learning_rate",     s.learning_rate,      adam,                   ""),
+            ("s_step.epsilon",           s.epsilon,            adam,                   ""),
+            ("s_step.weight_decay",      s.weight_decay,       adam,                   ""),
+            ("s_step.ent_reg",           s.ent_reg,            entropy,                ""),
+            ("pi2.kl_threshold",         p.kl_threshold,       MAX_KL_STEP,            "nats"),
+            ("pi2.min_temperature",      p.min_temperature,    MAX_TEMPERATURE,        ""),
+            ("pi2.covariance_damping",   p.covariance_damping, MAX_COVARIANCE_DAMPING, ""),
+        ];
+        at_most_each(&bounds)?;
         if let super::Pi2Temperature::Fixed(eta) = p.temperature {
             at_most("pi2.temperature.fixed", eta, MAX_TEMPERATURE, "")?;
         }
-        at_most("pi2.kl_threshold", p.kl_threshold, MAX_KL_STEP, "nats")?;
-        at_most(
-            "pi2.min_temperature",
-            p.min_temperature,
-            MAX_TEMPERATURE,
-            "",
-        )?;
-        let damping = p.covariance_damping;
-        at_most(
-            "pi2.covariance_damping",
-            damping,
-            MAX_COVARIANCE_DAMPING,
-            "",
-        )
+        Ok(())
     }
 }
 

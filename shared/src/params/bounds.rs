@@ -6,6 +6,8 @@
 //! docs/algorithm.md, "Bounds", lists them with the training configuration's.
 
 use super::{ParamError, SimConfig};
+use std::cmp::Ordering;
+use std::fmt::Debug;
 
 /// `robot.rod_length_m` (m; TT-4 1.033 m). It also bounds the rod radius (below a quarter of
 /// it) and the anchor radius (at most the rod radius).
@@ -43,8 +45,13 @@ pub const MAX_CABLE_STRAIN: f64 = 10.0;
 
 /// `v` ≤ `max`, else an error naming `field`, the bound and its unit. NaN passes: the lower-bound
 /// checks, which every bounded field also has, reject it as "not a finite number".
-pub(crate) fn at_most(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ParamError> {
-    if v.is_nan() || v <= max {
+pub(crate) fn at_most<T: PartialOrd + Debug>(
+    field: &str,
+    v: T,
+    max: T,
+    unit: &str,
+) -> Result<(), ParamError> {
+    if v.partial_cmp(&max) != Some(Ordering::Greater) {
         Ok(())
     } else {
         // Debug: shortest round-trip form, 1e308 rather than 309 digits.
@@ -53,19 +60,13 @@ pub(crate) fn at_most(field: &str, v: f64, max: f64, unit: &str) -> Result<(), P
     }
 }
 
-/// `n` ≤ `max`, else an error naming `field`, the bound and its unit.
-pub(crate) fn count_at_most(
-    field: &str,
-    n: usize,
-    max: usize,
-    unit: &str,
+/// [`at_most`] on each `(field, value, max, unit)` in turn.
+pub(crate) fn at_most_each<T: PartialOrd + Debug + Copy>(
+    bounds: &[(impl AsRef<str>, T, T, &str)],
 ) -> Result<(), ParamError> {
-    if n <= max {
-        Ok(())
-    } else {
-        let why = format!("must be at most {max} {unit}");
-        Err(ParamError::new(field, n, why.trim_end()))
-    }
+    bounds
+        .iter()
+        .try_for_each(|(field, v, max, unit)| at_most(field.as_ref(), *v, *max, unit))
 }
 
 impl SimConfig {
@@ -73,47 +74,34 @@ impl SimConfig {
     /// (the nominal rest length inside its window, …) would blame another field for a value
     /// far out of range. The lower bounds are `validate`'s own.
     pub(super) fn validate_bounds(&self) -> Result<(), ParamError> {
-        let r = &self.robot;
-        at_most("robot.rod_length_m", r.rod_length_m, MAX_ROD_LENGTH_M, "m")?;
-        at_most("robot.rod_mass_kg", r.rod_mass_kg, MAX_ROD_MASS_KG, "kg")?;
-        let k = r.cable_stiffness_n_per_m;
+        let (r, s) = (&self.robot, &self.sim);
+        #[rustfmt::skip]
+        let bounds = [
+            ("robot.rod_length_m",            r.rod_length_m,            MAX_ROD_LENGTH_M,            "m"),
+            ("robot.rod_mass_kg",             r.rod_mass_kg,             MAX_ROD_MASS_KG,             "kg"),
+            ("robot.cable_stiffness_n_per_m", r.cable_stiffness_n_per_m, MAX_CABLE_STIFFNESS_N_PER_M, "N/m"),
+            ("robot.cable_damping_ns_per_m",  r.cable_damping_ns_per_m,  MAX_CABLE_DAMPING_NS_PER_M,  "N s/m"),
+            ("robot.pretension_n",            r.pretension_n,            MAX_CABLE_TENSION_N,         "N"),
+            ("robot.max_tension_n",           r.max_tension_n,           MAX_CABLE_TENSION_N,         "N"),
+            ("robot.motor_speed_m_per_s",     r.motor_speed_m_per_s,     MAX_MOTOR_SPEED_M_PER_S,     "m/s"),
+            ("robot.rest_length_max_m",       r.rest_length_max_m,       MAX_REST_LENGTH_M,           "m"),
+            ("sim.control_period_s",          s.control_period_s,        MAX_CONTROL_PERIOD_S,        "s"),
+            ("sim.gravity_m_per_s2",          s.gravity_m_per_s2,        MAX_GRAVITY_M_PER_S2,        "m/s²"),
+            ("sim.friction",                  s.friction,                MAX_FRICTION,                ""),
+            ("sim.settle_s",                  s.settle_s,                MAX_SETTLE_S,                "s"),
+            ("sim.max_node_speed_m_per_s",    s.max_node_speed_m_per_s,  MAX_NODE_SPEED_M_PER_S,      "m/s"),
+            ("sim.max_cable_strain",          s.max_cable_strain,        MAX_CABLE_STRAIN,            ""),
+        ];
+        at_most_each(&bounds)?;
+        let n = s.solver_iterations;
         at_most(
-            "robot.cable_stiffness_n_per_m",
-            k,
-            MAX_CABLE_STIFFNESS_N_PER_M,
-            "N/m",
+            "sim.solver_iterations",
+            n,
+            MAX_SOLVER_ITERATIONS,
+            "substeps",
         )?;
-        let c = r.cable_damping_ns_per_m;
-        at_most(
-            "robot.cable_damping_ns_per_m",
-            c,
-            MAX_CABLE_DAMPING_NS_PER_M,
-            "N s/m",
-        )?;
-        at_most(
-            "robot.pretension_n",
-            r.pretension_n,
-            MAX_CABLE_TENSION_N,
-            "N",
-        )?;
-        at_most(
-            "robot.max_tension_n",
-            r.max_tension_n,
-            MAX_CABLE_TENSION_N,
-            "N",
-        )?;
-        let v = r.motor_speed_m_per_s;
-        at_most(
-            "robot.motor_speed_m_per_s",
-            v,
-            MAX_MOTOR_SPEED_M_PER_S,
-            "m/s",
-        )?;
-        let l = r.rest_length_max_m;
-        at_most("robot.rest_length_max_m", l, MAX_REST_LENGTH_M, "m")?;
-        let s = &self.sim;
-        let period = s.control_period_s;
-        at_most("sim.control_period_s", period, MAX_CONTROL_PERIOD_S, "s")?;
+        // After the bound on the control period, so that this blames `dt_s` only for a step
+        // that is really too short.
         if s.substeps() > MAX_SUBSTEPS {
             let why = format!(
                 "gives {} physics steps per control step, at most {MAX_SUBSTEPS}",
@@ -121,29 +109,6 @@ impl SimConfig {
             );
             return Err(ParamError::new("sim.dt_s", s.dt_s, &why));
         }
-        let g = s.gravity_m_per_s2;
-        at_most("sim.gravity_m_per_s2", g, MAX_GRAVITY_M_PER_S2, "m/s²")?;
-        at_most("sim.friction", s.friction, MAX_FRICTION, "")?;
-        let n = s.solver_iterations;
-        count_at_most(
-            "sim.solver_iterations",
-            n,
-            MAX_SOLVER_ITERATIONS,
-            "substeps",
-        )?;
-        at_most("sim.settle_s", s.settle_s, MAX_SETTLE_S, "s")?;
-        let v = s.max_node_speed_m_per_s;
-        at_most(
-            "sim.max_node_speed_m_per_s",
-            v,
-            MAX_NODE_SPEED_M_PER_S,
-            "m/s",
-        )?;
-        at_most(
-            "sim.max_cable_strain",
-            s.max_cable_strain,
-            MAX_CABLE_STRAIN,
-            "",
-        )
+        Ok(())
     }
 }
