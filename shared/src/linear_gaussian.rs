@@ -197,7 +197,7 @@ impl LinearGaussian {
         chol_cov: Vec<Mat<f64>>,
         inv_cov: Vec<Mat<f64>>,
     ) -> Result<Self, LinearGaussianError> {
-        let lg = Self::assemble(gain, bias, cov, chol_cov, inv_cov)?;
+        let lg = Self::assemble(gain, bias, [cov, chol_cov, inv_cov])?;
         let (horizon, dim_u) = (lg.horizon, lg.dim_u);
         for t in 0..horizon {
             let (c, l, p) = (&lg.cov[t], &lg.chol_cov[t], &lg.inv_cov[t]);
@@ -224,18 +224,17 @@ impl LinearGaussian {
     ) -> Result<Self, LinearGaussianError> {
         let (t_, n) = (cov.len(), cov.first().map_or(0, |c| c.nrows()));
         let zeros = || vec![Mat::zeros(n, n); t_];
-        let mut lg = Self::assemble(gain, bias, cov, zeros(), zeros())?;
+        let mut lg = Self::assemble(gain, bias, [cov, zeros(), zeros()])?;
         lg.refresh_factors()?;
         Ok(lg)
     }
 
-    /// The controller of these parts, its dimensions taken from K_0 and checked everywhere.
+    /// The controller of these parts (Σ_t with its Cholesky factor and inverse), its dimensions
+    /// taken from K_0 and checked everywhere.
     fn assemble(
         gain: Vec<Mat<f64>>,
         bias: Vec<Col<f64>>,
-        cov: Vec<Mat<f64>>,
-        chol_cov: Vec<Mat<f64>>,
-        inv_cov: Vec<Mat<f64>>,
+        [cov, chol_cov, inv_cov]: [Vec<Mat<f64>>; 3],
     ) -> Result<Self, LinearGaussianError> {
         let horizon = gain.len();
         let (dim_u, dim_x) = gain.first().map_or((0, 0), |g| (g.nrows(), g.ncols()));
