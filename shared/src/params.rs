@@ -230,12 +230,11 @@ pub(crate) fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
 }
 
 impl SimConfig {
-    /// Checks every parameter; the first impossible one is reported.
+    /// Checks every parameter: the range of each ([`bounds`]), then those that depend on
+    /// another; the first impossible one is reported.
     pub fn validate(&self) -> Result<(), ParamError> {
-        self.validate_bounds()?;
+        self.validate_ranges()?;
         let r = &self.robot;
-        positive("robot.rod_length_m", r.rod_length_m)?;
-        positive("robot.rod_radius_m", r.rod_radius_m)?;
         if r.rod_radius_m >= r.rod_length_m / 4.0 {
             return Err(ParamError::new(
                 "robot.rod_radius_m",
@@ -243,7 +242,6 @@ impl SimConfig {
                 "must be below a quarter of the rod length",
             ));
         }
-        non_negative("robot.cable_anchor_radius_m", r.cable_anchor_radius_m)?;
         if r.cable_anchor_radius_m > r.rod_radius_m {
             return Err(ParamError::new(
                 "robot.cable_anchor_radius_m",
@@ -254,14 +252,6 @@ impl SimConfig {
                 ),
             ));
         }
-        positive("robot.rod_mass_kg", r.rod_mass_kg)?;
-        positive("robot.cable_stiffness_n_per_m", r.cable_stiffness_n_per_m)?;
-        non_negative("robot.cable_damping_ns_per_m", r.cable_damping_ns_per_m)?;
-        non_negative("robot.pretension_n", r.pretension_n)?;
-        positive("robot.motor_speed_m_per_s", r.motor_speed_m_per_s)?;
-        positive("robot.max_tension_n", r.max_tension_n)?;
-        positive("robot.rest_length_min_m", r.rest_length_min_m)?;
-        positive("robot.rest_length_max_m", r.rest_length_max_m)?;
         if r.rest_length_min_m >= r.rest_length_max_m {
             return Err(ParamError::new(
                 "robot.rest_length_min_m",
@@ -281,7 +271,6 @@ impl SimConfig {
             ));
         }
         let s = &self.sim;
-        positive("sim.dt_s", s.dt_s)?;
         if s.dt_s > 0.01 {
             return Err(ParamError::new(
                 "sim.dt_s",
@@ -289,7 +278,6 @@ impl SimConfig {
                 "explicit cable forces are unstable above 10 ms (use ≤ 1 ms)",
             ));
         }
-        positive("sim.control_period_s", s.control_period_s)?;
         let ratio = s.control_period_s / s.dt_s;
         if ratio < 1.0 || (ratio - ratio.round()).abs() > 1e-6 {
             return Err(ParamError::new(
@@ -298,16 +286,7 @@ impl SimConfig {
                 "must be a whole multiple of sim.dt_s",
             ));
         }
-        non_negative("sim.gravity_m_per_s2", s.gravity_m_per_s2)?;
-        non_negative("sim.friction", s.friction)?;
-        if s.solver_iterations == 0 {
-            return Err(ParamError::new("sim.solver_iterations", 0, "must be ≥ 1"));
-        }
-        non_negative("sim.settle_s", s.settle_s)?;
-        positive("sim.max_node_speed_m_per_s", s.max_node_speed_m_per_s)?;
-        positive("sim.max_cable_strain", s.max_cable_strain)?;
-        s.terrain.validate()?;
-        Ok(())
+        s.terrain.validate()
     }
 
     /// Parses TOML text; unknown fields and impossible values are errors.

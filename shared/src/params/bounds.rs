@@ -1,11 +1,12 @@
-//! Upper bounds of the robot and simulator parameters ([`super::RobotParams`],
-//! [`super::SimParams`]), checked by [`super::SimConfig::validate`] before anything is built. A
-//! value past its bound is a typo or a unit slip, not a robot: left through it trains to a
-//! meaningless cost (1e308 kg rods never move) or overflows far from the cause. Each bound is
-//! generous against the TT-4 (docs/model.md): the nominal value is shown beside it.
-//! docs/algorithm.md, "Bounds", lists them with the training configuration's.
+//! The range of every scalar robot and simulator parameter ([`super::RobotParams`],
+//! [`super::SimParams`]): its lower rule and its upper bound, one row per field, checked by
+//! [`super::SimConfig::validate`] before anything is built. A value past its upper bound is a typo
+//! or a unit slip, not a robot: left through it trains to a meaningless cost (1e308 kg rods never
+//! move) or overflows far from the cause. Each bound is generous against the TT-4
+//! (docs/model.md): the nominal value is shown beside it. docs/algorithm.md, "Bounds", lists them
+//! with the training configuration's.
 
-use super::{ParamError, SimConfig};
+use super::{ParamError, SimConfig, non_negative, positive};
 use std::cmp::Ordering;
 use std::fmt::Debug;
 
@@ -69,31 +70,49 @@ pub(crate) fn at_most_each<T: PartialOrd + Debug + Copy>(
         .try_for_each(|(field, v, max, unit)| at_most(field.as_ref(), *v, *max, unit))
 }
 
+/// A lower-bound rule of a range: [`positive`] or [`non_negative`].
+type Lower = fn(&str, f64) -> Result<(), ParamError>;
+
+/// The upper bound of a field that has none of its own: a check of [`SimConfig::validate`]
+/// against another field bounds it (the rod radius by the rod length, …).
+const UNBOUNDED: f64 = f64::INFINITY;
+
 impl SimConfig {
-    /// The upper bounds above, checked first: the derived checks of [`SimConfig::validate`]
-    /// (the nominal rest length inside its window, …) would blame another field for a value
-    /// far out of range. The lower bounds are `validate`'s own.
-    pub(super) fn validate_bounds(&self) -> Result<(), ParamError> {
+    /// The ranges of the scalar parameters, checked before the derived checks of
+    /// [`SimConfig::validate`] (the nominal rest length inside its window, …), which would blame
+    /// another field for a value far out of range. The upper bound of a row is checked before its
+    /// lower rule, so that +∞ is reported as past the bound and NaN as not a finite number.
+    pub(super) fn validate_ranges(&self) -> Result<(), ParamError> {
         let (r, s) = (&self.robot, &self.sim);
         #[rustfmt::skip]
-        let bounds = [
-            ("robot.rod_length_m",            r.rod_length_m,            MAX_ROD_LENGTH_M,            "m"),
-            ("robot.rod_mass_kg",             r.rod_mass_kg,             MAX_ROD_MASS_KG,             "kg"),
-            ("robot.cable_stiffness_n_per_m", r.cable_stiffness_n_per_m, MAX_CABLE_STIFFNESS_N_PER_M, "N/m"),
-            ("robot.cable_damping_ns_per_m",  r.cable_damping_ns_per_m,  MAX_CABLE_DAMPING_NS_PER_M,  "N s/m"),
-            ("robot.pretension_n",            r.pretension_n,            MAX_CABLE_TENSION_N,         "N"),
-            ("robot.max_tension_n",           r.max_tension_n,           MAX_CABLE_TENSION_N,         "N"),
-            ("robot.motor_speed_m_per_s",     r.motor_speed_m_per_s,     MAX_MOTOR_SPEED_M_PER_S,     "m/s"),
-            ("robot.rest_length_max_m",       r.rest_length_max_m,       MAX_REST_LENGTH_M,           "m"),
-            ("sim.control_period_s",          s.control_period_s,        MAX_CONTROL_PERIOD_S,        "s"),
-            ("sim.gravity_m_per_s2",          s.gravity_m_per_s2,        MAX_GRAVITY_M_PER_S2,        "m/s²"),
-            ("sim.friction",                  s.friction,                MAX_FRICTION,                ""),
-            ("sim.settle_s",                  s.settle_s,                MAX_SETTLE_S,                "s"),
-            ("sim.max_node_speed_m_per_s",    s.max_node_speed_m_per_s,  MAX_NODE_SPEED_M_PER_S,      "m/s"),
-            ("sim.max_cable_strain",          s.max_cable_strain,        MAX_CABLE_STRAIN,            ""),
+        let ranges: [(&str, f64, Lower, f64, &str); 18] = [
+            ("robot.rod_length_m",            r.rod_length_m,            positive,     MAX_ROD_LENGTH_M,            "m"),
+            ("robot.rod_radius_m",            r.rod_radius_m,            positive,     UNBOUNDED,                   "m"),
+            ("robot.cable_anchor_radius_m",   r.cable_anchor_radius_m,   non_negative, UNBOUNDED,                   "m"),
+            ("robot.rod_mass_kg",             r.rod_mass_kg,             positive,     MAX_ROD_MASS_KG,             "kg"),
+            ("robot.cable_stiffness_n_per_m", r.cable_stiffness_n_per_m, positive,     MAX_CABLE_STIFFNESS_N_PER_M, "N/m"),
+            ("robot.cable_damping_ns_per_m",  r.cable_damping_ns_per_m,  non_negative, MAX_CABLE_DAMPING_NS_PER_M,  "N s/m"),
+            ("robot.pretension_n",            r.pretension_n,            non_negative, MAX_CABLE_TENSION_N,         "N"),
+            ("robot.max_tension_n",           r.max_tension_n,           positive,     MAX_CABLE_TENSION_N,         "N"),
+            ("robot.motor_speed_m_per_s",     r.motor_speed_m_per_s,     positive,     MAX_MOTOR_SPEED_M_PER_S,     "m/s"),
+            ("robot.rest_length_min_m",       r.rest_length_min_m,       positive,     UNBOUNDED,                   "m"),
+            ("robot.rest_length_max_m",       r.rest_length_max_m,       positive,     MAX_REST_LENGTH_M,           "m"),
+            ("sim.dt_s",                      s.dt_s,                    positive,     UNBOUNDED,                   "s"),
+            ("sim.control_period_s",          s.control_period_s,        positive,     MAX_CONTROL_PERIOD_S,        "s"),
+            ("sim.gravity_m_per_s2",          s.gravity_m_per_s2,        non_negative, MAX_GRAVITY_M_PER_S2,        "m/s²"),
+            ("sim.friction",                  s.friction,                non_negative, MAX_FRICTION,                ""),
+            ("sim.settle_s",                  s.settle_s,                non_negative, MAX_SETTLE_S,                "s"),
+            ("sim.max_node_speed_m_per_s",    s.max_node_speed_m_per_s,  positive,     MAX_NODE_SPEED_M_PER_S,      "m/s"),
+            ("sim.max_cable_strain",          s.max_cable_strain,        positive,     MAX_CABLE_STRAIN,            ""),
         ];
-        at_most_each(&bounds)?;
+        for (field, v, lower, max, unit) in ranges {
+            at_most(field, v, max, unit)?;
+            lower(field, v)?;
+        }
         let n = s.solver_iterations;
+        if n == 0 {
+            return Err(ParamError::new("sim.solver_iterations", 0, "must be ≥ 1"));
+        }
         at_most(
             "sim.solver_iterations",
             n,
