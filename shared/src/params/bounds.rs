@@ -1,11 +1,14 @@
-//! Upper bounds of the robot and simulator parameters ([`super::RobotParams`],
-//! [`super::SimParams`]), checked by [`super::SimConfig::validate`] before anything is built. A
-//! value past its bound is a typo or a unit slip, not a robot: left through it trains to a
-//! meaningless cost (1e308 kg rods never move) or overflows far from the cause. Each bound is
-//! generous against the TT-4 (docs/model.md): the nominal value is shown beside it.
-//! docs/algorithm.md, "Bounds", lists them with the training configuration's.
+//! The range of every scalar robot and simulator parameter ([`super::RobotParams`],
+//! [`super::SimParams`]): its lower rule and its upper bound, one row per field, checked by
+//! [`super::SimConfig::validate`] before anything is built. A value past its upper bound is a typo
+//! or a unit slip, not a robot: left through it trains to a meaningless cost (1e308 kg rods never
+//! move) or overflows far from the cause. Each bound is generous against the TT-4
+//! (docs/model.md): the nominal value is shown beside it. docs/algorithm.md, "Bounds", lists them
+//! with the training configuration's.
 
-use super::{ParamError, SimConfig};
+use super::{ParamError, SimConfig, non_negative, positive};
+use std::cmp::Ordering;
+use std::fmt::Debug;
 
 /// `robot.rod_length_m` (m; TT-4 1.033 m). It also bounds the rod radius (below a quarter of
 /// it) and the anchor radius (at most the rod radius).
@@ -43,8 +46,13 @@ pub const MAX_CABLE_STRAIN: f64 = 10.0;
 
 /// `v` ≤ `max`, else an error naming `field`, the bound and its unit. NaN passes: the lower-bound
 /// checks, which every bounded field also has, reject it as "not a finite number".
-pub(crate) fn at_most(field: &str, v: f64, max: f64, unit: &str) -> Result<(), ParamError> {
-    if v.is_nan() || v <= max {
+pub(crate) fn at_most<T: PartialOrd + Debug>(
+    field: &str,
+    v: T,
+    max: T,
+    unit: &str,
+) -> Result<(), ParamError> {
+    if v.partial_cmp(&max) != Some(Ordering::Greater) {
         Ok(())
     } else {
         // Debug: shortest round-trip form, 1e308 rather than 309 digits.
@@ -53,67 +61,66 @@ pub(crate) fn at_most(field: &str, v: f64, max: f64, unit: &str) -> Result<(), P
     }
 }
 
-/// `n` ≤ `max`, else an error naming `field`, the bound and its unit.
-pub(crate) fn count_at_most(
-    field: &str,
-    n: usize,
-    max: usize,
-    unit: &str,
+/// [`at_most`] on each `(field, value, max, unit)` in turn.
+pub(crate) fn at_most_each<T: PartialOrd + Debug + Copy>(
+    bounds: &[(impl AsRef<str>, T, T, &str)],
 ) -> Result<(), ParamError> {
-    if n <= max {
-        Ok(())
-    } else {
-        let why = format!("must be at most {max} {unit}");
-        Err(ParamError::new(field, n, why.trim_end()))
-    }
+    bounds
+        .iter()
+        .try_for_each(|(field, v, max, unit)| at_most(field.as_ref(), *v, *max, unit))
 }
 
+/// A lower-bound rule of a range: [`positive`] or [`non_negative`].
+type Lower = fn(&str, f64) -> Result<(), ParamError>;
+
+/// The upper bound of a field that has none of its own: a check of [`SimConfig::validate`]
+/// against another field bounds it (the rod radius by the rod length, …).
+const UNBOUNDED: f64 = f64::INFINITY;
+
 impl SimConfig {
-    /// The upper bounds above, checked first: the derived checks of [`SimConfig::validate`]
-    /// (the nominal rest length inside its window, …) would blame another field for a value
-    /// far out of range. The lower bounds are `validate`'s own.
-    pub(super) fn validate_bounds(&self) -> Result<(), ParamError> {
-        let r = &self.robot;
-        at_most("robot.rod_length_m", r.rod_length_m, MAX_ROD_LENGTH_M, "m")?;
-        at_most("robot.rod_mass_kg", r.rod_mass_kg, MAX_ROD_MASS_KG, "kg")?;
-        let k = r.cable_stiffness_n_per_m;
+    /// The ranges of the scalar parameters, checked before the derived checks of
+    /// [`SimConfig::validate`] (the nominal rest length inside its window, …), which would blame
+    /// another field for a value far out of range. The upper bound of a row is checked before its
+    /// lower rule, so that +∞ is reported as past the bound and NaN as not a finite number.
+    pub(super) fn validate_ranges(&self) -> Result<(), ParamError> {
+        let (r, s) = (&self.robot, &self.sim);
+        #[rustfmt::skip]
+        let ranges: [(&str, f64, Lower, f64, &str); 18] = [
+            ("robot.rod_length_m",            r.rod_length_m,            positive,     MAX_ROD_LENGTH_M,            "m"),
+            ("robot.rod_radius_m",            r.rod_radius_m,            positive,     UNBOUNDED,                   "m"),
+            ("robot.cable_anchor_radius_m",   r.cable_anchor_radius_m,   non_negative, UNBOUNDED,                   "m"),
+            ("robot.rod_mass_kg",             r.rod_mass_kg,             positive,     MAX_ROD_MASS_KG,             "kg"),
+            ("robot.cable_stiffness_n_per_m", r.cable_stiffness_n_per_m, positive,     MAX_CABLE_STIFFNESS_N_PER_M, "N/m"),
+            ("robot.cable_damping_ns_per_m",  r.cable_damping_ns_per_m,  non_negative, MAX_CABLE_DAMPING_NS_PER_M,  "N s/m"),
+            ("robot.pretension_n",            r.pretension_n,            non_negative, MAX_CABLE_TENSION_N,         "N"),
+            ("robot.max_tension_n",           r.max_tension_n,           positive,     MAX_CABLE_TENSION_N,         "N"),
+            ("robot.motor_speed_m_per_s",     r.motor_speed_m_per_s,     positive,     MAX_MOTOR_SPEED_M_PER_S,     "m/s"),
+            ("robot.rest_length_min_m",       r.rest_length_min_m,       positive,     UNBOUNDED,                   "m"),
+            ("robot.rest_length_max_m",       r.rest_length_max_m,       positive,     MAX_REST_LENGTH_M,           "m"),
+            ("sim.dt_s",                      s.dt_s,                    positive,     UNBOUNDED,                   "s"),
+            ("sim.control_period_s",          s.control_period_s,        positive,     MAX_CONTROL_PERIOD_S,        "s"),
+            ("sim.gravity_m_per_s2",          s.gravity_m_per_s2,        non_negative, MAX_GRAVITY_M_PER_S2,        "m/s²"),
+            ("sim.friction",                  s.friction,                non_negative, MAX_FRICTION,                ""),
+            ("sim.settle_s",                  s.settle_s,                non_negative, MAX_SETTLE_S,                "s"),
+            ("sim.max_node_speed_m_per_s",    s.max_node_speed_m_per_s,  positive,     MAX_NODE_SPEED_M_PER_S,      "m/s"),
+            ("sim.max_cable_strain",          s.max_cable_strain,        positive,     MAX_CABLE_STRAIN,            ""),
+        ];
+        for (field, v, lower, max, unit) in ranges {
+            at_most(field, v, max, unit)?;
+            lower(field, v)?;
+        }
+        let n = s.solver_iterations;
+        if n == 0 {
+            return Err(ParamError::new("sim.solver_iterations", 0, "must be ≥ 1"));
+        }
         at_most(
-            "robot.cable_stiffness_n_per_m",
-            k,
-            MAX_CABLE_STIFFNESS_N_PER_M,
-            "N/m",
+            "sim.solver_iterations",
+            n,
+            MAX_SOLVER_ITERATIONS,
+            "substeps",
         )?;
-        let c = r.cable_damping_ns_per_m;
-        at_most(
-            "robot.cable_damping_ns_per_m",
-            c,
-            MAX_CABLE_DAMPING_NS_PER_M,
-            "N s/m",
-        )?;
-        at_most(
-            "robot.pretension_n",
-            r.pretension_n,
-            MAX_CABLE_TENSION_N,
-            "N",
-        )?;
-        at_most(
-            "robot.max_tension_n",
-            r.max_tension_n,
-            MAX_CABLE_TENSION_N,
-            "N",
-        )?;
-        let v = r.motor_speed_m_per_s;
-        at_most(
-            "robot.motor_speed_m_per_s",
-            v,
-            MAX_MOTOR_SPEED_M_PER_S,
-            "m/s",
-        )?;
-        let l = r.rest_length_max_m;
-        at_most("robot.rest_length_max_m", l, MAX_REST_LENGTH_M, "m")?;
-        let s = &self.sim;
-        let period = s.control_period_s;
-        at_most("sim.control_period_s", period, MAX_CONTROL_PERIOD_S, "s")?;
+        // After the bound on the control period, so that this blames `dt_s` only for a step
+        // that is really too short.
         if s.substeps() > MAX_SUBSTEPS {
             let why = format!(
                 "gives {} physics steps per control step, at most {MAX_SUBSTEPS}",
@@ -121,29 +128,6 @@ impl SimConfig {
             );
             return Err(ParamError::new("sim.dt_s", s.dt_s, &why));
         }
-        let g = s.gravity_m_per_s2;
-        at_most("sim.gravity_m_per_s2", g, MAX_GRAVITY_M_PER_S2, "m/s²")?;
-        at_most("sim.friction", s.friction, MAX_FRICTION, "")?;
-        let n = s.solver_iterations;
-        count_at_most(
-            "sim.solver_iterations",
-            n,
-            MAX_SOLVER_ITERATIONS,
-            "substeps",
-        )?;
-        at_most("sim.settle_s", s.settle_s, MAX_SETTLE_S, "s")?;
-        let v = s.max_node_speed_m_per_s;
-        at_most(
-            "sim.max_node_speed_m_per_s",
-            v,
-            MAX_NODE_SPEED_M_PER_S,
-            "m/s",
-        )?;
-        at_most(
-            "sim.max_cable_strain",
-            s.max_cable_strain,
-            MAX_CABLE_STRAIN,
-            "",
-        )
+        Ok(())
     }
 }
