@@ -63,4 +63,46 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     assert!(again.status.success());
     let json2 = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
     assert_eq!(json, json2);
+    assert!(md.contains("Bar (≥ 70 %"), "{md}");
+
+    // `--cells bar`: the nominal cell and the bar's four, on the same robots as in the full grid.
+    let bar_dir = tmp.path().join("bar");
+    let bar = study(&policy, &bar_dir, &["--cells", "bar"]);
+    assert!(
+        bar.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bar.stderr)
+    );
+    let bar_json = std::fs::read_to_string(bar_dir.join("study-robustness.json")).unwrap();
+    let bar_report: serde_json::Value = serde_json::from_str(&bar_json).unwrap();
+    let bar_cells = bar_report["cells"].as_array().unwrap();
+    let names: Vec<&str> = bar_cells
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "nominal",
+            "latency 100 ms",
+            "motor spread ±20 %",
+            "asymmetry 5 %",
+            "100 ms + ±20 % + 5 %"
+        ]
+    );
+    for c in bar_cells {
+        let full = cells.iter().find(|f| f["name"] == c["name"]).unwrap();
+        assert_eq!(c["per_base_m"], full["per_base_m"], "{}", c["name"]);
+    }
+    let unknown = study(
+        &policy,
+        &tmp.path().join("x"),
+        &["--cells", "lat100,latency"],
+    );
+    assert!(!unknown.status.success());
+    let err = String::from_utf8_lossy(&unknown.stderr);
+    assert!(
+        err.contains("--cells") && err.contains("\"latency\""),
+        "{err}"
+    );
 }

@@ -18,6 +18,7 @@ use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
+use tt4_shared::rollout::RolloutSummary;
 use tt4_shared::run::{RunDir, write_atomic};
 use tt4_shared::seed::rollout_seed;
 
@@ -44,10 +45,45 @@ pub struct RobustnessArgs {
     /// Keep the cells already in `<out>/study-robustness.json` for the same policy and settings.
     #[arg(long)]
     resume: bool,
+    /// Only these cells, by key (`nominal` is always run: the shares are of it). Keys: nominal,
+    /// lat50, lat100, lat200, spread10, spread20, asym2, asym5, mass10, mu05, three, worst;
+    /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
+    #[arg(long, value_delimiter = ',')]
+    cells: Vec<String>,
 }
 
-/// One cell of the grid: a name and the ranges its robots are drawn from.
-fn grid() -> Vec<(&'static str, RandomizationConfig)> {
+/// The cells of the sim-to-real bar: ≥ 70 % of nominal on the worst draw of each.
+const BAR: [&str; 4] = ["lat100", "spread20", "asym5", "three"];
+
+/// The keys `--cells` selects, or an error naming the unknown one.
+fn selected(cells: &[String]) -> Result<Option<Vec<&'static str>>> {
+    if cells.is_empty() {
+        return Ok(None);
+    }
+    let keys: Vec<&'static str> = grid().iter().map(|c| c.0).collect();
+    let mut chosen = vec!["nominal"];
+    for c in cells {
+        let add: Vec<&'static str> = match c.as_str() {
+            "bar" => BAR.to_vec(),
+            k => match keys.iter().find(|&&key| key == k) {
+                Some(&key) => vec![key],
+                None => bail!(
+                    "--cells: unknown cell {k:?}; the keys are {}, bar",
+                    keys.join(", ")
+                ),
+            },
+        };
+        for k in add {
+            if !chosen.contains(&k) {
+                chosen.push(k);
+            }
+        }
+    }
+    Ok(Some(chosen))
+}
+
+/// The cells of the grid: a key, a name and the ranges its robots are drawn from.
+fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
     let off = RandomizationConfig::default;
     let latency = |ms: f64| RandomizationConfig {
         latency_ms: [ms, ms],
@@ -76,15 +112,16 @@ fn grid() -> Vec<(&'static str, RandomizationConfig)> {
         ..off()
     };
     vec![
-        ("nominal", off()),
-        ("latency 50 ms", latency(50.0)),
-        ("latency 100 ms", latency(100.0)),
-        ("latency 200 ms", latency(200.0)),
-        ("motor spread ±10 %", spread(0.1)),
-        ("motor spread ±20 %", spread(0.2)),
-        ("asymmetry 2 %", asymmetry(0.02)),
-        ("asymmetry 5 %", asymmetry(0.05)),
+        ("nominal", "nominal", off()),
+        ("lat50", "latency 50 ms", latency(50.0)),
+        ("lat100", "latency 100 ms", latency(100.0)),
+        ("lat200", "latency 200 ms", latency(200.0)),
+        ("spread10", "motor spread ±10 %", spread(0.1)),
+        ("spread20", "motor spread ±20 %", spread(0.2)),
+        ("asym2", "asymmetry 2 %", asymmetry(0.02)),
+        ("asym5", "asymmetry 5 %", asymmetry(0.05)),
         (
+            "mass10",
             "rod mass ±10 %",
             RandomizationConfig {
                 rod_mass: 0.1,
@@ -92,14 +129,15 @@ fn grid() -> Vec<(&'static str, RandomizationConfig)> {
             },
         ),
         (
+            "mu05",
             "friction 0.5",
             RandomizationConfig {
                 friction: Some([0.5, 0.5]),
                 ..off()
             },
         ),
-        ("100 ms + ±20 % + 5 %", three),
-        ("worst: 200 ms + ±20 % + 5 % + mass + μ 0.5", worst),
+        ("three", "100 ms + ±20 % + 5 %", three),
+        ("worst", "worst: 200 ms + ±20 % + 5 % + mass + μ 0.5", worst),
     ]
 }
 
@@ -109,6 +147,13 @@ pub struct Cell {
     pub ranges: RandomizationConfig,
     /// Per draw: distance (m) from each of the six bases.
     pub per_base_m: Vec<Vec<f64>>,
+    /// Per draw and base: the final CoM (x, y) in m, world frame (the bases start near the
+    /// origin, heading +x): a robot that turns shows here, not in its distance along x.
+    #[serde(default)]
+    pub per_base_end_xy_m: Vec<Vec<[f64; 2]>>,
+    /// Per draw and base: closed-face transitions (0: the robot never tipped).
+    #[serde(default)]
+    pub per_base_transitions: Vec<Vec<usize>>,
     /// Per draw: mean over the bases (m).
     pub per_draw_m: Vec<f64>,
     pub mean_m: f64,
@@ -155,6 +200,7 @@ pub fn study(a: RobustnessArgs) -> Result<()> {
     if a.draws == 0 {
         bail!("--draws = 0: must be at least 1");
     }
+    let only = selected(&a.cells)?;
     let (path, sim) = inputs(&a)?;
     let bytes = std::fs::read(&path).with_context(|| format!("{}: cannot read", path.display()))?;
     let policy = MlpPolicy::load_saved(&path)?;
@@ -179,7 +225,10 @@ pub fn study(a: RobustnessArgs) -> Result<()> {
                 == (&report.policy_sha256, a.draws, a.seconds, a.seed)
         });
     let mut nominal = None;
-    for (i, (name, ranges)) in grid().into_iter().enumerate() {
+    for (i, (key, name, ranges)) in grid().into_iter().enumerate() {
+        if only.as_ref().is_some_and(|o| !o.contains(&key)) {
+            continue;
+        }
         let kept = previous.as_ref().and_then(|r| {
             r.cells
                 .iter()
@@ -224,13 +273,13 @@ fn run_cell(
     let jobs: Vec<(usize, usize)> = (0..draws)
         .flat_map(|k| BELT.iter().map(move |&b| (k, b)))
         .collect();
-    let distances = jobs
+    let summaries = jobs
         .par_iter()
-        .map(|&(k, base)| {
-            policy_on_robot(sim, policy, base, a.seconds, a.seed, &robots[k]).map(|r| r.distance_m)
-        })
-        .collect::<Result<Vec<f64>, _>>()?;
-    let per_base_m: Vec<Vec<f64>> = distances.chunks(BELT.len()).map(<[f64]>::to_vec).collect();
+        .map(|&(k, base)| policy_on_robot(sim, policy, base, a.seconds, a.seed, &robots[k]))
+        .collect::<Result<Vec<_>, _>>()?;
+    let per_base_m = per_draw(&summaries, |r| r.distance_m);
+    let per_base_end_xy_m = per_draw(&summaries, |r| [r.final_com[0], r.final_com[1]]);
+    let per_base_transitions = per_draw(&summaries, RolloutSummary::transitions);
     let per_draw_m: Vec<f64> = per_base_m
         .iter()
         .map(|d| d.iter().sum::<f64>() / d.len() as f64)
@@ -243,6 +292,8 @@ fn run_cell(
         name: name.to_string(),
         ranges: ranges.clone(),
         per_base_m,
+        per_base_end_xy_m,
+        per_base_transitions,
         mean_share: share(mean_m),
         worst_share: share(worst_m),
         per_draw_m,
@@ -250,6 +301,14 @@ fn run_cell(
         worst_m,
         wall_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// One value per rollout, grouped by draw (the rollouts run draw-major over the six bases).
+fn per_draw<T>(summaries: &[RolloutSummary], f: impl Fn(&RolloutSummary) -> T) -> Vec<Vec<T>> {
+    summaries
+        .chunks(BELT.len())
+        .map(|d| d.iter().map(&f).collect())
+        .collect()
 }
 
 fn table(r: &RobustnessReport) -> String {
@@ -269,7 +328,36 @@ fn table(r: &RobustnessReport) -> String {
             100.0 * c.worst_share
         ));
     }
+    if let Some((name, share)) = bar_lowest(r) {
+        let verdict = if share >= 0.7 { "met" } else { "not met" };
+        md.push_str(&format!(
+            "\nBar (≥ 70 % of nominal on the worst draw at 100 ms, ±20 % spread, 5 % asymmetry and \
+             the three together): lowest {:.0} % ({name}), {verdict}.\n",
+            100.0 * share
+        ));
+    }
     md
+}
+
+/// The lowest worst-draw share over the bar's cells and that cell's name, once all are done.
+fn bar_lowest(r: &RobustnessReport) -> Option<(String, f64)> {
+    let names: Vec<&str> = grid()
+        .into_iter()
+        .filter(|c| BAR.contains(&c.0))
+        .map(|c| c.1)
+        .collect();
+    let cells: Vec<&Cell> = r
+        .cells
+        .iter()
+        .filter(|c| names.contains(&c.name.as_str()))
+        .collect();
+    (cells.len() == BAR.len()).then(|| {
+        let low = cells
+            .iter()
+            .min_by(|a, b| a.worst_share.total_cmp(&b.worst_share))
+            .expect("four cells");
+        (low.name.clone(), low.worst_share)
+    })
 }
 
 fn write_outputs(out: &Path, r: &RobustnessReport) -> Result<()> {
