@@ -10,7 +10,7 @@ use crate::lqg::TrajectoryMarginals;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Col, ColRef, Mat, Par, unzip, zip};
 use tt4_shared::config::TrainConfig;
-use tt4_shared::cost::StepCost;
+use tt4_shared::cost::{HeadingRule, StepCost};
 use tt4_shared::sampling::step_cost;
 use tt4_shared::state::{NODES, VEL_OFFSET};
 
@@ -215,6 +215,19 @@ impl PointDerivatives {
 pub trait LocalCost {
     /// Returns l_t(x, u) and overwrites every entry of `d` with its derivatives at (x, u).
     fn expand_at(&self, t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64;
+
+    /// [`Self::expand_at`] for a sample whose first state is `x0` (a cost that depends on where
+    /// the rollout started, like the belt heading, overrides this).
+    fn expand_sample_at(
+        &self,
+        _x0: &[f64],
+        t: usize,
+        x: &[f64],
+        u: &[f64],
+        d: &mut PointDerivatives,
+    ) -> f64 {
+        self.expand_at(t, x, u, d)
+    }
 }
 
 impl LocalCost for StepCost {
@@ -260,7 +273,7 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
     for t in 0..horizon {
         for n in 0..samples.count {
             let (xs, us) = (samples.state(n, t), samples.action(n, t));
-            let l = cost.expand_at(t, xs, us, &mut d);
+            let l = cost.expand_sample_at(samples.state(n, 0), t, xs, us, &mut d);
             costs[n * horizon + t] = l;
             let (x, u) = (ColRef::from_slice(xs), ColRef::from_slice(us));
             // Hŷ in blocks: hx = lxx x + luxᵀ u, hu = lux x + luu u.
@@ -283,9 +296,10 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
     (q, costs)
 }
 
-/// The training cost: the paper's [`StepCost`] plus `lateral_velocity_weight`·(v_com · ŷ)², a
-/// penalty on CoM velocity across the heading (world y) that favours straight rolling: the global
-/// policy cannot observe its heading, so it can only keep it by not turning.
+/// The training cost: the paper's [`StepCost`] plus `lateral_velocity_weight`·(v_com · ŝ)², a
+/// penalty on CoM velocity across the heading (ŝ = ẑ × h: world y for the paper's heading) that
+/// favours straight rolling: the global policy cannot observe its heading, so it can only keep
+/// it by not turning. Under [`tt4_shared::cost::HeadingRule::Belt`] h is each sample's own.
 #[derive(Clone, Debug)]
 pub struct TrainingCost {
     pub step: StepCost,
@@ -302,24 +316,52 @@ impl TrainingCost {
     }
 }
 
-impl LocalCost for TrainingCost {
-    fn expand_at(&self, t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
-        let l = self.step.expand_at(t, x, u, d);
+impl TrainingCost {
+    /// The cost with heading h = `step.heading` at (x, u).
+    fn expand_along(&self, step: &StepCost, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        let l = step.expand_at(0, x, u, d);
         if self.lateral_weight == 0.0 {
             return l;
         }
-        // v_y is the mean of the 12 node y-velocities: a linear function e·x with e = 1/12 there.
-        let vy = StepCost::com_velocity(x)[1];
-        let e = 1.0 / NODES as f64;
+        // v_s = v_com · ŝ is linear in x: e_k = ŝ_k / 12 on every node's velocity component k.
+        let h = step.heading;
+        let side = [-h[1], h[0], 0.0];
+        let v = StepCost::com_velocity(x);
+        let vs = v[0] * side[0] + v[1] * side[1];
+        let e = side.map(|c| c / NODES as f64);
         let w = self.lateral_weight;
         for i in 0..NODES {
-            let a = VEL_OFFSET + 3 * i + 1;
-            d.lx[a] += 2.0 * w * vy * e;
-            for j in 0..NODES {
-                d.lxx[(a, VEL_OFFSET + 3 * j + 1)] += 2.0 * w * e * e;
+            for k in 0..2 {
+                let a = VEL_OFFSET + 3 * i + k;
+                d.lx[a] += 2.0 * w * vs * e[k];
+                for j in 0..NODES {
+                    for m in 0..2 {
+                        d.lxx[(a, VEL_OFFSET + 3 * j + m)] += 2.0 * w * e[k] * e[m];
+                    }
+                }
             }
         }
-        l + w * vy * vy
+        l + w * vs * vs
+    }
+}
+
+impl LocalCost for TrainingCost {
+    fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        self.expand_along(&self.step, x, u, d)
+    }
+
+    fn expand_sample_at(
+        &self,
+        x0: &[f64],
+        _t: usize,
+        x: &[f64],
+        u: &[f64],
+        d: &mut PointDerivatives,
+    ) -> f64 {
+        match self.step.params.heading {
+            HeadingRule::WorldX => self.expand_along(&self.step, x, u, d),
+            HeadingRule::Belt => self.expand_along(&self.step.at_start(x0), x, u, d),
+        }
     }
 }
 
@@ -394,6 +436,7 @@ mod tests {
             params: CostParams {
                 velocity_weight: 1.5,
                 action_weight: 0.3,
+                ..CostParams::default()
             },
             heading: [0.0, 1.0, 0.0],
             u_nominal: 0.55,
@@ -452,24 +495,37 @@ mod tests {
     #[test]
     fn training_cost_derivatives_match_finite_differences() {
         use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
-        let mut config = crate::inprocess::tests::tiny_config();
-        config.lateral_velocity_weight = 3.0;
-        config.cost.action_weight = 0.5;
-        let cost = TrainingCost::new(&config);
         let x: Vec<f64> = (0..DX).map(|i| (i as f64 * 0.37).sin()).collect();
         let u: Vec<f64> = (0..DU).map(|i| 0.5 + 0.01 * i as f64).collect();
-        let mut d = PointDerivatives::zeros(DX, DU);
-        let l = cost.expand_at(0, &x, &u, &mut d);
-        let h = 1e-6;
-        for i in 0..DX {
-            let mut xp = x.clone();
-            xp[i] += h;
-            let mut dp = PointDerivatives::zeros(DX, DU);
-            let fd = (cost.expand_at(0, &xp, &u, &mut dp) - l) / h;
-            assert!((fd - d.lx[i]).abs() < 1e-4, "lx[{i}]: {fd} vs {}", d.lx[i]);
-            for j in 0..DX {
-                let fd2 = (dp.lx[j] - d.lx[j]) / h;
-                assert!((fd2 - d.lxx[(j, i)]).abs() < 1e-4, "lxx[{j},{i}]");
+        // The sample's first state: under the belt rule its heading is oblique to both axes.
+        let x0: Vec<f64> = (0..DX).map(|i| (i as f64 * 1.3).cos()).collect();
+        for rule in [HeadingRule::WorldX, HeadingRule::Belt] {
+            let mut config = crate::inprocess::tests::tiny_config();
+            config.lateral_velocity_weight = 3.0;
+            config.cost.action_weight = 0.5;
+            config.cost.heading = rule;
+            let cost = TrainingCost::new(&config);
+            if rule == HeadingRule::Belt {
+                let h = cost.step.at_start(&x0).heading;
+                assert!(h[0].abs() > 0.05 && h[1].abs() > 0.05, "{h:?}");
+            }
+            let mut d = PointDerivatives::zeros(DX, DU);
+            let l = cost.expand_sample_at(&x0, 0, &x, &u, &mut d);
+            let h = 1e-6;
+            for i in 0..DX {
+                let mut xp = x.clone();
+                xp[i] += h;
+                let mut dp = PointDerivatives::zeros(DX, DU);
+                let fd = (cost.expand_sample_at(&x0, 0, &xp, &u, &mut dp) - l) / h;
+                assert!(
+                    (fd - d.lx[i]).abs() < 1e-4,
+                    "{rule:?} lx[{i}]: {fd} vs {}",
+                    d.lx[i]
+                );
+                for j in 0..DX {
+                    let fd2 = (dp.lx[j] - d.lx[j]) / h;
+                    assert!((fd2 - d.lxx[(j, i)]).abs() < 1e-4, "{rule:?} lxx[{j},{i}]");
+                }
             }
         }
     }

@@ -196,6 +196,7 @@ impl LqrProblem {
         let params = CostParams {
             velocity_weight: w.velocity_reward,
             action_weight: 0.0,
+            ..CostParams::default()
         };
         let u_nominal = model.u_nominal_m;
         let step = StepCost {

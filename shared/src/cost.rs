@@ -1,11 +1,28 @@
 //! The per-control-step cost: the negative centre-of-mass velocity along the heading (the paper's
 //! cost), plus an optional quadratic action cost about the nominal rest length.
 //!
+//! The heading is world +x (the paper's, and every start state's belt direction) or, with
+//! [`HeadingRule::Belt`], the belt's rolling direction at the rollout's first state
+//! ([`StepCost::at_start`]): a robot that turned during a warm-up is then asked to keep rolling
+//! the way it faces, which is all an observation without heading (the accelerometers) allows.
+//!
 //! The CoM velocity of six equal uniform rods is the mean of the 12 node velocities, so the cost is
 //! linear in the state and its quadratic expansion is exact.
 
-use crate::state::{ACTION_DIM, NODES, STATE_DIM, VEL_OFFSET};
+use crate::state::{ACTION_DIM, NODES, POS_OFFSET, STATE_DIM, VEL_OFFSET};
 use serde::{Deserialize, Serialize};
+
+/// Which direction a rollout's cost rewards.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadingRule {
+    /// World +x at every step of every rollout (the paper's cost; the start states' heading).
+    #[default]
+    WorldX,
+    /// The default belt's rolling direction at the rollout's first state, held for the rollout
+    /// ([`crate::geometry::belt_heading`]); +x at every settled start.
+    Belt,
+}
 
 /// Weights of the per-step cost l(x, u) = −w_v (v_com · h) + w_u ‖u − u_nom‖².
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -15,6 +32,8 @@ pub struct CostParams {
     pub velocity_weight: f64,
     /// Weight on the squared deviation of the motor targets from nominal (cost per m²).
     pub action_weight: f64,
+    /// The heading h of a rollout.
+    pub heading: HeadingRule,
 }
 
 impl Default for CostParams {
@@ -22,6 +41,7 @@ impl Default for CostParams {
         Self {
             velocity_weight: 1.0,
             action_weight: 0.0,
+            heading: HeadingRule::WorldX,
         }
     }
 }
@@ -56,6 +76,21 @@ impl StepCost {
             }
         }
         v.map(|c| c / NODES as f64)
+    }
+
+    /// The cost of a rollout whose first state is `x0`: the same cost, its heading the belt's at
+    /// `x0` under [`HeadingRule::Belt`]. Worker and learner both call it on the trajectory's first
+    /// row, so both see the same heading.
+    pub fn at_start(&self, x0: &[f64]) -> StepCost {
+        let mut cost = self.clone();
+        if self.params.heading == HeadingRule::Belt {
+            let mut nodes = [[0.0; 3]; NODES];
+            for (i, n) in nodes.iter_mut().enumerate() {
+                n.copy_from_slice(&x0[POS_OFFSET + 3 * i..POS_OFFSET + 3 * i + 3]);
+            }
+            cost.heading = crate::geometry::belt_heading(&nodes);
+        }
+        cost
     }
 
     /// Cost of one control step.
@@ -97,6 +132,7 @@ mod tests {
             params: CostParams {
                 velocity_weight: 2.0,
                 action_weight: 0.5,
+                ..CostParams::default()
             },
             heading: [0.6, 0.8, 0.0],
             u_nominal: 0.6,
@@ -131,5 +167,52 @@ mod tests {
             x[VEL_OFFSET + 3 * i] = 0.5;
         }
         assert!((cost.value(&x, &[0.6; ACTION_DIM]) + 0.5).abs() < 1e-12);
+    }
+
+    /// Under the belt rule every settled start keeps +x, and a robot turned by ψ about the
+    /// vertical is asked to roll along the turned heading.
+    #[test]
+    fn the_belt_heading_is_plus_x_at_every_start_and_turns_with_the_robot() {
+        use crate::geometry::BELT;
+        use crate::params::SimConfig;
+        use crate::sim::Simulator;
+        let cost = StepCost {
+            params: CostParams {
+                heading: HeadingRule::Belt,
+                ..CostParams::default()
+            },
+            heading: [0.0, 1.0, 0.0],
+            u_nominal: 0.6,
+        };
+        let mut x = [0.0; STATE_DIM];
+        for base in BELT {
+            Simulator::settled_on(&SimConfig::default(), base)
+                .unwrap()
+                .write_state(&mut x);
+            let h = cost.at_start(&x).heading;
+            assert!(h[0] > 0.99 && h[2] == 0.0, "base {base}: {h:?}");
+            let psi = 0.7f64;
+            let mut turned = x;
+            for i in 0..NODES {
+                let (a, b) = (x[3 * i], x[3 * i + 1]);
+                turned[3 * i] = psi.cos() * a - psi.sin() * b;
+                turned[3 * i + 1] = psi.sin() * a + psi.cos() * b;
+            }
+            let g = cost.at_start(&turned).heading;
+            let want = [
+                psi.cos() * h[0] - psi.sin() * h[1],
+                psi.sin() * h[0] + psi.cos() * h[1],
+            ];
+            assert!(
+                (g[0] - want[0]).abs() < 1e-12 && (g[1] - want[1]).abs() < 1e-12,
+                "{g:?}"
+            );
+        }
+        // The paper's rule keeps the heading it was given.
+        let world = StepCost {
+            params: CostParams::default(),
+            ..cost
+        };
+        assert_eq!(world.at_start(&x).heading, [0.0, 1.0, 0.0]);
     }
 }

@@ -82,6 +82,19 @@ pub const BELTS: [(usize, usize, [usize; 6]); 4] = [
     (7, 13, [0, 2, 15, 10, 8, 5]),
 ];
 
+/// The face whose outward normal is the default belt's axis ([`BELTS`]`[0]`).
+pub const BELT_AXIS_FACE: usize = 2;
+
+/// The default belt's rolling direction (unit, horizontal, world frame) for node positions in the
+/// world frame (z up): ẑ × n₂ projected on the ground, n₂ the outward normal of the axis face.
+/// Rolling forward turns the robot the same way about that axis on every face of the belt, so
+/// one sign serves them all; on every settled start it is +x (see the tests).
+pub fn belt_heading(nodes: &[[f64; 3]; NODES]) -> [f64; 3] {
+    let axis = face_normal(nodes, BELT_AXIS_FACE);
+    // ẑ × a = (−a_y, a_x, 0): horizontal by construction.
+    normalize([-axis[1], axis[0], 0.0])
+}
+
 /// Whether a face is closed.
 pub fn is_closed(face: usize) -> bool {
     CLOSED_FACES.contains(&face)

@@ -183,6 +183,8 @@ fn run_with(
         b.cost.fill(0.0);
     }
     observe(0, sim);
+    sim.write_state(&mut x);
+    let cost = &cost.at_start(&x);
     while steps < opts.steps && invalid.is_none() {
         let t = steps;
         sim.write_state(&mut x);
