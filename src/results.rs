@@ -46,7 +46,7 @@ pub fn training_costs(run_dir: &RunDir) -> Result<Vec<(usize, f64)>> {
 /// rest-length window (0.01–0.70 m). The hand gait rolls by contracting one cable to the window's
 /// lower end; with the hardware's 0.50 m it does not tip the robot at all (0.06 m in 60 s), so a
 /// ratio against it there would say nothing.
-fn baseline_sim(sim: &SimConfig) -> SimConfig {
+pub(crate) fn baseline_sim(sim: &SimConfig) -> SimConfig {
     let nominal = tt4_shared::params::RobotParams::tt4_nominal();
     let mut s = sim.clone();
     s.robot.rest_length_min_m = s.robot.rest_length_min_m.min(nominal.rest_length_min_m);

@@ -63,7 +63,15 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     assert!(again.status.success());
     let json2 = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
     assert_eq!(json, json2);
-    assert!(md.contains("Bar (≥ 70 %"), "{md}");
+    assert!(
+        md.contains("Bar (≥ 70 %") && md.contains("× the hand gait"),
+        "{md}"
+    );
+    let hand = report["hand_gait_m"].as_f64().unwrap();
+    assert!(
+        hand > 0.05,
+        "the hand gait rolls in 3 s in the nominal window: {hand} m"
+    );
 
     // `--cells bar`: the nominal cell and the bar's four, on the same robots as in the full grid.
     let bar_dir = tmp.path().join("bar");

@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tt4_shared::config::TrainConfig;
 use tt4_shared::evaluation::policy_on_robot;
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
@@ -24,7 +25,8 @@ use tt4_shared::seed::rollout_seed;
 
 #[derive(Args)]
 pub struct RobustnessArgs {
-    /// The policy to test (a `policy.safetensors`).
+    /// The policy to test (a `policy.safetensors`), on the embedded defaults' simulator (the TT-4
+    /// hardware's rest-length window, where the default policy trains).
     #[arg(long, conflicts_with = "run")]
     policy: Option<PathBuf>,
     /// A run directory: its policy, on its own simulator configuration.
@@ -172,6 +174,11 @@ pub struct RobustnessReport {
     pub draws: usize,
     pub seconds: f64,
     pub seed: u64,
+    /// The hand-engineered gait's distance (m, mean over the bases) in `seconds`, on the same
+    /// robot with the nominal rest-length window where it can roll (as `up`'s results): the bar
+    /// asks the policy's nominal distance to be ≥ 2.5× this.
+    #[serde(default)]
+    pub hand_gait_m: f64,
     pub cells: Vec<Cell>,
 }
 
@@ -186,7 +193,7 @@ fn sha256_hex(bytes: &[u8]) -> String {
 /// The policy file and the simulator it is tested on.
 fn inputs(a: &RobustnessArgs) -> Result<(PathBuf, SimConfig)> {
     match (&a.policy, &a.run) {
-        (Some(p), None) => Ok((p.clone(), SimConfig::default())),
+        (Some(p), None) => Ok((p.clone(), TrainConfig::default().sim)),
         (None, Some(run)) => {
             let dir = RunDir::new(run);
             let manifest = dir.read_manifest().map_err(anyhow::Error::msg)?;
@@ -213,6 +220,13 @@ pub fn study(a: RobustnessArgs) -> Result<()> {
         draws: a.draws,
         seconds: a.seconds,
         seed: a.seed,
+        hand_gait_m: crate::eval::evaluate(
+            &crate::eval::ControllerSpec::Hand,
+            &crate::results::baseline_sim(&sim),
+            a.seconds,
+            a.seed,
+        )?
+        .mean_distance_m,
         cells: Vec::new(),
     };
     let previous = a
@@ -329,11 +343,23 @@ fn table(r: &RobustnessReport) -> String {
         ));
     }
     if let Some((name, share)) = bar_lowest(r) {
-        let verdict = if share >= 0.7 { "met" } else { "not met" };
+        let nominal = r.cells.first().map_or(0.0, |c| c.mean_m);
+        let ratio = if r.hand_gait_m > 0.0 {
+            nominal / r.hand_gait_m
+        } else {
+            0.0
+        };
+        let verdict = if share >= 0.7 && ratio >= 2.5 {
+            "met"
+        } else {
+            "not met"
+        };
         md.push_str(&format!(
             "\nBar (≥ 70 % of nominal on the worst draw at 100 ms, ±20 % spread, 5 % asymmetry and \
-             the three together): lowest {:.0} % ({name}), {verdict}.\n",
-            100.0 * share
+             the three together; nominal ≥ 2.5× the hand gait): lowest {:.0} % ({name}); nominal \
+             {nominal:.2} m = {ratio:.2}× the hand gait ({:.2} m, in at least the nominal rest-length window); {verdict}.\n",
+            100.0 * share,
+            r.hand_gait_m
         ));
     }
     md
