@@ -243,7 +243,7 @@ mod tests {
                 );
             }
         }
-        for name in ["rods", "gravity", "acc12", "acc6-nograv"] {
+        for name in ["rods", "gravity", "acc12", "acc6-nograv", "acc6+compass"] {
             let err = ObsBuilder::new(ObservationSpace::parse(name).unwrap()).unwrap_err();
             assert!(err.to_string().contains("measures only"), "{name}: {err}");
         }

@@ -29,12 +29,22 @@ use rand_distr::StandardNormal;
 /// One elementary observation block.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ObsBlock {
-    Acc12 { gravity: bool },
-    Acc6 { gravity: bool },
-    Acc3 { gravity: bool },
+    Acc12 {
+        gravity: bool,
+    },
+    Acc6 {
+        gravity: bool,
+    },
+    Acc3 {
+        gravity: bool,
+    },
     Gravity,
     Rods,
     Motors,
+    /// The goal direction (world +x) along each rod's axis (6-d): what a rod-axis magnetometer
+    /// reads when its field is calibrated to point at the goal. Simulation only: the TT-4's
+    /// gateway does not read magnetometers.
+    Compass,
 }
 
 const ACC3_RODS: [usize; 3] = [0, 2, 4];
@@ -51,6 +61,7 @@ impl ObsBlock {
             "gravity" => Self::Gravity,
             "rods" => Self::Rods,
             "motors" => Self::Motors,
+            "compass" => Self::Compass,
             _ => return None,
         })
     }
@@ -59,7 +70,7 @@ impl ObsBlock {
     pub fn dim(self) -> usize {
         match self {
             Self::Acc12 { .. } | Self::Gravity => 2 * RODS,
-            Self::Acc6 { .. } => RODS,
+            Self::Acc6 { .. } | Self::Compass => RODS,
             Self::Acc3 { .. } => 3,
             Self::Rods => 3 * RODS,
             Self::Motors => CABLES,
@@ -68,7 +79,7 @@ impl ObsBlock {
 }
 
 /// The names accepted by [`ObservationSpace::parse`] (each may be combined with `+`).
-pub const OBS_NAMES: [&str; 9] = [
+pub const OBS_NAMES: [&str; 10] = [
     "acc12",
     "acc6",
     "acc3",
@@ -78,6 +89,7 @@ pub const OBS_NAMES: [&str; 9] = [
     "gravity",
     "rods",
     "motors",
+    "compass",
 ];
 
 /// A named observation space, possibly a combination of blocks.
@@ -179,6 +191,12 @@ impl ObservationSpace {
                 ObsBlock::Motors => {
                     out[i..i + CABLES].copy_from_slice(sim.rest_lengths());
                     i += CABLES;
+                }
+                ObsBlock::Compass => {
+                    for frame in &frames {
+                        out[i] = frame.axis[0];
+                        i += 1;
+                    }
                 }
             }
         }

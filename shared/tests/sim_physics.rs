@@ -135,11 +135,18 @@ fn searched_lookup_table_matches_the_research_note() {
 fn observation_spaces_are_physical_at_rest() {
     let cfg = SimConfig::default();
     let sim = Simulator::settled_on(&cfg, 5).unwrap();
-    let dims = [12, 6, 3, 12, 6, 3, 12, 18, 24];
+    let dims = [12, 6, 3, 12, 6, 3, 12, 18, 24, 6];
     for (name, dim) in OBS_NAMES.iter().zip(dims) {
         assert_eq!(ObservationSpace::parse(name).unwrap().dim(), dim, "{name}");
     }
     assert_eq!(ObservationSpace::parse("rods+motors").unwrap().dim(), 42);
+    // The compass reads world +x along each rod axis: unit-free, and ±1 only along a rod.
+    let mut compass = vec![0.0; 6];
+    ObservationSpace::parse("compass")
+        .unwrap()
+        .observe(&sim, &mut compass);
+    assert!(compass.iter().all(|c| c.abs() <= 1.0), "{compass:?}");
+    assert!(compass.iter().any(|c| c.abs() > 0.1), "{compass:?}");
     let mut acc = vec![0.0; 12];
     ObservationSpace::parse("acc12")
         .unwrap()
