@@ -102,8 +102,12 @@ fn the_shipped_configurations_are_valid() {
         );
         let text = String::from_utf8_lossy(&out.stdout);
         match name {
-            "paper.toml" => assert!(text.contains("obs_space = \"rods\""), "{text}"),
-            _ => assert!(text.contains("latency_ms = [0.0, 100.0]"), "{text}"),
+            "paper.toml" => assert!(
+                text.contains("obs_space = \"rods\"")
+                    && text.contains("lateral_velocity_weight = 0.0"),
+                "{text}"
+            ),
+            _ => assert!(text.contains("latency_ms = [0.0, 150.0]"), "{text}"),
         }
     }
 }

@@ -102,7 +102,9 @@ impl Default for TrainConfig {
             obs_noise_std: 0.0,
             init: InitParams::default(),
             cost: CostParams::default(),
-            lateral_velocity_weight: 0.0,
+            // Straight rolling: the policy cannot see its heading, and a gait that turns loses
+            // its 60-s distance along +x (docs/RESULTS.md, "Straight rolling"). 0 is the paper's.
+            lateral_velocity_weight: 2.0,
             // … inside what its motors reach (the "TT-4 hardware" rest-length window).
             sim: SimConfig {
                 robot: crate::params::RobotParams::tt4_hardware(),

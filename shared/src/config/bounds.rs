@@ -29,7 +29,7 @@ pub const MAX_HIDDEN_LAYERS: usize = 8;
 /// Every entry of `hidden` (units; 128 by default).
 pub const MAX_HIDDEN_WIDTH: usize = 1024;
 /// |`cost.velocity_weight`| (cost per m/s), `cost.action_weight` (cost per m²) and
-/// `lateral_velocity_weight` (cost per (m/s)²); 1, 0, 0 by default.
+/// `lateral_velocity_weight` (cost per (m/s)²); 1, 0, 2 by default.
 pub const MAX_COST_WEIGHT: f64 = 1e3;
 /// `policy_noise_scale` (times the policy's std; 1 by default).
 pub const MAX_POLICY_NOISE_SCALE: f64 = 100.0;
