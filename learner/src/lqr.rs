@@ -193,14 +193,12 @@ impl LqrProblem {
             _ => w.rest_length,
         });
         let r = Mat::<f64>::identity(ACTION_DIM, ACTION_DIM) * Scale(w.action);
-        let params = CostParams {
-            velocity_weight: w.velocity_reward,
-            action_weight: 0.0,
-            ..CostParams::default()
-        };
         let u_nominal = model.u_nominal_m;
         let step = StepCost {
-            params,
+            params: CostParams {
+                velocity_weight: w.velocity_reward,
+                ..CostParams::default()
+            },
             heading: HEADING,
             u_nominal,
         };

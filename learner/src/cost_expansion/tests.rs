@@ -1,0 +1,164 @@
+//! Tests of the cost expansion and the training cost.
+
+use super::*;
+use crate::kl::tests::{
+    joint, rand_col, randn, random_controller, random_dynamics, random_spd, stack,
+};
+use crate::lqg::forward;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tt4_shared::cost::CostParams;
+use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+
+/// A non-quadratic cost, to check the expansion formula itself: l = x0² x1 + u0 x0 + sin(u1).
+struct Cubic;
+impl LocalCost for Cubic {
+    fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        d.lx[0] = 2.0 * x[0] * x[1] + u[0];
+        d.lx[1] = x[0] * x[0];
+        d.lu[0] = x[0];
+        d.lu[1] = u[1].cos();
+        d.lxx.fill(0.0);
+        d.lxx[(0, 0)] = 2.0 * x[1];
+        d.lxx[(0, 1)] = 2.0 * x[0];
+        d.lxx[(1, 0)] = 2.0 * x[0];
+        d.lux.fill(0.0);
+        d.lux[(0, 0)] = 1.0;
+        d.luu.fill(0.0);
+        d.luu[(1, 1)] = -u[1].sin();
+        x[0] * x[0] * x[1] + u[0] * x[0] + u[1].sin()
+    }
+}
+
+#[test]
+fn single_sample_expansion_is_the_taylor_model_at_the_sample() {
+    let x = [0.7, -0.3];
+    let u = [0.2, 1.1];
+    let s = Samples::new(1, 1, 2, 2, &x, &u);
+    let (q, costs) = expand_cost(&Cubic, &s);
+    let exact = |x: &[f64], u: &[f64]| x[0] * x[0] * x[1] + u[0] * x[0] + u[1].sin();
+    assert!((q.value(0, &x, &u) - exact(&x, &u)).abs() < 1e-14);
+    assert!((costs[0] - exact(&x, &u)).abs() < 1e-14);
+    // Second-order accurate: the error of a step h shrinks like h³.
+    let err = |h: f64| {
+        let xp = [x[0] + h, x[1] - h];
+        let up = [u[0] + h, u[1] + h];
+        (q.value(0, &xp, &up) - exact(&xp, &up)).abs()
+    };
+    let ratio = err(1e-2) / err(5e-3);
+    assert!((6.0..10.0).contains(&ratio), "error ratio {ratio}");
+}
+
+#[test]
+fn expansion_is_averaged_over_samples() {
+    let x = [0.7, -0.3, 0.1, 0.4];
+    let u = [0.2, 1.1, -0.5, 0.3];
+    let both = Samples::new(2, 1, 2, 2, &x, &u);
+    let (q, _) = expand_cost(&Cubic, &both);
+    let (q0, _) = expand_cost(&Cubic, &Samples::new(1, 1, 2, 2, &x[..2], &u[..2]));
+    let (q1, _) = expand_cost(&Cubic, &Samples::new(1, 1, 2, 2, &x[2..], &u[2..]));
+    let probe = ([0.3, 0.9], [-0.4, 0.25]);
+    let mean = 0.5 * (q0.value(0, &probe.0, &probe.1) + q1.value(0, &probe.0, &probe.1));
+    assert!((q.value(0, &probe.0, &probe.1) - mean).abs() < 1e-14);
+    assert!((q.lxx[0][(0, 0)] - (2.0 * -0.3 + 2.0 * 0.4) / 2.0).abs() < 1e-15);
+}
+
+#[test]
+fn step_cost_model_is_exact_everywhere() {
+    let cost = StepCost {
+        params: CostParams {
+            velocity_weight: 1.5,
+            action_weight: 0.3,
+            ..CostParams::default()
+        },
+        heading: [0.0, 1.0, 0.0],
+        u_nominal: 0.55,
+    };
+    let (n, horizon) = (3, 2);
+    let x: Vec<f64> = (0..n * horizon * STATE_DIM)
+        .map(|i| (i as f64 * 0.13).cos())
+        .collect();
+    let u: Vec<f64> = (0..n * horizon * ACTION_DIM)
+        .map(|i| 0.5 + (i as f64 * 0.7).sin() * 0.1)
+        .collect();
+    let s = Samples::new(n, horizon, STATE_DIM, ACTION_DIM, &x, &u);
+    let (q, costs) = expand_cost(&cost, &s);
+    for t in 0..horizon {
+        let xp: Vec<f64> = (0..STATE_DIM).map(|i| (i as f64).sqrt() - 3.0).collect();
+        let up: Vec<f64> = (0..ACTION_DIM).map(|j| 0.4 + 0.01 * j as f64).collect();
+        assert!((q.value(t, &xp, &up) - cost.value(&xp, &up)).abs() < 1e-10);
+        for k in 0..n {
+            let want = cost.value(s.state(k, t), s.action(k, t));
+            assert!((costs[k * horizon + t] - want).abs() < 1e-14);
+        }
+    }
+}
+
+#[test]
+fn expected_cost_matches_the_joint_quadratic_form() {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let (nx, nu, horizon) = (3, 2, 4);
+    let dynamics = random_dynamics(&mut rng, horizon, nx, nu);
+    let lg = random_controller(&mut rng, horizon, nx, nu);
+    let mut cost = QuadraticCost::zeros(horizon, nx, nu);
+    cost.lxx = (0..horizon)
+        .map(|_| random_spd(&mut rng, nx, 0.1))
+        .collect();
+    cost.luu = (0..horizon)
+        .map(|_| random_spd(&mut rng, nu, 0.1))
+        .collect();
+    cost.lux = (0..horizon).map(|_| randn(&mut rng, nu, nx, 0.5)).collect();
+    cost.lx = (0..horizon).map(|_| rand_col(&mut rng, nx, 1.0)).collect();
+    cost.lu = (0..horizon).map(|_| rand_col(&mut rng, nu, 1.0)).collect();
+    cost.l0 = vec![0.7; horizon];
+    let marg = forward(&lg, &dynamics);
+    let got = cost.expected_per_step(&marg);
+    for (t, got_t) in got.iter().enumerate() {
+        let c = joint(&cost.lxx[t], &cost.lux[t], &cost.luu[t]);
+        let cv = stack(&cost.lx[t], &cost.lu[t]);
+        let mu = &marg.mu[t];
+        let want = 0.7
+            + 0.5 * (&marg.sigma[t] * &c).diagonal().column_vector().sum()
+            + 0.5 * (mu.transpose() * &c * mu)
+            + mu.transpose() * &cv;
+        assert!((got_t - want).abs() < 1e-10, "{got_t} vs {want}");
+    }
+}
+
+#[test]
+fn training_cost_derivatives_match_finite_differences() {
+    use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
+    let x: Vec<f64> = (0..DX).map(|i| (i as f64 * 0.37).sin()).collect();
+    let u: Vec<f64> = (0..DU).map(|i| 0.5 + 0.01 * i as f64).collect();
+    // The sample's first state: under the belt rule its heading is oblique to both axes.
+    let x0: Vec<f64> = (0..DX).map(|i| (i as f64 * 1.3).cos()).collect();
+    for rule in [HeadingRule::WorldX, HeadingRule::Belt] {
+        let mut config = crate::inprocess::tests::tiny_config();
+        config.lateral_velocity_weight = 3.0;
+        config.cost.action_weight = 0.5;
+        config.cost.heading = rule;
+        let cost = TrainingCost::new(&config);
+        if rule == HeadingRule::Belt {
+            let h = cost.step.at_start(&x0).heading;
+            assert!(h[0].abs() > 0.05 && h[1].abs() > 0.05, "{h:?}");
+        }
+        let mut d = PointDerivatives::zeros(DX, DU);
+        let l = cost.expand_sample_at(&x0, 0, &x, &u, &mut d);
+        let h = 1e-6;
+        for i in 0..DX {
+            let mut xp = x.clone();
+            xp[i] += h;
+            let mut dp = PointDerivatives::zeros(DX, DU);
+            let fd = (cost.expand_sample_at(&x0, 0, &xp, &u, &mut dp) - l) / h;
+            assert!(
+                (fd - d.lx[i]).abs() < 1e-4,
+                "{rule:?} lx[{i}]: {fd} vs {}",
+                d.lx[i]
+            );
+            for j in 0..DX {
+                let fd2 = (dp.lx[j] - d.lx[j]) / h;
+                assert!((fd2 - d.lxx[(j, i)]).abs() < 1e-4, "{rule:?} lxx[{j},{i}]");
+            }
+        }
+    }
+}
