@@ -107,7 +107,11 @@ fn the_shipped_configurations_are_valid() {
                     && text.contains("lateral_velocity_weight = 0.0"),
                 "{text}"
             ),
-            _ => assert!(text.contains("latency_ms = [0.0, 150.0]"), "{text}"),
+            _ => assert!(
+                text.contains("latency_ms = [0.0, 150.0]")
+                    && text.contains("samples_per_condition = 20"),
+                "{text}"
+            ),
         }
     }
 }
