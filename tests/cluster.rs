@@ -8,18 +8,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{EXE, metrics, reports, tiny_config, up, up_with};
-
-fn run_ok(mut c: Command) -> Output {
-    let out = c.output().expect("spawn tt4-cluster");
-    assert!(
-        out.status.success(),
-        "tt4-cluster failed: {}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+use common::{EXE, metrics, reports, run_ok, tiny_config, up, up_with};
 
 fn wait_for_metrics(run: &Path, lines: usize, timeout: Duration) {
     let t0 = Instant::now();

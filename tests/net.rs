@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{EXE, metrics, reports, tiny_config, up_with};
+use common::{EXE, assert_ok, metrics, reports, tiny_config, up_with};
 
 /// A TCP port nobody listens on now.
 fn free_port() -> u16 {
@@ -54,15 +54,6 @@ fn finish(mut child: Child, timeout: Duration, what: &str) -> Output {
         std::thread::sleep(Duration::from_millis(100));
     }
     child.wait_with_output().unwrap()
-}
-
-fn assert_ok(out: &Output, what: &str) {
-    assert!(
-        out.status.success(),
-        "{what} failed: {}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 /// Every pid whose command line holds `needle`.

@@ -7,17 +7,10 @@ use std::path::Path;
 
 mod common;
 
-use common::{metrics, reports, tiny_config, up_with};
+use common::{metrics, reports, run_ok, tiny_config, up_with};
 
 fn train(cfg: &Path, run: &Path, workers: &str) -> Vec<Value> {
-    let out = up_with(cfg, run, &["--workers", workers, "--no-eval"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(up_with(cfg, run, &["--workers", workers, "--no-eval"]));
     reports(&metrics(run))
 }
 

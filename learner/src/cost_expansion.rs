@@ -10,7 +10,7 @@ use crate::lqg::TrajectoryMarginals;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Col, ColRef, Mat, Par, unzip, zip};
 use tt4_shared::config::TrainConfig;
-use tt4_shared::cost::{HeadingRule, StepCost};
+use tt4_shared::cost::StepCost;
 use tt4_shared::sampling::step_cost;
 use tt4_shared::state::{NODES, VEL_OFFSET};
 
@@ -358,10 +358,7 @@ impl LocalCost for TrainingCost {
         u: &[f64],
         d: &mut PointDerivatives,
     ) -> f64 {
-        match self.step.params.heading {
-            HeadingRule::WorldX => self.expand_along(&self.step, x, u, d),
-            HeadingRule::Belt => self.expand_along(&self.step.at_start(x0), x, u, d),
-        }
+        self.expand_along(&self.step.at_start(x0), x, u, d)
     }
 }
 

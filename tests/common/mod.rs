@@ -3,7 +3,7 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
 
@@ -30,6 +30,25 @@ pub fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
     let mut c = up(args);
     c.arg("--config").arg(cfg).arg("--run-dir").arg(run);
     c
+}
+
+/// Asserts that a finished command succeeded; the message names it and shows its stderr.
+#[allow(dead_code)] // not every test crate runs commands to completion
+pub fn assert_ok(out: &Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed: {}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Runs `c` to completion and asserts that it succeeded.
+#[allow(dead_code)]
+pub fn run_ok(mut c: Command) -> Output {
+    let out = c.output().expect("spawn tt4-cluster");
+    assert_ok(&out, "tt4-cluster");
+    out
 }
 
 /// Every line of RUN/metrics.jsonl (none if it does not exist yet).

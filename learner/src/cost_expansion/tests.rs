@@ -7,7 +7,7 @@ use crate::kl::tests::{
 use crate::lqg::forward;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tt4_shared::cost::CostParams;
+use tt4_shared::cost::{CostParams, HeadingRule};
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
 
 /// A non-quadratic cost, to check the expansion formula itself: l = x0² x1 + u0 x0 + sin(u1).
