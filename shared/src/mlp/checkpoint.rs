@@ -150,7 +150,7 @@ impl MlpPolicy {
                 TensorView::new(Dtype::F32, shape.clone(), data)?,
             ));
         }
-        safetensors::serialize(views, Some(meta))
+        safetensors::serialize(views, Some(meta)).map(with_sorted_metadata)
     }
 
     /// Parses a checkpoint already read from `path` (which only names it in errors) and checks
@@ -319,4 +319,32 @@ fn parse_list<T: std::str::FromStr>(text: &str) -> Option<Vec<T>> {
         .split(',')
         .map(|item| item.trim().parse().ok())
         .collect()
+}
+
+/// Rewrites a serialized file's header with its `__metadata__` entries in key order.
+/// `safetensors::serialize` takes the metadata as a `HashMap`, whose iteration order differs
+/// from process to process; sorted, the same policy is the same file, byte for byte, so a
+/// checkpoint's checksum identifies the policy across runs.
+fn with_sorted_metadata(file: Vec<u8>) -> Vec<u8> {
+    const N_LEN: usize = 8;
+    let header_len = u64::from_le_bytes(file[..N_LEN].try_into().expect("8-byte length")) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&file[N_LEN..N_LEN + header_len])
+        .expect("safetensors wrote a JSON header");
+    let serde_json::Value::Object(mut entries) = header else {
+        unreachable!("a safetensors header is a JSON object")
+    };
+    if let Some(serde_json::Value::Object(meta)) = entries.get_mut("__metadata__") {
+        let sorted: std::collections::BTreeMap<String, serde_json::Value> =
+            std::mem::take(meta).into_iter().collect();
+        meta.extend(sorted);
+    }
+    let mut new_header = serde_json::to_string(&entries)
+        .expect("a JSON object serializes")
+        .into_bytes();
+    new_header.resize(new_header.len().next_multiple_of(N_LEN), b' ');
+    let mut out = Vec::with_capacity(N_LEN + new_header.len() + file.len() - N_LEN - header_len);
+    out.extend_from_slice(&(new_header.len() as u64).to_le_bytes());
+    out.extend_from_slice(&new_header);
+    out.extend_from_slice(&file[N_LEN + header_len..]);
+    out
 }

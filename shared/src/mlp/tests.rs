@@ -157,6 +157,33 @@ fn save_load_round_trips_bit_for_bit() {
 }
 
 #[test]
+fn the_same_policy_is_the_same_file_byte_for_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (
+        dir.path().join("a.safetensors"),
+        dir.path().join("b.safetensors"),
+    );
+    let p = test_policy();
+    p.save(&a).unwrap();
+    p.save(&b).unwrap();
+    let bytes = std::fs::read(&a).unwrap();
+    assert_eq!(bytes, std::fs::read(&b).unwrap());
+    // The metadata keys are written in order, whatever order a HashMap visits them in.
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let keys: Vec<&String> = header.metadata().as_ref().unwrap().keys().collect();
+    assert!(keys.len() > 5);
+    let text = String::from_utf8_lossy(&bytes);
+    let positions: Vec<usize> = {
+        let mut k = keys.clone();
+        k.sort();
+        k.iter()
+            .map(|k| text.find(&format!("\"{k}\":")).unwrap())
+            .collect()
+    };
+    assert!(positions.windows(2).all(|w| w[0] < w[1]), "{positions:?}");
+}
+
+#[test]
 fn load_reports_what_differs() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("policy.safetensors");
