@@ -37,7 +37,10 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     assert!(nominal_m > 0.1, "the policy rolls in 3 s: {nominal_m} m");
     for c in &cells[1..] {
         let per_draw = c["per_draw_m"].as_array().unwrap();
-        assert_eq!(per_draw.len(), 2, "{c}");
+        // A fixed latency or friction is one robot, rolled once; every other cell draws 2.
+        let name = c["name"].as_str().unwrap();
+        let fixed = name.starts_with("latency") || name.starts_with("friction");
+        assert_eq!(per_draw.len(), if fixed { 1 } else { 2 }, "{c}");
         for d in c["per_base_m"].as_array().unwrap() {
             assert_eq!(d.as_array().unwrap().len(), 6);
         }

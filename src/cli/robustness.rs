@@ -1,7 +1,8 @@
 //! `study robustness`: one trained policy on robots that are not the training model — loop
 //! latency, motor spread, cable asymmetry, rod masses and ground friction, each alone and
 //! combined — in simulation, faster than real time. Every cell draws K robots
-//! ([`Perturbation::draw`] from the cell's seed and the draw index) and rolls the policy for
+//! ([`Perturbation::draw`] from the cell's seed and the draw index; one where the cell fixes its
+//! robot: nominal, a latency, a friction) and rolls the policy for
 //! `seconds` from each of the six belt bases on each; a draw's distance is its mean over the bases.
 //! The table reports the mean over draws, the worst draw, and both as shares of the nominal
 //! robot's distance. Results are written after every cell; `--resume` keeps cells already done.
@@ -279,8 +280,9 @@ fn run_cell(
     nominal_m: Option<f64>,
 ) -> Result<Cell> {
     let t0 = Instant::now();
-    // The nominal robot is one robot: K identical draws would repeat it.
-    let draws = if ranges.is_off() { 1 } else { a.draws };
+    // The nominal robot, a fixed latency or a fixed friction is one robot: K identical draws
+    // would repeat it.
+    let draws = if ranges.is_fixed() { 1 } else { a.draws };
     let robots: Vec<Perturbation> = (0..draws as u64)
         .map(|k| Perturbation::draw(ranges, rollout_seed(a.seed, index, k, 0)))
         .collect();
@@ -327,8 +329,9 @@ fn per_draw<T>(summaries: &[RolloutSummary], f: impl Fn(&RolloutSummary) -> T) -
 
 fn table(r: &RobustnessReport) -> String {
     let mut md = format!(
-        "# Robustness of {}\n\n{} robots drawn per cell (seed {}), {} s from each of the six belt \
-         bases; a draw's distance is its mean over the bases.\n\n\
+        "# Robustness of {}\n\n{} robots drawn per cell (seed {}; one where the cell fixes the \
+         robot: nominal, latency, friction), {} s from each of the six belt bases; a draw's \
+         distance is its mean over the bases.\n\n\
          | cell | mean (m) | share of nominal | worst draw (m) | worst share |\n|---|---|---|---|---|\n",
         r.policy, r.draws, r.seed, r.seconds
     );

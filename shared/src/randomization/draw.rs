@@ -326,4 +326,33 @@ mod tests {
         wide().validate_for_horizon(5.0).unwrap();
         assert!(RandomizationConfig::default().is_off() && !wide().is_off());
     }
+
+    #[test]
+    fn a_fixed_robot_is_the_same_robot_from_every_seed() {
+        let fixed = RandomizationConfig {
+            latency_ms: [100.0, 100.0],
+            friction: Some([0.5, 0.5]),
+            ..Default::default()
+        };
+        assert!(fixed.is_fixed() && !fixed.is_off());
+        let (a, b) = (Perturbation::draw(&fixed, 1), Perturbation::draw(&fixed, 2));
+        assert_eq!(a, Perturbation { seed: 1, ..b });
+        assert!(!wide().is_fixed());
+        for one_range in [
+            RandomizationConfig {
+                latency_ms: [100.0, 101.0],
+                ..fixed.clone()
+            },
+            RandomizationConfig {
+                friction: Some([0.5, 0.6]),
+                ..fixed.clone()
+            },
+            RandomizationConfig {
+                sensor_noise_std: 0.01,
+                ..fixed.clone()
+            },
+        ] {
+            assert!(!one_range.is_fixed(), "{one_range:?}");
+        }
+    }
 }

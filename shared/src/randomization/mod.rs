@@ -133,6 +133,21 @@ impl RandomizationConfig {
             && self.latency_ms == [0.0, 0.0]
     }
 
+    /// True when every draw is the same robot (no range has width and no noise is drawn), such
+    /// as a fixed latency or friction: one rollout per base says all there is to say.
+    pub fn is_fixed(&self) -> bool {
+        let fixed = |r: [f64; 2]| r[0] == r[1];
+        self.asymmetry == 0.0
+            && self.motor_spread == 0.0
+            && self.rod_mass == 0.0
+            && self.friction.is_none_or(fixed)
+            && self.stiffness == 0.0
+            && self.damping == 0.0
+            && self.sensor_noise_std == 0.0
+            && self.sensor_bias == 0.0
+            && fixed(self.latency_ms)
+    }
+
     /// Checks every range; the error names the field (`randomization.…`) and the value.
     pub fn validate(&self) -> Result<(), ParamError> {
         within(
