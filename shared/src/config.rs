@@ -2,7 +2,8 @@
 //! samples, conditions, iterations), the global policy (observation space, hidden layers), the
 //! local-controller initialisation, the cost, the simulator, and every learner hyper-parameter as a
 //! nested TOML table. [`TrainConfig::default`] is the embedded default; a TOML file overrides any
-//! subset of fields (`#[serde(deny_unknown_fields, default)]` everywhere), and
+//! subset of fields, nested ones included, and every field it leaves out keeps its embedded
+//! default (unknown fields are errors: `#[serde(deny_unknown_fields)]` everywhere), and
 //! [`TrainConfig::validate`] rejects impossible values naming the field and the value.
 //!
 //! The learner's settings types are defined here ([`CStepParams`], [`SStepParams`],
@@ -296,13 +297,22 @@ impl TrainConfig {
         ObservationSpace::parse(&self.obs_space)
     }
 
-    /// Parses and validates TOML text; `origin` names it in errors.
+    /// Parses and validates TOML text; `origin` names it in errors. Every field the text leaves
+    /// out keeps its embedded default ([`TrainConfig::default`]), in nested tables too: a file
+    /// with `[sim.robot] rod_mass_kg = 0.5` keeps the hardware window of the default robot.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<Self, ConfigError> {
         let path = origin.to_path_buf();
-        let cfg: TrainConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let parse_error = |e: toml::de::Error| ConfigError::Parse {
             path: path.clone(),
             message: e.to_string(),
-        })?;
+        };
+        // Read on its own first: unknown fields and wrong types are reported with their line.
+        toml::from_str::<TrainConfig>(text).map_err(parse_error)?;
+        let written: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        let mut merged = toml::Table::try_from(TrainConfig::default())
+            .expect("a TrainConfig always serialises to TOML");
+        overlay(&mut merged, written);
+        let cfg: TrainConfig = merged.try_into().map_err(parse_error)?;
         cfg.validate()
             .map_err(|error| ConfigError::Invalid { path, error })?;
         Ok(cfg)
@@ -321,6 +331,19 @@ impl TrainConfig {
     /// The configuration as TOML (e.g. to print the embedded defaults).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a TrainConfig always serialises to TOML")
+    }
+}
+
+/// Writes `written` over `base`, table by table: a key present in both tables is merged if both
+/// values are tables and replaced otherwise (arrays and enum values are replaced whole).
+fn overlay(base: &mut toml::Table, written: toml::Table) {
+    for (key, value) in written {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(inner)), toml::Value::Table(over)) => overlay(inner, over),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
     }
 }
 

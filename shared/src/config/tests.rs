@@ -52,6 +52,18 @@ fn nested_tables_override_single_fields() {
     assert_eq!(c.pi2.kl_threshold, 1.0);
     assert_eq!(c.sim.robot.rod_mass_kg, 0.5);
     assert_eq!(c.horizon, 50);
+    // The fields a table leaves out keep the embedded defaults, not their type's: the hardware
+    // window, the dynamics prior's 5 trajectories, the C-step's step_mult ≥ 0.5.
+    let d = TrainConfig::default();
+    let r = &c.sim.robot;
+    assert_eq!((r.rest_length_min_m, r.rest_length_max_m), (0.50, 0.66));
+    assert_eq!(c.dynamics.prior.max_samples, d.dynamics.prior.max_samples);
+    assert_ne!(
+        d.dynamics.prior.max_samples,
+        PriorParams::default().max_samples
+    );
+    assert_eq!(c.c_step.min_step_mult, d.c_step.min_step_mult);
+    assert_ne!(d.c_step.min_step_mult, CStepParams::default().min_step_mult);
 }
 
 #[test]
