@@ -80,8 +80,8 @@ fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
     let faces = report["faces"].as_array().unwrap().len();
     println!("emulator: {distance:.2} m over {faces} faces");
     // Rolling, not rocking: at least four face transitions' worth (≈ 0.49 m each on this model)
-    // in 20 s, along the heading. The same run in the simulator makes ≈ 10 m; the hand gait in
-    // its own window ≈ 2 m.
+    // in 20 s, along the heading. This fixture makes 7.1 m over 16 faces here (2026-12-16); the
+    // hand gait in its own window ≈ 2 m.
     assert!(distance > 2.0, "{distance} m in 20 s: {report}");
     assert!(faces >= 5, "faces {}", report["faces"]);
 }
@@ -89,7 +89,7 @@ fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
 #[test]
 fn the_shipped_configurations_are_valid() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for name in ["paper.toml", "randomized.toml"] {
+    for name in ["paper.toml", "nominal.toml"] {
         let out = Command::new(EXE)
             .args(["up", "--print-config", "--config"])
             .arg(root.join("configs").join(name))
@@ -101,17 +101,24 @@ fn the_shipped_configurations_are_valid() {
             String::from_utf8_lossy(&out.stderr)
         );
         let text = String::from_utf8_lossy(&out.stdout);
-        match name {
-            "paper.toml" => assert!(
-                text.contains("obs_space = \"rods\"")
-                    && text.contains("lateral_velocity_weight = 0.0"),
-                "{text}"
-            ),
-            _ => assert!(
-                text.contains("latency_ms = [0.0, 150.0]")
-                    && text.contains("samples_per_condition = 20"),
-                "{text}"
-            ),
+        // Both train the nominal robot only, with the paper's 15 rollouts per condition.
+        for line in [
+            "samples_per_condition = 15",
+            "asymmetry = 0.0",
+            "motor_spread = 0.0",
+            "latency_ms = [0.0, 0.0]",
+        ] {
+            assert!(text.contains(line), "{name} lacks {line}: {text}");
         }
+        let paper = text.contains("obs_space = \"rods\"")
+            && text.contains("lateral_velocity_weight = 0.0")
+            && text.contains("rest_length_min_m = 0.01");
+        let nominal = text.contains("obs_space = \"acc6\"")
+            && text.contains("lateral_velocity_weight = 2.0")
+            && text.contains("rest_length_min_m = 0.5");
+        assert!(
+            if name == "paper.toml" { paper } else { nominal },
+            "{name}: {text}"
+        );
     }
 }

@@ -17,7 +17,11 @@ fn train(cfg: &Path, run: &Path, workers: &str) -> Vec<Value> {
 #[test]
 fn randomized_runs_are_identical_with_1_2_or_6_workers() {
     let tmp = tempfile::tempdir().unwrap();
-    let nominal_cfg = tiny_config(tmp.path(), 2, "");
+    let nominal_cfg = tiny_config(
+        tmp.path(),
+        2,
+        "[randomization]\nasymmetry = 0.0\nmotor_spread = 0.0\nlatency_ms = [0.0, 0.0]\n",
+    );
     let nominal = train(&nominal_cfg, &tmp.path().join("nominal"), "2");
     let dir = tmp.path().join("r");
     std::fs::create_dir_all(&dir).unwrap();

@@ -10,9 +10,9 @@
 //! [`PriorParams`], [`Pi2Params`]); `tt4-learner`, which depends on this crate, re-exports them
 //! under its kernels' names (`CStepConfig`, …). Their `Default`s are the kernels' (cbfinn/gps's,
 //! unless a doc says otherwise; docs/algorithm.md, "Settings and defaults", lists both);
-//! [`TrainConfig::default`] follows them and the paper (T = 50 steps of 0.1 s, 15 samples per
-//! condition, the six belt bases, 3 × 128 ReLU) except where it or a field's doc says why it
-//! differs.
+//! [`TrainConfig::default`] follows them and the paper (T = 50 steps of 0.1 s, the six belt
+//! bases, 3 × 128 ReLU) except where it or a field's doc says why it differs (20 samples per
+//! condition rather than 15, domain randomization, the hardware's sensors and window).
 
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
@@ -68,8 +68,9 @@ pub struct TrainConfig {
     /// (cost per (m/s)²); 0 is the paper's cost.
     pub lateral_velocity_weight: f64,
     pub sim: SimConfig,
-    /// Domain randomization of the training rollouts (`shared::randomization`; every range off
-    /// by default). Validated here; the sampling path does not read it yet.
+    /// Domain randomization of the training rollouts (`shared::randomization`): each rollout's
+    /// robot is drawn from these ranges with the rollout's own seed. `RandomizationConfig`'s
+    /// own default is the nominal robot; the embedded default randomizes (below).
     pub randomization: RandomizationConfig,
     pub dynamics: DynamicsParams,
     /// The policy-linearisation prior, one GMM over every condition's current samples; its
@@ -88,7 +89,9 @@ impl Default for TrainConfig {
             seed: 1,
             iterations: 15,
             horizon: 50,
-            samples_per_condition: 15,
+            // 20 rollouts rather than the paper's 15: each condition sees more robots of the
+            // randomization below (docs/RESULTS.md, "The bar, met on one seed").
+            samples_per_condition: 20,
             // The six belt bases twice: reset to the base, and "continue from the previous state"
             // (Zhang et al.): 5 s of the current policy first, so the policy also learns to keep
             // rolling, not only to start.
@@ -111,7 +114,16 @@ impl Default for TrainConfig {
                 robot: crate::params::RobotParams::tt4_hardware(),
                 ..SimConfig::default()
             },
-            randomization: RandomizationConfig::default(),
+            // Trained on robots that are not the model: cables off their encoders by ±5 %,
+            // motors ±20 % apart, commands applied 0–150 ms late, each drawn per rollout. Over
+            // seeds 0–4 it rolls farther and keeps more of its distance on such robots than the
+            // nominal training (docs/RESULTS.md, "Randomization on by default").
+            randomization: RandomizationConfig {
+                asymmetry: 0.05,
+                motor_spread: 0.2,
+                latency_ms: [0.0, 150.0],
+                ..RandomizationConfig::default()
+            },
             // Both priors deviate from the reference's 20 trajectories, ≤ 50 clusters of ≥ 20 rows:
             // the dynamics prior keeps 5 per condition, ≤ 20 clusters of ≥ 40 rows (the headline
             // recipe), the policy prior pools every condition's current samples (100 trajectories).

@@ -15,14 +15,14 @@ pub const MAX_ITERATIONS: usize = 10_000;
 /// `horizon` (control steps; the paper's T = 50). Each controller message holds about 23 KB per
 /// step and is preallocated per worker and condition.
 pub const MAX_HORIZON_STEPS: usize = 500;
-/// `samples_per_condition` (rollouts; 15 by default).
+/// `samples_per_condition` (rollouts; 20 by default).
 pub const MAX_SAMPLES_PER_CONDITION: usize = 1_000;
 /// Entries of `conditions` (12 by default): one bit each in the workers' condition masks.
 pub const MAX_CONDITIONS: usize = crate::ipc::names::MAX_CONDITIONS;
 /// Every entry of `warmup_steps` (control steps; 50 by default).
 pub const MAX_WARMUP_STEPS: usize = 10_000;
-/// Control steps sampled per iteration, conditions × `samples_per_condition` × `horizon` (9000 by
-/// default): each is about 1 KB of trajectory in shared memory and a row of every GMM fit.
+/// Control steps sampled per iteration, conditions × `samples_per_condition` × `horizon` (12 000
+/// by default): each is about 1 KB of trajectory in shared memory and a row of every GMM fit.
 pub const MAX_STEPS_PER_ITERATION: usize = 500_000;
 /// Entries of `hidden` (layers; 3 by default).
 pub const MAX_HIDDEN_LAYERS: usize = 8;

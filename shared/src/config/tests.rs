@@ -8,7 +8,7 @@ fn parse(text: &str) -> Result<TrainConfig, ConfigError> {
 fn defaults_are_valid_and_follow_the_paper() {
     let c = TrainConfig::default();
     c.validate().unwrap();
-    assert_eq!((c.horizon, c.samples_per_condition), (50, 15));
+    assert_eq!((c.horizon, c.samples_per_condition), (50, 20));
     // The six belt bases, reset and "continue from the previous state".
     assert_eq!(&c.conditions[..6], &BELT[..]);
     assert_eq!(&c.conditions[6..], &BELT[..]);
@@ -26,7 +26,16 @@ fn defaults_are_valid_and_follow_the_paper() {
 fn defaults_round_trip_through_toml() {
     let c = TrainConfig::default();
     assert_eq!(parse(&c.to_toml()).unwrap(), c);
-    assert!(c.randomization.is_off());
+    // Trained on robots that are not the model (docs/RESULTS.md, "Randomization on by default").
+    let d = &c.randomization;
+    assert_eq!(
+        (d.asymmetry, d.motor_spread, d.latency_ms),
+        (0.05, 0.2, [0.0, 150.0])
+    );
+    // A [randomization] table that names one range keeps the others.
+    let one = parse("[randomization]\nlatency_ms = [0.0, 50.0]\n").unwrap();
+    assert_eq!(one.randomization.latency_ms, [0.0, 50.0]);
+    assert_eq!(one.randomization.asymmetry, 0.05);
     let mut r = c.clone();
     r.randomization.friction = Some([0.7, 1.1]);
     r.randomization.latency_ms = [10.0, 40.0];
