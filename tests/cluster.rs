@@ -276,13 +276,21 @@ fn bad_configuration_is_rejected_with_its_name() {
     assert_eq!(terrain["block_height_m"].as_float(), Some(0.15));
 }
 
+/// The nominal model's rest-length window (0.01–0.70 m), rather than the hardware's.
+const NOMINAL_WINDOW: &str = "[sim.robot]\nrest_length_min_m = 0.01\nrest_length_max_m = 0.70\n";
+
 #[test]
 fn invalid_rollouts_are_excluded_from_every_fit_and_counted() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
     // A tight strain limit: the most strained exploratory rollouts are flagged by the simulator
-    // (a real blow-up check, not an injected fault), the rest train as usual.
-    let cfg = tiny_config(tmp.path(), 2, "[sim.sim]\nmax_cable_strain = 0.2");
+    // (a real blow-up check, not an injected fault), the rest train as usual. The nominal
+    // window, where a cable may be reeled in to 0.01 m, strains cables most.
+    let cfg = tiny_config(
+        tmp.path(),
+        2,
+        &format!("{NOMINAL_WINDOW}[sim.sim]\nmax_cable_strain = 0.2"),
+    );
     let text = std::fs::read_to_string(&cfg)
         .unwrap()
         .replace("horizon = 10", "horizon = 20")
@@ -347,7 +355,11 @@ fn a_condition_left_short_of_valid_rollouts_gets_replacement_rounds() {
     // MDGPS needs 2 valid rollouts per condition; with 2 per round and a tight strain limit some
     // condition falls short, and the learner asks for 2 more (sample indices 2, 3) instead of
     // aborting.
-    let cfg = tiny_config(tmp.path(), 2, "seed = 0\n[sim.sim]\nmax_cable_strain = 0.2");
+    let cfg = tiny_config(
+        tmp.path(),
+        2,
+        &format!("seed = 0\n{NOMINAL_WINDOW}[sim.sim]\nmax_cable_strain = 0.2"),
+    );
     let text = std::fs::read_to_string(&cfg)
         .unwrap()
         .replace("horizon = 10", "horizon = 20")
