@@ -137,7 +137,18 @@ fn worker_samples_its_assignment_into_shared_memory() {
             steps: config.horizon,
             obs_noise_std: 0.0,
         };
-        rollout::sample_into(&start, &mut ctrl, &obs, &cost, opts, id, expected.buffers());
+        // On the robot the configuration draws for this sample (the embedded default randomizes).
+        assert!(!config.randomization.is_off());
+        rollout::sample_into_randomized(
+            &start,
+            &mut ctrl,
+            &obs,
+            &cost,
+            opts,
+            id,
+            &config.randomization,
+            expected.buffers(),
+        );
         assert_eq!(sample.x(), &expected.x[..], "sample {s}: X");
         assert_eq!(sample.u(), &expected.u[..], "sample {s}: U");
         assert_eq!(sample.o(), &expected.o[..], "sample {s}: O");
