@@ -11,8 +11,9 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, Col, ColRef, Mat, Par, unzip, zip};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::cost::StepCost;
+use tt4_shared::geometry::{BELT_AXIS_FACE, FACES_NODES, belt_heading, face_normal};
 use tt4_shared::sampling::step_cost;
-use tt4_shared::state::{NODES, VEL_OFFSET};
+use tt4_shared::state::{NODES, POS_OFFSET, VEL_OFFSET};
 
 /// A borrowed batch of N sampled trajectories of T steps.
 ///
@@ -300,11 +301,20 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
 /// penalty on CoM velocity across the heading (ŝ = ẑ × h: world y for the paper's heading) that
 /// favours straight rolling: the global policy cannot observe its heading, so it can only keep
 /// it by not turning. Under [`tt4_shared::cost::HeadingRule::Belt`] h is each sample's own.
+///
+/// Optionally `yaw_weight`·(a(x) · h₀)², a the belt axis (the outward normal of
+/// [`BELT_AXIS_FACE`]) and h₀ the belt's heading at the sample's first state, which is
+/// perpendicular to the axis there: the turn the robot has made since its start. Unlike a
+/// velocity, it accumulates, so a slow drift that the rolling zig-zag hides from the lateral
+/// velocity still grows along the rollout. Expanded to second order in Gauss–Newton form
+/// (lxx = 2w JJᵀ), J by central differences over the axis face's three nodes.
 #[derive(Clone, Debug)]
 pub struct TrainingCost {
     pub step: StepCost,
     /// Weight of the squared lateral CoM velocity (cost per (m/s)²).
     pub lateral_weight: f64,
+    /// Weight of the squared turn of the belt axis since the first state.
+    pub yaw_weight: f64,
 }
 
 impl TrainingCost {
@@ -312,14 +322,35 @@ impl TrainingCost {
         Self {
             step: step_cost(config),
             lateral_weight: config.lateral_velocity_weight,
+            yaw_weight: config.yaw_weight,
         }
     }
 }
 
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Node positions (world-frame offsets from their mean, m) of a state vector.
+fn nodes_of(x: &[f64]) -> [[f64; 3]; NODES] {
+    std::array::from_fn(|i| std::array::from_fn(|k| x[POS_OFFSET + 3 * i + k]))
+}
+
 impl TrainingCost {
-    /// The cost with heading h = `step.heading` at (x, u).
-    fn expand_along(&self, step: &StepCost, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
-        let l = step.expand_at(0, x, u, d);
+    /// The cost with heading h = `step.heading` at (x, u); `start_heading` is h₀ of the yaw term.
+    fn expand_along(
+        &self,
+        step: &StepCost,
+        start_heading: [f64; 3],
+        x: &[f64],
+        u: &[f64],
+        d: &mut PointDerivatives,
+    ) -> f64 {
+        let l = step.expand_at(0, x, u, d) + self.add_yaw(start_heading, x, d);
         if self.lateral_weight == 0.0 {
             return l;
         }
@@ -345,9 +376,59 @@ impl TrainingCost {
     }
 }
 
+impl TrainingCost {
+    /// Adds the yaw term's derivatives to `d` and returns its value.
+    fn add_yaw(&self, h0: [f64; 3], x: &[f64], d: &mut PointDerivatives) -> f64 {
+        if self.yaw_weight == 0.0 {
+            return 0.0;
+        }
+        let mut nodes = nodes_of(x);
+        // The face's normal with the outward sign of the unperturbed robot, so that a
+        // difference step never flips it.
+        let normal = |n: &[[f64; 3]; NODES]| {
+            let [a, b, c] = FACES_NODES[BELT_AXIS_FACE].map(|i| n[i]);
+            let (ab, ac) = (sub(b, a), sub(c, a));
+            let m = [
+                ab[1] * ac[2] - ab[2] * ac[1],
+                ab[2] * ac[0] - ab[0] * ac[2],
+                ab[0] * ac[1] - ab[1] * ac[0],
+            ];
+            let len = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+            m.map(|v| v / len)
+        };
+        let outward = face_normal(&nodes, BELT_AXIS_FACE);
+        let sign = dot(normal(&nodes), outward).signum();
+        let turn = |n: &[[f64; 3]; NODES]| sign * dot(normal(n), h0);
+        let r = turn(&nodes);
+        // The axis depends on its face's three nodes (the others only orient it).
+        const STEP_M: f64 = 1e-6;
+        let mut jac = [(0usize, 0.0f64); 9];
+        for (j, &node) in FACES_NODES[BELT_AXIS_FACE].iter().enumerate() {
+            for k in 0..3 {
+                let p = nodes[node][k];
+                nodes[node][k] = p + STEP_M;
+                let up = turn(&nodes);
+                nodes[node][k] = p - STEP_M;
+                let down = turn(&nodes);
+                nodes[node][k] = p;
+                jac[3 * j + k] = (POS_OFFSET + 3 * node + k, (up - down) / (2.0 * STEP_M));
+            }
+        }
+        let w = self.yaw_weight;
+        for &(a, ja) in &jac {
+            d.lx[a] += 2.0 * w * r * ja;
+            for &(b, jb) in &jac {
+                d.lxx[(a, b)] += 2.0 * w * ja * jb;
+            }
+        }
+        w * r * r
+    }
+}
+
 impl LocalCost for TrainingCost {
     fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
-        self.expand_along(&self.step, x, u, d)
+        // Without a first state the start heading is the paper's, world +x.
+        self.expand_along(&self.step, [1.0, 0.0, 0.0], x, u, d)
     }
 
     fn expand_sample_at(
@@ -358,7 +439,8 @@ impl LocalCost for TrainingCost {
         u: &[f64],
         d: &mut PointDerivatives,
     ) -> f64 {
-        self.expand_along(&self.step.at_start(x0), x, u, d)
+        let h0 = belt_heading(&nodes_of(x0));
+        self.expand_along(&self.step.at_start(x0), h0, x, u, d)
     }
 }
 

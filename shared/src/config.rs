@@ -67,6 +67,10 @@ pub struct TrainConfig {
     /// Weight of the squared lateral CoM velocity (across the heading) added to the training cost
     /// (cost per (m/s)²); 0 is the paper's cost.
     pub lateral_velocity_weight: f64,
+    /// Weight of the squared turn of the belt axis since the rollout's first state added to the
+    /// training cost: (a(x_t) · h₀)², a the belt axis, h₀ the belt's heading at the first state
+    /// (cost per unit; sin² of the turn for an upright axis); 0 by default.
+    pub yaw_weight: f64,
     pub sim: SimConfig,
     /// Domain randomization of the training rollouts (`shared::randomization`): each rollout's
     /// robot is drawn from these ranges with the rollout's own seed. `RandomizationConfig`'s
@@ -109,6 +113,7 @@ impl Default for TrainConfig {
             // Straight rolling: the policy cannot see its heading, and a gait that turns loses
             // its 60-s distance along +x (docs/RESULTS.md, "Straight rolling"). 0 is the paper's.
             lateral_velocity_weight: 2.0,
+            yaw_weight: 0.0,
             // … inside what its motors reach (the "TT-4 hardware" rest-length window).
             sim: SimConfig {
                 robot: crate::params::RobotParams::tt4_hardware(),
@@ -254,6 +259,7 @@ impl TrainConfig {
         }
         non_negative("cost.action_weight", self.cost.action_weight)?;
         non_negative("lateral_velocity_weight", self.lateral_velocity_weight)?;
+        non_negative("yaw_weight", self.yaw_weight)?;
         // SimConfig names its fields from its own root (`sim.dt_s`); here it sits under `sim`.
         self.sim.validate().map_err(|e| ParamError {
             field: format!("sim.{}", e.field),

@@ -162,3 +162,70 @@ fn training_cost_derivatives_match_finite_differences() {
         }
     }
 }
+
+#[test]
+fn the_yaw_term_is_zero_at_the_start_grows_with_the_turn_and_has_exact_gradients() {
+    use tt4_shared::geometry::{BELT_AXIS_FACE, face_normal};
+    use tt4_shared::state::{ACTION_DIM as DU, NODES, STATE_DIM as DX};
+    let mut config = crate::inprocess::tests::tiny_config();
+    config.lateral_velocity_weight = 0.0;
+    config.yaw_weight = 4.0;
+    let cost = TrainingCost::new(&config);
+    let mut plain = config.clone();
+    plain.yaw_weight = 0.0;
+    let plain = TrainingCost::new(&plain);
+    let u: Vec<f64> = (0..DU).map(|i| 0.5 + 0.01 * i as f64).collect();
+    let x0: Vec<f64> = (0..DX).map(|i| (i as f64 * 1.3).cos()).collect();
+    let yaw = |x: &[f64]| {
+        let mut d = PointDerivatives::zeros(DX, DU);
+        let mut e = PointDerivatives::zeros(DX, DU);
+        cost.expand_sample_at(&x0, 0, x, &u, &mut d) - plain.expand_sample_at(&x0, 0, x, &u, &mut e)
+    };
+    assert!(yaw(&x0).abs() < 1e-20, "no turn at the first state");
+    // The whole robot turned by θ about the vertical: w (|a_h| sin θ)².
+    let theta: f64 = 0.2;
+    let (c, s) = (theta.cos(), theta.sin());
+    let mut turned = x0.clone();
+    for i in 0..NODES {
+        let (px, py) = (x0[3 * i], x0[3 * i + 1]);
+        turned[3 * i] = c * px - s * py;
+        turned[3 * i + 1] = s * px + c * py;
+    }
+    let nodes: [[f64; 3]; NODES] = std::array::from_fn(|i| std::array::from_fn(|k| x0[3 * i + k]));
+    let a0 = face_normal(&nodes, BELT_AXIS_FACE);
+    let want = 4.0 * (a0[0].hypot(a0[1]) * s).powi(2);
+    assert!(
+        (yaw(&turned) - want).abs() < 1e-9,
+        "{} vs {want}",
+        yaw(&turned)
+    );
+    // Gradient: exact (finite differences); at the start, where the residual is 0, the
+    // Gauss–Newton Hessian is the Hessian.
+    for (x, check_hessian) in [(&turned, false), (&x0, true)] {
+        let mut d = PointDerivatives::zeros(DX, DU);
+        cost.expand_sample_at(&x0, 0, x, &u, &mut d);
+        let h = 1e-6;
+        for i in 0..DX {
+            let mut xp = x.clone();
+            xp[i] += h;
+            let mut dp = PointDerivatives::zeros(DX, DU);
+            let mut xm = x.clone();
+            xm[i] -= h;
+            let mut dm = PointDerivatives::zeros(DX, DU);
+            let fd = (cost.expand_sample_at(&x0, 0, &xp, &u, &mut dp)
+                - cost.expand_sample_at(&x0, 0, &xm, &u, &mut dm))
+                / (2.0 * h);
+            assert!((fd - d.lx[i]).abs() < 1e-5, "lx[{i}]: {fd} vs {}", d.lx[i]);
+            if check_hessian {
+                for j in 0..DX {
+                    let fd2 = (dp.lx[j] - dm.lx[j]) / (2.0 * h);
+                    assert!(
+                        (fd2 - d.lxx[(j, i)]).abs() < 1e-3,
+                        "lxx[{j},{i}]: {fd2} vs {}",
+                        d.lxx[(j, i)]
+                    );
+                }
+            }
+        }
+    }
+}

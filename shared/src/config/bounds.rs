@@ -29,7 +29,7 @@ pub const MAX_HIDDEN_LAYERS: usize = 8;
 /// Every entry of `hidden` (units; 128 by default).
 pub const MAX_HIDDEN_WIDTH: usize = 1024;
 /// |`cost.velocity_weight`| (cost per m/s), `cost.action_weight` (cost per m²) and
-/// `lateral_velocity_weight` (cost per (m/s)²); 1, 0, 2 by default.
+/// `lateral_velocity_weight` (cost per (m/s)²), `yaw_weight`; 1, 0, 2, 0 by default.
 pub const MAX_COST_WEIGHT: f64 = 1e3;
 /// `policy_noise_scale` (times the policy's std; 1 by default).
 pub const MAX_POLICY_NOISE_SCALE: f64 = 100.0;
@@ -133,6 +133,7 @@ impl TrainConfig {
         let bounds = [
             ("cost.action_weight",      self.cost.action_weight,      w,                      "(cost per m²)"),
             ("lateral_velocity_weight", self.lateral_velocity_weight, w,                      "(cost per (m/s)²)"),
+            ("yaw_weight",              self.yaw_weight,              w,                      ""),
             ("policy_noise_scale",      self.policy_noise_scale,      MAX_POLICY_NOISE_SCALE, ""),
             ("obs_noise_std",           self.obs_noise_std,           MAX_OBS_NOISE_STD,      ""),
             ("init.variance_m2",        self.init.variance_m2,        var,                    "m²"),
@@ -201,6 +202,7 @@ mod tests {
         ("policy_noise_scale = 1e9", "policy_noise_scale"),
         ("obs_noise_std = 1e9", "obs_noise_std"),
         ("lateral_velocity_weight = 1e308", "lateral_velocity_weight"),
+        ("yaw_weight = 1e308", "yaw_weight"),
         ("[init]\nvariance_m2 = 2.0", "init.variance_m2"),
         ("[cost]\nvelocity_weight = 1e308", "cost.velocity_weight"),
         ("[cost]\nvelocity_weight = -1e308", "cost.velocity_weight"),
