@@ -61,6 +61,10 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     );
     let md = std::fs::read_to_string(out_dir.join("study-robustness.md")).unwrap();
     assert!(md.contains("| asymmetry 5 % |"), "{md}");
+    // The nominal robot is its own reference: never below 70 % of itself.
+    assert!(md.contains("| 100 % | 0 of 1 |"), "{md}");
+    let counted = md.lines().filter(|l| l.ends_with(" of 2 |")).count();
+    assert_eq!(counted, 7, "{md}");
     // Resumed: every cell kept as it was (their wall times too).
     let again = study(&policy, &out_dir, &["--resume"]);
     assert!(again.status.success());

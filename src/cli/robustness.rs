@@ -332,17 +332,26 @@ fn table(r: &RobustnessReport) -> String {
         "# Robustness of {}\n\n{} robots drawn per cell (seed {}; one where the cell fixes the \
          robot: nominal, latency, friction), {} s from each of the six belt bases; a draw's \
          distance is its mean over the bases.\n\n\
-         | cell | mean (m) | share of nominal | worst draw (m) | worst share |\n|---|---|---|---|---|\n",
+         | cell | mean (m) | share of nominal | worst draw (m) | worst share | draws below 70 % |\n\
+         |---|---|---|---|---|---|\n",
         r.policy, r.draws, r.seed, r.seconds
     );
+    let nominal_m = r.cells.first().map_or(0.0, |c| c.mean_m);
     for c in &r.cells {
+        // How often the bar's threshold fails, not only whether the worst draw does.
+        let below = c
+            .per_draw_m
+            .iter()
+            .filter(|&&m| m < 0.7 * nominal_m)
+            .count();
         md.push_str(&format!(
-            "| {} | {:.2} | {:.0} % | {:.2} | {:.0} % |\n",
+            "| {} | {:.2} | {:.0} % | {:.2} | {:.0} % | {below} of {} |\n",
             c.name,
             c.mean_m,
             100.0 * c.mean_share,
             c.worst_m,
-            100.0 * c.worst_share
+            100.0 * c.worst_share,
+            c.per_draw_m.len()
         ));
     }
     if let Some((name, share)) = bar_lowest(r) {
