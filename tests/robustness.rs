@@ -28,7 +28,7 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
     let report: serde_json::Value = serde_json::from_str(&json).unwrap();
     let cells = report["cells"].as_array().unwrap();
-    assert_eq!(cells.len(), 12, "{json}");
+    assert_eq!(cells.len(), 13, "{json}");
     let nominal = &cells[0];
     assert_eq!(nominal["name"], "nominal");
     assert_eq!(nominal["mean_share"], 1.0);
@@ -64,7 +64,7 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     // The nominal robot is its own reference: never below 70 % of itself.
     assert!(md.contains("| 100 % | 0 of 1 |"), "{md}");
     let counted = md.lines().filter(|l| l.ends_with(" of 2 |")).count();
-    assert_eq!(counted, 7, "{md}");
+    assert_eq!(counted, 8, "{md}");
     // Resumed: every cell kept as it was (their wall times too).
     let again = study(&policy, &out_dir, &["--resume"]);
     assert!(again.status.success());

@@ -49,7 +49,7 @@ pub struct RobustnessArgs {
     #[arg(long)]
     resume: bool,
     /// Only these cells, by key (`nominal` is always run: the shares are of it). Keys: nominal,
-    /// lat50, lat100, lat200, spread10, spread20, asym2, asym5, mass10, mu05, three, worst;
+    /// lat50, lat100, lat200, spread10, spread20, asym05, asym2, asym5, mass10, mu05, three, worst;
     /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
     #[arg(long, value_delimiter = ',')]
     cells: Vec<String>,
@@ -121,6 +121,9 @@ fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
         ("lat200", "latency 200 ms", latency(200.0)),
         ("spread10", "motor spread ±10 %", spread(0.1)),
         ("spread20", "motor spread ±20 %", spread(0.2)),
+        // Near-nominal: cables off by at most 3 mm. How far this already moves the distance is
+        // how much of every share below is the nominal robot's luck rather than robustness.
+        ("asym05", "asymmetry 0.5 %", asymmetry(0.005)),
         ("asym2", "asymmetry 2 %", asymmetry(0.02)),
         ("asym5", "asymmetry 5 %", asymmetry(0.05)),
         (
