@@ -49,7 +49,8 @@ pub struct RobustnessArgs {
     #[arg(long)]
     resume: bool,
     /// Only these cells, by key (`nominal` is always run: the shares are of it). Keys: nominal,
-    /// lat50, lat100, lat200, spread10, spread20, asym05, asym2, asym5, mass10, mu05, three, worst;
+    /// lat50, lat100, lat200, spread10, spread20, asym2, asym5, mass10, mu05, three, worst,
+    /// asym05;
     /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
     #[arg(long, value_delimiter = ',')]
     cells: Vec<String>,
@@ -121,9 +122,6 @@ fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
         ("lat200", "latency 200 ms", latency(200.0)),
         ("spread10", "motor spread ±10 %", spread(0.1)),
         ("spread20", "motor spread ±20 %", spread(0.2)),
-        // Near-nominal: cables off by at most 3 mm. How far this already moves the distance is
-        // how much of every share below is the nominal robot's luck rather than robustness.
-        ("asym05", "asymmetry 0.5 %", asymmetry(0.005)),
         ("asym2", "asymmetry 2 %", asymmetry(0.02)),
         ("asym5", "asymmetry 5 %", asymmetry(0.05)),
         (
@@ -144,6 +142,11 @@ fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
         ),
         ("three", "100 ms + ±20 % + 5 %", three),
         ("worst", "worst: 200 ms + ±20 % + 5 % + mass + μ 0.5", worst),
+        // Near-nominal: cables off by at most 3 mm. How far this already moves the distance is
+        // how much of every share above is the nominal robot's luck rather than robustness.
+        // Last, because a cell's draws are seeded by its place in the grid: the cells above
+        // keep their robots.
+        ("asym05", "asymmetry 0.5 %", asymmetry(0.005)),
     ]
 }
 
@@ -416,4 +419,19 @@ fn write_outputs(out: &Path, r: &RobustnessReport) -> Result<()> {
         &["mean over draws", "worst draw"],
         &rows,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    /// A cell's robots are drawn from its place in the grid, so the grid only ever grows at the
+    /// end: the figures recorded in docs/RESULTS.md stay reproducible.
+    #[test]
+    fn the_grid_keeps_every_cell_in_its_place() {
+        let keys: Vec<&str> = super::grid().iter().map(|c| c.0).collect();
+        let recorded = [
+            "nominal", "lat50", "lat100", "lat200", "spread10", "spread20", "asym2", "asym5",
+            "mass10", "mu05", "three", "worst", "asym05",
+        ];
+        assert_eq!(&keys[..recorded.len()], &recorded[..]);
+    }
 }
