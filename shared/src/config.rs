@@ -94,7 +94,7 @@ impl Default for TrainConfig {
             iterations: 15,
             horizon: 50,
             // 20 rollouts rather than the paper's 15: each condition sees more robots of the
-            // randomization below (docs/RESULTS.md, "The bar, met on one seed").
+            // randomization below (docs/RESULTS.md, "Straight rolling": 15 did not train it).
             samples_per_condition: 20,
             // The six belt bases twice: reset to the base, and "continue from the previous state"
             // (Zhang et al.): 5 s of the current policy first, so the policy also learns to keep
@@ -121,8 +121,9 @@ impl Default for TrainConfig {
             },
             // Trained on robots that are not the model: cables off their encoders by ±5 %,
             // motors ±20 % apart, commands applied 0–150 ms late, each drawn per rollout. Over
-            // seeds 0–4 it rolls farther and keeps more of its distance on such robots than the
-            // nominal training (docs/RESULTS.md, "Randomization on by default").
+            // seeds 0–4 its policies roll farther on the nominal robot and more evenly from seed
+            // to seed than the nominal training's, and as far on perturbed robots
+            // (docs/RESULTS.md, "Randomization on by default").
             randomization: RandomizationConfig {
                 asymmetry: 0.05,
                 motor_spread: 0.2,

@@ -344,12 +344,18 @@ fn table(r: &RobustnessReport) -> String {
     );
     let nominal_m = r.cells.first().map_or(0.0, |c| c.mean_m);
     for c in &r.cells {
-        // How often the bar's threshold fails, not only whether the worst draw does.
-        let below = c
+        // How often the bar's threshold fails, not only whether the worst draw does (no
+        // threshold when the nominal robot does not roll forward).
+        let count = c
             .per_draw_m
             .iter()
             .filter(|&&m| m < 0.7 * nominal_m)
             .count();
+        let below = if nominal_m > 0.0 {
+            count.to_string()
+        } else {
+            "—".into()
+        };
         md.push_str(&format!(
             "| {} | {:.2} | {:.0} % | {:.2} | {:.0} % | {below} of {} |\n",
             c.name,
