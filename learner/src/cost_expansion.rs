@@ -306,7 +306,9 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
 /// [`BELT_AXIS_FACE`]) and h₀ the belt's heading at the sample's first state, which is
 /// perpendicular to the axis there: the turn the robot has made since its start. Unlike a
 /// velocity, it accumulates, so a slow drift that the rolling zig-zag hides from the lateral
-/// velocity still grows along the rollout. Expanded to second order in Gauss–Newton form
+/// velocity still grows along the rollout. h₀ is the sample's own start under either heading
+/// rule: the term asks the robot not to turn, which a policy without heading can do, rather
+/// than to face +x again after a warm-up that turned it. Expanded to second order in Gauss–Newton form
 /// (lxx = 2w JJᵀ), J by central differences over the axis face's three nodes.
 #[derive(Clone, Debug)]
 pub struct TrainingCost {

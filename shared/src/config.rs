@@ -354,7 +354,9 @@ impl TrainConfig {
 }
 
 /// Writes `written` over `base`, table by table: a key present in both tables is merged if both
-/// values are tables and replaced otherwise (arrays and enum values are replaced whole).
+/// values are tables and replaced otherwise (arrays and enum values are replaced whole). Every
+/// table of the embedded defaults is a struct (its enums serialize as strings); an enum whose
+/// default serialized as a table would need replacing here, not merging.
 fn overlay(base: &mut toml::Table, written: toml::Table) {
     for (key, value) in written {
         match (base.get_mut(&key), value) {

@@ -352,18 +352,17 @@ fn table(r: &RobustnessReport) -> String {
             .filter(|&&m| m < 0.7 * nominal_m)
             .count();
         let below = if nominal_m > 0.0 {
-            count.to_string()
+            format!("{count} of {}", c.per_draw_m.len())
         } else {
             "—".into()
         };
         md.push_str(&format!(
-            "| {} | {:.2} | {:.0} % | {:.2} | {:.0} % | {below} of {} |\n",
+            "| {} | {:.2} | {:.0} % | {:.2} | {:.0} % | {below} |\n",
             c.name,
             c.mean_m,
             100.0 * c.mean_share,
             c.worst_m,
             100.0 * c.worst_share,
-            c.per_draw_m.len()
         ));
     }
     if let Some((name, share)) = bar_lowest(r) {
