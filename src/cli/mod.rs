@@ -5,6 +5,7 @@ pub mod gateway;
 pub mod net;
 pub mod render;
 pub mod robustness;
+pub mod seeds;
 pub mod sim;
 pub mod study;
 pub mod up;

@@ -29,31 +29,31 @@ pub struct RobustnessArgs {
     /// The policy to test (a `policy.safetensors`), on the embedded defaults' simulator (the TT-4
     /// hardware's rest-length window, where the default policy trains).
     #[arg(long, conflicts_with = "run")]
-    policy: Option<PathBuf>,
+    pub(crate) policy: Option<PathBuf>,
     /// A run directory: its policy, on its own simulator configuration.
     #[arg(long)]
-    run: Option<PathBuf>,
+    pub(crate) run: Option<PathBuf>,
     /// Robots drawn per cell.
     #[arg(long, default_value_t = 5)]
-    draws: usize,
+    pub(crate) draws: usize,
     /// Seconds of each rollout (the headline's 60 s).
     #[arg(long, default_value_t = 60.0)]
-    seconds: f64,
+    pub(crate) seconds: f64,
     /// Seed of the draws (the same seed gives the same robots for every policy).
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub(crate) seed: u64,
     /// Output directory: study-robustness.{json,md,png}.
     #[arg(long, default_value = "study")]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Keep the cells already in `<out>/study-robustness.json` for the same policy and settings.
     #[arg(long)]
-    resume: bool,
+    pub(crate) resume: bool,
     /// Only these cells, by key (`nominal` is always run: the shares are of it). Keys: nominal,
     /// lat50, lat100, lat200, spread10, spread20, asym2, asym5, mass10, mu05, three, worst,
     /// asym05;
     /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
     #[arg(long, value_delimiter = ',')]
-    cells: Vec<String>,
+    pub(crate) cells: Vec<String>,
 }
 
 /// The cells of the sim-to-real bar: ≥ 70 % of nominal on the worst draw of each.
@@ -211,11 +211,22 @@ fn inputs(a: &RobustnessArgs) -> Result<(PathBuf, SimConfig)> {
 }
 
 pub fn study(a: RobustnessArgs) -> Result<()> {
+    let (path, sim) = inputs(&a)?;
+    study_on(&a, &path, &sim).map(|_| ())
+}
+
+/// The study of the policy at `path` on `sim` (what `--policy` or `--run` name), as written to
+/// `<out>/study-robustness.json`.
+pub(crate) fn study_on(
+    a: &RobustnessArgs,
+    path: &Path,
+    sim: &SimConfig,
+) -> Result<RobustnessReport> {
     if a.draws == 0 {
         bail!("--draws = 0: must be at least 1");
     }
     let only = selected(&a.cells)?;
-    let (path, sim) = inputs(&a)?;
+    let (path, sim) = (path.to_path_buf(), sim.clone());
     let bytes = std::fs::read(&path).with_context(|| format!("{}: cannot read", path.display()))?;
     let policy = MlpPolicy::load_saved(&path)?;
     std::fs::create_dir_all(&a.out)
@@ -257,7 +268,7 @@ pub fn study(a: RobustnessArgs) -> Result<()> {
         });
         let cell = match kept {
             Some(c) => c.clone(),
-            None => run_cell(&policy, &sim, &a, i as u64, name, &ranges, nominal)?,
+            None => run_cell(&policy, &sim, a, i as u64, name, &ranges, nominal)?,
         };
         nominal.get_or_insert(cell.mean_m);
         eprintln!(
@@ -273,7 +284,7 @@ pub fn study(a: RobustnessArgs) -> Result<()> {
         write_outputs(&a.out, &report)?;
     }
     println!("{}", table(&report));
-    Ok(())
+    Ok(report)
 }
 
 fn run_cell(
@@ -389,7 +400,7 @@ fn table(r: &RobustnessReport) -> String {
 }
 
 /// The lowest worst-draw share over the bar's cells and that cell's name, once all are done.
-fn bar_lowest(r: &RobustnessReport) -> Option<(String, f64)> {
+pub(crate) fn bar_lowest(r: &RobustnessReport) -> Option<(String, f64)> {
     let names: Vec<&str> = grid()
         .into_iter()
         .filter(|c| BAR.contains(&c.0))

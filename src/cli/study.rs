@@ -1,5 +1,6 @@
 //! `study obs` and `study terrain`: the paper's comparisons (Figs. 5–7 and 9), each one command
-//! (`study robustness`, a policy on robots that are not its model, is `super::robustness`).
+//! (`study robustness`, a policy on robots that are not its model, is `super::robustness`;
+//! `study seeds`, one configuration's seeds through it, `super::seeds`).
 //! Every (variant, seed) trains MDGPS (or PIGPS) in process, then its global policy rolls for a
 //! short evaluation from each of the six belt bases; the table and plots give mean ± std over seeds.
 
@@ -35,6 +36,9 @@ pub enum StudyCommand {
     /// One trained policy on robots that are not its training model: latency, motor spread,
     /// asymmetry, rod masses, friction, alone and combined (`super::robustness`).
     Robustness(super::robustness::RobustnessArgs),
+    /// One training configuration over seeds 0..K, each policy through the robustness study's
+    /// cells (the sim-to-real bar's by default), in one table (`super::seeds`).
+    Seeds(super::seeds::SeedsArgs),
 }
 
 #[derive(Args)]
@@ -177,6 +181,7 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
         StudyCommand::Obs(a) => ("obs", a),
         StudyCommand::Terrain(a) => ("terrain", a),
         StudyCommand::Robustness(a) => return super::robustness::study(a),
+        StudyCommand::Seeds(a) => return super::seeds::study(a),
     };
     if args.seeds == 0 {
         bail!("--seeds = 0: must be at least 1");
