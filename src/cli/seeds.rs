@@ -156,10 +156,12 @@ fn table(a: &SeedsArgs, rows: &[SeedRow]) -> String {
         .map(|r| r.cells.iter().map(|c| c.0.as_str()).collect())
         .unwrap_or_default();
     let mut md = format!(
-        "# Seeds 0..{} of one configuration\n\n{} robots per cell, {} s per rollout; per cell the \
+        "# Seeds 0–{} of one configuration\n\n{} robots per cell, {} s per rollout; per cell the \
          worst draw's share of the seed's nominal distance and the draws below 70 %.\n\n\
          | seed | nominal (m) | × hand gait |",
-        a.seeds, a.draws, a.seconds
+        a.seeds - 1,
+        a.draws,
+        a.seconds
     );
     for n in &names {
         md.push_str(&format!(" {n} |"));
