@@ -11,9 +11,11 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, Col, ColRef, Mat, Par, unzip, zip};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::cost::StepCost;
-use tt4_shared::geometry::{BELT_AXIS_FACE, FACES_NODES, belt_heading, face_normal};
+use tt4_shared::geometry::{
+    BELT_AXIS_FACE, FACES_NODES, belt_heading, dot, face_normal, face_plane_normal,
+};
 use tt4_shared::sampling::step_cost;
-use tt4_shared::state::{NODES, POS_OFFSET, VEL_OFFSET};
+use tt4_shared::state::{NODES, POS_OFFSET, VEL_OFFSET, node_positions};
 
 /// A borrowed batch of N sampled trajectories of T steps.
 ///
@@ -308,8 +310,8 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
 /// velocity, it accumulates, so a slow drift that the rolling zig-zag hides from the lateral
 /// velocity still grows along the rollout. h₀ is the sample's own start under either heading
 /// rule: the term asks the robot not to turn, which a policy without heading can do, rather
-/// than to face +x again after a warm-up that turned it. Expanded to second order in Gauss–Newton form
-/// (lxx = 2w JJᵀ), J by central differences over the axis face's three nodes.
+/// than to face +x again after a warm-up that turned it. Expanded to second order in
+/// Gauss–Newton form (lxx = 2w JJᵀ), J by central differences over the axis face's three nodes.
 #[derive(Clone, Debug)]
 pub struct TrainingCost {
     pub step: StepCost,
@@ -329,30 +331,18 @@ impl TrainingCost {
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// Node positions (world-frame offsets from their mean, m) of a state vector.
-fn nodes_of(x: &[f64]) -> [[f64; 3]; NODES] {
-    std::array::from_fn(|i| std::array::from_fn(|k| x[POS_OFFSET + 3 * i + k]))
-}
-
 impl TrainingCost {
-    /// The cost with heading h = `step.heading` at (x, u); `start_heading` is h₀ of the yaw term.
+    /// The cost with heading h = `step.heading` at (x, u), for a sample whose first state is
+    /// `x0` (none: a settled start, heading +x).
     fn expand_along(
         &self,
         step: &StepCost,
-        start_heading: [f64; 3],
+        x0: Option<&[f64]>,
         x: &[f64],
         u: &[f64],
         d: &mut PointDerivatives,
     ) -> f64 {
-        let l = step.expand_at(0, x, u, d) + self.add_yaw(start_heading, x, d);
+        let l = step.expand_at(0, x, u, d) + self.add_yaw(x0, x, d);
         if self.lateral_weight == 0.0 {
             return l;
         }
@@ -380,27 +370,17 @@ impl TrainingCost {
 
 impl TrainingCost {
     /// Adds the yaw term's derivatives to `d` and returns its value.
-    fn add_yaw(&self, h0: [f64; 3], x: &[f64], d: &mut PointDerivatives) -> f64 {
+    fn add_yaw(&self, x0: Option<&[f64]>, x: &[f64], d: &mut PointDerivatives) -> f64 {
         if self.yaw_weight == 0.0 {
             return 0.0;
         }
-        let mut nodes = nodes_of(x);
-        // The face's normal with the outward sign of the unperturbed robot, so that a
+        let h0 = x0.map_or([1.0, 0.0, 0.0], |x0| belt_heading(&node_positions(x0)));
+        let mut nodes = node_positions(x);
+        // The plane's normal with the outward sign of the unperturbed robot, so that a
         // difference step never flips it.
-        let normal = |n: &[[f64; 3]; NODES]| {
-            let [a, b, c] = FACES_NODES[BELT_AXIS_FACE].map(|i| n[i]);
-            let (ab, ac) = (sub(b, a), sub(c, a));
-            let m = [
-                ab[1] * ac[2] - ab[2] * ac[1],
-                ab[2] * ac[0] - ab[0] * ac[2],
-                ab[0] * ac[1] - ab[1] * ac[0],
-            ];
-            let len = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-            m.map(|v| v / len)
-        };
-        let outward = face_normal(&nodes, BELT_AXIS_FACE);
-        let sign = dot(normal(&nodes), outward).signum();
-        let turn = |n: &[[f64; 3]; NODES]| sign * dot(normal(n), h0);
+        let plane = |n: &[[f64; 3]; NODES]| face_plane_normal(n, BELT_AXIS_FACE);
+        let sign = dot(plane(&nodes), face_normal(&nodes, BELT_AXIS_FACE)).signum();
+        let turn = |n: &[[f64; 3]; NODES]| sign * dot(plane(n), h0);
         let r = turn(&nodes);
         // The axis depends on its face's three nodes (the others only orient it).
         const STEP_M: f64 = 1e-6;
@@ -429,8 +409,7 @@ impl TrainingCost {
 
 impl LocalCost for TrainingCost {
     fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
-        // Without a first state the start heading is the paper's, world +x.
-        self.expand_along(&self.step, [1.0, 0.0, 0.0], x, u, d)
+        self.expand_along(&self.step, None, x, u, d)
     }
 
     fn expand_sample_at(
@@ -441,8 +420,7 @@ impl LocalCost for TrainingCost {
         u: &[f64],
         d: &mut PointDerivatives,
     ) -> f64 {
-        let h0 = belt_heading(&nodes_of(x0));
-        self.expand_along(&self.step.at_start(x0), h0, x, u, d)
+        self.expand_along(&self.step.at_start(x0), Some(x0), x, u, d)
     }
 }
 

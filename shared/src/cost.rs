@@ -9,7 +9,7 @@
 //! The CoM velocity of six equal uniform rods is the mean of the 12 node velocities, so the cost is
 //! linear in the state and its quadratic expansion is exact.
 
-use crate::state::{ACTION_DIM, NODES, POS_OFFSET, STATE_DIM, VEL_OFFSET};
+use crate::state::{ACTION_DIM, NODES, STATE_DIM, VEL_OFFSET, node_positions};
 use serde::{Deserialize, Serialize};
 
 /// Which direction a rollout's cost rewards.
@@ -84,11 +84,7 @@ impl StepCost {
     pub fn at_start(&self, x0: &[f64]) -> StepCost {
         let mut cost = self.clone();
         if self.params.heading == HeadingRule::Belt {
-            let mut nodes = [[0.0; 3]; NODES];
-            for (i, n) in nodes.iter_mut().enumerate() {
-                n.copy_from_slice(&x0[POS_OFFSET + 3 * i..POS_OFFSET + 3 * i + 3]);
-            }
-            cost.heading = crate::geometry::belt_heading(&nodes);
+            cost.heading = crate::geometry::belt_heading(&node_positions(x0));
         }
         cost
     }

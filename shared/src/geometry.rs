@@ -171,13 +171,18 @@ pub fn jessen_cable_length(rod_length_m: f64) -> f64 {
     6f64.sqrt() / 4.0 * rod_length_m
 }
 
+/// Unit normal of a face's plane, (b − a) × (c − a) normalised for its nodes [a, b, c]: smooth in
+/// the node positions, unlike [`face_normal`]'s outward sign.
+pub fn face_plane_normal(nodes: &[[f64; 3]; NODES], face: usize) -> [f64; 3] {
+    let [a, b, c] = FACES_NODES[face].map(|i| nodes[i]);
+    normalize(cross(sub(b, a), sub(c, a)))
+}
+
 /// Outward unit normal of a face given node positions (any frame); "outward" is away from the
 /// centroid of all nodes.
 pub fn face_normal(nodes: &[[f64; 3]; NODES], face: usize) -> [f64; 3] {
     let [a, b, c] = FACES_NODES[face].map(|i| nodes[i]);
-    let ab = sub(b, a);
-    let ac = sub(c, a);
-    let mut n = cross(ab, ac);
+    let mut n = face_plane_normal(nodes, face);
     let centre = centroid(nodes);
     let fc = [
         (a[0] + b[0] + c[0]) / 3.0 - centre[0],
@@ -187,7 +192,7 @@ pub fn face_normal(nodes: &[[f64; 3]; NODES], face: usize) -> [f64; 3] {
     if dot(n, fc) < 0.0 {
         n = n.map(|v| -v);
     }
-    normalize(n)
+    n
 }
 
 /// The face whose outward normal points most along `down` (unit): the face the robot stands on.
@@ -216,7 +221,8 @@ pub fn centroid(nodes: &[[f64; 3]; NODES]) -> [f64; 3] {
 pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
-pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+/// The dot product of two 3-vectors.
+pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

@@ -24,3 +24,8 @@ pub const POS_OFFSET: usize = 0;
 pub const VEL_OFFSET: usize = 36;
 /// Offset of motor rest lengths in x.
 pub const REST_OFFSET: usize = 72;
+
+/// The 12 node positions (m, relative to the centre of mass, world frame) of a state vector.
+pub fn node_positions(x: &[f64]) -> [[f64; 3]; NODES] {
+    std::array::from_fn(|i| std::array::from_fn(|k| x[POS_OFFSET + 3 * i + k]))
+}

@@ -189,6 +189,39 @@ pub struct RobustnessReport {
     pub cells: Vec<Cell>,
 }
 
+/// The bar's share of nominal, and its hand-gait ratio.
+const BAR_SHARE: f64 = 0.7;
+const BAR_HAND_RATIO: f64 = 2.5;
+
+impl Cell {
+    /// Draws whose distance is below the bar's share of `nominal_m`.
+    pub fn draws_below_bar(&self, nominal_m: f64) -> usize {
+        let limit = BAR_SHARE * nominal_m;
+        self.per_draw_m.iter().filter(|&&m| m < limit).count()
+    }
+}
+
+impl RobustnessReport {
+    /// The nominal cell's mean distance (m); 0 before it is done.
+    pub fn nominal_m(&self) -> f64 {
+        self.cells.first().map_or(0.0, |c| c.mean_m)
+    }
+
+    /// The nominal distance over the hand gait's (0 when the hand gait does not roll).
+    pub fn hand_ratio(&self) -> f64 {
+        if self.hand_gait_m > 0.0 {
+            self.nominal_m() / self.hand_gait_m
+        } else {
+            0.0
+        }
+    }
+
+    /// The sim-to-real bar's verdict, once its cells are done.
+    pub fn bar_met(&self) -> Option<bool> {
+        bar_lowest(self).map(|(_, share)| share >= BAR_SHARE && self.hand_ratio() >= BAR_HAND_RATIO)
+    }
+}
+
 fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::Digest;
     sha2::Sha256::digest(bytes)
@@ -226,9 +259,8 @@ pub(crate) fn study_on(
         bail!("--draws = 0: must be at least 1");
     }
     let only = selected(&a.cells)?;
-    let (path, sim) = (path.to_path_buf(), sim.clone());
-    let bytes = std::fs::read(&path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let policy = MlpPolicy::load_saved(&path)?;
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let policy = MlpPolicy::load_saved(path)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let json_path = a.out.join("study-robustness.json");
@@ -240,7 +272,7 @@ pub(crate) fn study_on(
         seed: a.seed,
         hand_gait_m: crate::eval::evaluate(
             &crate::eval::ControllerSpec::Hand,
-            &crate::results::baseline_sim(&sim),
+            &crate::results::baseline_sim(sim),
             a.seconds,
             a.seed,
         )?
@@ -268,7 +300,7 @@ pub(crate) fn study_on(
         });
         let cell = match kept {
             Some(c) => c.clone(),
-            None => run_cell(&policy, &sim, a, i as u64, name, &ranges, nominal)?,
+            None => run_cell(&policy, sim, a, i as u64, name, &ranges, nominal)?,
         };
         nominal.get_or_insert(cell.mean_m);
         eprintln!(
@@ -353,17 +385,12 @@ fn table(r: &RobustnessReport) -> String {
          |---|---|---|---|---|---|\n",
         r.policy, r.draws, r.seed, r.seconds
     );
-    let nominal_m = r.cells.first().map_or(0.0, |c| c.mean_m);
+    let nominal_m = r.nominal_m();
     for c in &r.cells {
         // How often the bar's threshold fails, not only whether the worst draw does (no
         // threshold when the nominal robot does not roll forward).
-        let count = c
-            .per_draw_m
-            .iter()
-            .filter(|&&m| m < 0.7 * nominal_m)
-            .count();
         let below = if nominal_m > 0.0 {
-            format!("{count} of {}", c.per_draw_m.len())
+            format!("{} of {}", c.draws_below_bar(nominal_m), c.per_draw_m.len())
         } else {
             "—".into()
         };
@@ -377,13 +404,8 @@ fn table(r: &RobustnessReport) -> String {
         ));
     }
     if let Some((name, share)) = bar_lowest(r) {
-        let nominal = r.cells.first().map_or(0.0, |c| c.mean_m);
-        let ratio = if r.hand_gait_m > 0.0 {
-            nominal / r.hand_gait_m
-        } else {
-            0.0
-        };
-        let verdict = if share >= 0.7 && ratio >= 2.5 {
+        let (nominal, ratio) = (r.nominal_m(), r.hand_ratio());
+        let verdict = if r.bar_met() == Some(true) {
             "met"
         } else {
             "not met"
@@ -400,7 +422,7 @@ fn table(r: &RobustnessReport) -> String {
 }
 
 /// The lowest worst-draw share over the bar's cells and that cell's name, once all are done.
-pub(crate) fn bar_lowest(r: &RobustnessReport) -> Option<(String, f64)> {
+fn bar_lowest(r: &RobustnessReport) -> Option<(String, f64)> {
     let names: Vec<&str> = grid()
         .into_iter()
         .filter(|c| BAR.contains(&c.0))

@@ -64,13 +64,7 @@ pub fn study(a: SeedsArgs) -> Result<()> {
     if a.seeds == 0 {
         bail!("--seeds = 0: must be at least 1");
     }
-    let mut base = match &a.config {
-        Some(p) => TrainConfig::from_toml_file(p)?,
-        None => TrainConfig::default(),
-    };
-    if let Some(i) = a.iterations {
-        base.iterations = i;
-    }
+    let base = super::study::base_config(a.config.as_deref(), a.iterations)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let mut rows = Vec::new();
@@ -122,30 +116,20 @@ fn trained_policy(c: &TrainConfig, dir: &std::path::Path, resume: bool) -> Resul
 }
 
 fn row(seed: u64, r: &RobustnessReport, train_s: f64) -> SeedRow {
-    let nominal_m = r.cells.first().map_or(0.0, |c| c.mean_m);
+    let nominal_m = r.nominal_m();
     let cells = r.cells[1..]
         .iter()
         .map(|c| {
-            let below = c
-                .per_draw_m
-                .iter()
-                .filter(|&&m| m < 0.7 * nominal_m)
-                .count();
+            let below = c.draws_below_bar(nominal_m);
             (c.name.clone(), c.worst_share, below, c.per_draw_m.len())
         })
         .collect();
-    let hand_ratio = if r.hand_gait_m > 0.0 {
-        nominal_m / r.hand_gait_m
-    } else {
-        0.0
-    };
-    let bar_met = robustness::bar_lowest(r).map(|(_, share)| share >= 0.7 && hand_ratio >= 2.5);
     SeedRow {
         seed,
         nominal_m,
-        hand_ratio,
+        hand_ratio: r.hand_ratio(),
         cells,
-        bar_met,
+        bar_met: r.bar_met(),
         train_s,
     }
 }

@@ -8,7 +8,7 @@ use crate::plots::{self, Curve};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use tt4_learner::inprocess;
 use tt4_shared::config::{Algorithm, TrainConfig};
 use tt4_shared::params::TerrainKind;
@@ -176,6 +176,19 @@ fn run_variant(
     })
 }
 
+/// A study's training configuration: the file's (or the embedded defaults), with `iterations`
+/// when given.
+pub(crate) fn base_config(file: Option<&Path>, iterations: Option<usize>) -> Result<TrainConfig> {
+    let mut base = match file {
+        Some(p) => TrainConfig::from_toml_file(p)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(i) = iterations {
+        base.iterations = i;
+    }
+    Ok(base)
+}
+
 pub fn study(cmd: StudyCommand) -> Result<()> {
     let (kind, args) = match cmd {
         StudyCommand::Obs(a) => ("obs", a),
@@ -186,13 +199,7 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
     if args.seeds == 0 {
         bail!("--seeds = 0: must be at least 1");
     }
-    let mut base = match &args.config {
-        Some(p) => TrainConfig::from_toml_file(p)?,
-        None => TrainConfig::default(),
-    };
-    if let Some(i) = args.iterations {
-        base.iterations = i;
-    }
+    let base = base_config(args.config.as_deref(), args.iterations)?;
     let mut variants: Vec<(String, TrainConfig)> = Vec::new();
     if kind == "obs" {
         let names: Vec<String> = if args.only.is_empty() {

@@ -13,7 +13,7 @@ use crate::geometry::{self, CLOSED_FACES, FACES_NODES};
 use crate::params::{ParamError, RobotParams, SimConfig};
 use crate::sim::Simulator;
 use crate::sim::start::HEADING;
-use crate::state::{ACTION_DIM, NODES, REST_OFFSET, VEL_OFFSET};
+use crate::state::{ACTION_DIM, NODES, REST_OFFSET, VEL_OFFSET, node_positions};
 
 /// Closed → closed steps of NTRT's table: (from, to, cable to contract).
 pub const LOOKUP: [(usize, usize, usize); 24] = [
@@ -179,10 +179,6 @@ pub fn edge_cable(a: usize, b: usize) -> Option<usize> {
     geometry::cable_between(*shared.first()?, *shared.get(1)?)
 }
 
-fn nodes_of(x: &[f64]) -> [[f64; 3]; NODES] {
-    std::array::from_fn(|i| [x[3 * i], x[3 * i + 1], x[3 * i + 2]])
-}
-
 impl Controller for HandEngineered {
     fn name(&self) -> &str {
         "hand"
@@ -194,7 +190,7 @@ impl Controller for HandEngineered {
 
     fn act(&mut self, t: usize, x: &[f64], _o: &[f64], _noise: &[f64], u: &mut [f64]) {
         debug_assert_eq!(x.len(), VEL_OFFSET + 60);
-        let nodes = nodes_of(x);
+        let nodes = node_positions(x);
         let face = geometry::ground_face(&nodes, [0.0, 0.0, -1.0]);
         let nominal = self.gait.nominal_m();
         let ready = || {
