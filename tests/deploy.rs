@@ -18,8 +18,9 @@ fn free_udp_port() -> u16 {
         .port()
 }
 
-#[test]
-fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
+/// The deployable fixture through `gateway` (its `extra` flags) on the emulated imperfect robot
+/// for 20 s: the emulator's distance (m) and faces, as its JSON report.
+fn roll_imperfect_robot(extra: &[&str]) -> (f64, usize, serde_json::Value) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let policy = root.join("tests/fixtures/policy-deployable.safetensors");
     let tmp = tempfile::tempdir().unwrap();
@@ -61,6 +62,7 @@ fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
         .arg(&policy)
         .args(["--cycles", "200", "--json", "--config"])
         .arg(&robot_cfg)
+        .args(extra)
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
@@ -78,10 +80,26 @@ fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
     let report: serde_json::Value = serde_json::from_slice(&robot.stdout).unwrap();
     let distance = report["distance_m"].as_f64().unwrap();
     let faces = report["faces"].as_array().unwrap().len();
-    println!("emulator: {distance:.2} m over {faces} faces");
+    println!("emulator ({extra:?}): {distance:.2} m over {faces} faces");
+    (distance, faces, report)
+}
+
+#[test]
+fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
+    let (distance, faces, report) = roll_imperfect_robot(&[]);
     // Rolling, not rocking: at least four face transitions' worth (≈ 0.49 m each on this model)
     // in 20 s, along the heading. This fixture makes 7.1 m over 16 faces here (2026-12-16); the
     // hand gait in its own window ≈ 2 m.
+    assert!(distance > 2.0, "{distance} m in 20 s: {report}");
+    assert!(faces >= 5, "faces {}", report["faces"]);
+}
+
+/// The same robot with the policy sampling its actions (`--action-noise 0.5`, the setting
+/// RESULTS measures): still rolling, by the same threshold.
+#[test]
+fn a_sampling_policy_rolls_the_imperfect_robot_too() {
+    let (distance, faces, report) =
+        roll_imperfect_robot(&["--action-noise", "0.5", "--noise-seed", "1"]);
     assert!(distance > 2.0, "{distance} m in 20 s: {report}");
     assert!(faces >= 5, "faces {}", report["faces"]);
 }

@@ -121,3 +121,50 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
         "{err}"
     );
 }
+
+/// `--action-noise`: the policy samples its actions, reproducibly from the study's seed; a
+/// noisy study is not resumed from a noise-free one; a negative scale is refused.
+#[test]
+fn action_noise_samples_the_policy_reproducibly() {
+    let policy =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors");
+    let tmp = tempfile::tempdir().unwrap();
+    let report = |dir: &str, extra: &[&str]| {
+        let out_dir = tmp.path().join(dir);
+        let args: Vec<&str> = ["--cells", "lat100"].iter().chain(extra).copied().collect();
+        let out = study(&policy, &out_dir, &args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&json).unwrap()
+    };
+    let mean = report("mean", &[]);
+    let noisy = report("noisy", &["--action-noise", "0.5"]);
+    let again = report("again", &["--action-noise", "0.5"]);
+    assert_eq!(mean["action_noise"], 0.0);
+    assert_eq!(noisy["action_noise"], 0.5);
+    let distances = |r: &serde_json::Value| -> Vec<serde_json::Value> {
+        let cells = r["cells"].as_array().unwrap();
+        cells.iter().map(|c| c["per_base_m"].clone()).collect()
+    };
+    assert_eq!(distances(&noisy), distances(&again));
+    assert_ne!(
+        noisy["cells"][0]["per_base_m"],
+        mean["cells"][0]["per_base_m"]
+    );
+    // Resuming the mean study's directory with noise reruns every cell.
+    let resumed = report("mean", &["--action-noise", "0.5", "--resume"]);
+    assert_eq!(
+        resumed["cells"][0]["per_base_m"],
+        noisy["cells"][0]["per_base_m"]
+    );
+    let md = std::fs::read_to_string(tmp.path().join("noisy/study-robustness.md")).unwrap();
+    assert!(md.contains("white noise of 0.5 σ"), "{md}");
+    let bad = study(&policy, &tmp.path().join("bad"), &["--action-noise=-1"]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("--action-noise = -1"), "{err}");
+}

@@ -7,7 +7,12 @@
 
 use crate::protocol::SensorFrame;
 use anyhow::{Context, Result, bail};
-use tt4_shared::mlp::{MlpPolicy, MlpScratch};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use tt4_shared::controller::Controller;
+use tt4_shared::controller::policy::PolicyController;
+use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::obs::{ObsBlock, ObservationSpace};
 use tt4_shared::state::{ACTION_DIM, CABLES};
 
@@ -116,25 +121,37 @@ impl ObsBuilder {
     }
 }
 
-/// The global policy's mean action f_θ(o), as on evaluation.
+/// The global policy as on evaluation ([`PolicyController`]): its mean action f_θ(o), or with
+/// action noise s > 0 a sample f_θ(o) + s·σ·ε, ε white from the pilot's own seeded stream.
 pub struct PolicyPilot {
     space: ObservationSpace,
-    policy: MlpPolicy,
-    scratch: MlpScratch,
+    controller: PolicyController,
+    action_noise: f64,
+    rng: ChaCha8Rng,
+    noise: [f64; ACTION_DIM],
     /// None until the first version arrives (following a run that has not published yet).
     version: Option<u64>,
 }
 
 impl PolicyPilot {
-    /// A pilot running `policy` (from a file: version 0).
+    /// A pilot running `policy`'s mean action (from a file: version 0).
     pub fn new(policy: MlpPolicy) -> Result<Self> {
+        Self::with_noise(policy, 0.0, 0)
+    }
+
+    /// A pilot sampling `policy` with `action_noise` times its σ, white noise from `seed`.
+    pub fn with_noise(policy: MlpPolicy, action_noise: f64, seed: u64) -> Result<Self> {
+        if !(action_noise.is_finite() && action_noise >= 0.0) {
+            bail!("action noise {action_noise}: must be ≥ 0 (units of the policy's σ)");
+        }
         let space = ObservationSpace::parse(policy.obs_space())?;
         check_dims(&policy, &space)?;
-        let scratch = MlpScratch::new(&policy, 1);
         Ok(Self {
             space,
-            policy,
-            scratch,
+            controller: PolicyController::with_noise(policy, action_noise),
+            action_noise,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            noise: [0.0; ACTION_DIM],
             version: Some(0),
         })
     }
@@ -149,7 +166,7 @@ impl PolicyPilot {
     }
 
     pub fn policy(&self) -> &MlpPolicy {
-        &self.policy
+        self.controller.policy()
     }
 }
 
@@ -177,7 +194,7 @@ impl Pilot for PolicyPilot {
 
     fn act(
         &mut self,
-        _t: u64,
+        t: u64,
         _frame: &SensorFrame,
         obs: &[f64],
         u: &mut [f64; ACTION_DIM],
@@ -185,7 +202,13 @@ impl Pilot for PolicyPilot {
         if self.version.is_none() {
             return Decision::Relax;
         }
-        self.policy.forward(obs, &mut self.scratch, u);
+        if self.action_noise > 0.0 {
+            for n in self.noise.iter_mut() {
+                *n = self.rng.sample(StandardNormal);
+            }
+        }
+        // The policy reads no state: only the simulator's rollouts have one.
+        self.controller.act(t as usize, &[], obs, &self.noise, u);
         Decision::Command
     }
 
@@ -194,9 +217,12 @@ impl Pilot for PolicyPilot {
     }
 
     fn update_policy(&mut self, version: u64, params: &[f32]) -> Result<()> {
-        self.policy
+        let mut policy = self.controller.policy().clone();
+        policy
             .load_flat(params)
             .with_context(|| format!("policy version {version}"))?;
+        // σ is among the parameters: the controller recomputes it.
+        self.controller = PolicyController::with_noise(policy, self.action_noise);
         self.version = Some(version);
         Ok(())
     }
@@ -207,6 +233,7 @@ mod tests {
     use super::*;
     use crate::emulator::read_sensors;
     use crate::protocol::Header;
+    use tt4_shared::mlp::MlpScratch;
     use tt4_shared::params::SimConfig;
     use tt4_shared::sim::Simulator;
 
@@ -269,5 +296,44 @@ mod tests {
         let mut want = [0.0; ACTION_DIM];
         source.forward(&[0.0; 6], &mut MlpScratch::new(&source, 1), &mut want);
         assert_eq!(u, want);
+    }
+
+    #[test]
+    fn a_noisy_policy_pilot_samples_around_its_mean_from_its_seed_alone() {
+        let mut policy = MlpPolicy::new("acc6", 6, &[8], ACTION_DIM, 4);
+        policy.set_variance(&[1e-4; ACTION_DIM]);
+        let frame = SensorFrame {
+            header: Header::default(),
+            acc: [0.0; 6],
+            encoders: [0.6; ACTION_DIM],
+            status: 0,
+            battery_v: 12.0,
+        };
+        let obs = [0.5, -1.0, 9.0, 0.0, 2.0, -3.0];
+        let mut mean = [0.0; ACTION_DIM];
+        policy.forward(&obs, &mut MlpScratch::new(&policy, 1), &mut mean);
+        let run = |scale: f64, seed: u64| {
+            let mut p = PolicyPilot::with_noise(policy.clone(), scale, seed).unwrap();
+            (0..50)
+                .map(|t| {
+                    let mut u = [0.0; ACTION_DIM];
+                    assert_eq!(p.act(t, &frame, &obs, &mut u), Decision::Command);
+                    u
+                })
+                .collect::<Vec<_>>()
+        };
+        assert!(run(0.0, 3).iter().all(|u| *u == mean));
+        let a = run(0.5, 3);
+        assert_eq!(a, run(0.5, 3));
+        assert_ne!(a, run(0.5, 4));
+        // 0.5 σ with σ = 0.01 m: the sample std over 50 × 24 deviations is 5 mm.
+        let dev: Vec<f64> = a
+            .iter()
+            .flat_map(|u| u.iter().zip(&mean).map(|(x, m)| x - m))
+            .collect();
+        let std = (dev.iter().map(|d| d * d).sum::<f64>() / dev.len() as f64).sqrt();
+        assert!((std - 0.005).abs() < 0.0005, "std {std}");
+        assert!(PolicyPilot::with_noise(policy.clone(), -0.1, 0).is_err());
+        assert!(PolicyPilot::with_noise(policy, f64::NAN, 0).is_err());
     }
 }

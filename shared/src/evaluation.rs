@@ -54,8 +54,11 @@ pub fn from_base(
     ))
 }
 
-/// `policy`'s mean action for `seconds` from `base` on the robot `perturbation` describes (its
-/// masses, cables, motors, control delay and sensors; [`Perturbation::build`] re-settles it).
+/// `policy` for `seconds` from `base` on the robot `perturbation` describes (its masses, cables,
+/// motors, control delay and sensors; [`Perturbation::build`] re-settles it). With
+/// `action_noise` 0 the policy acts with its mean; with s > 0 it samples N(f_θ(o), (s·σ)²), the
+/// white noise drawn per step from the stream (seed, iteration u64::MAX, base), the same for every
+/// robot (common random numbers across the draws of a study).
 pub fn policy_on_robot(
     config: &SimConfig,
     policy: &MlpPolicy,
@@ -63,10 +66,11 @@ pub fn policy_on_robot(
     seconds: f64,
     seed: u64,
     perturbation: &Perturbation,
+    action_noise: f64,
 ) -> Result<RolloutSummary, ParamError> {
     let obs = ObservationSpace::parse(policy.obs_space())?;
     let mut sim = perturbation.build(&Simulator::settled_on(config, base)?);
-    let mut controller = PolicyController::new(policy.clone());
+    let mut controller = PolicyController::with_noise(policy.clone(), action_noise);
     let steps = (seconds / config.sim.control_period_s).round() as usize;
     let mut rng = rollout_rng(seed, u64::MAX, base as u64, 0);
     let opts = RolloutOptions {

@@ -1,7 +1,7 @@
 //! `gateway` (the link to the TT-4, or its emulator), `emulate-robot` (the simulator behind
 //! the robot protocol, `docs/robot-protocol.md`) and `keygen` (the link's pre-shared key).
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::{ArgGroup, Args};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -57,6 +57,13 @@ pub struct GatewayArgs {
     /// Follow the cluster run in this directory (its run.json) over iceoryx2.
     #[arg(long)]
     follow: Option<PathBuf>,
+    /// --policy: sample the policy's actions, adding white noise of this many times its σ to
+    /// its mean at every cycle (0: the mean). `study robustness --action-noise` measures it.
+    #[arg(long, default_value_t = 0.0, requires = "policy")]
+    action_noise: f64,
+    /// Seed of the --action-noise stream.
+    #[arg(long, default_value_t = 0, requires = "policy")]
+    noise_seed: u64,
     /// A built-in controller: hand (the punctuated-rolling gait from sensor frames).
     #[arg(long)]
     controller: Option<String>,
@@ -167,7 +174,10 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
         };
     }
     let pilot: Box<dyn Pilot> = match (&a.policy, a.controller.as_deref()) {
-        (Some(path), _) => Box::new(PolicyPilot::new(MlpPolicy::load_saved(path)?)?),
+        (Some(path), _) => Box::new(
+            PolicyPilot::with_noise(MlpPolicy::load_saved(path)?, a.action_noise, a.noise_seed)
+                .with_context(|| format!("--action-noise {}", a.action_noise))?,
+        ),
         (None, Some("hand")) => Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
         (None, Some(other)) => bail!("unknown controller {other:?}; known: hand"),
         (None, None) => unreachable!("clap requires one pilot"),

@@ -42,6 +42,11 @@ pub struct RobustnessArgs {
     /// Seed of the draws (the same seed gives the same robots for every policy).
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// Run the policy stochastically: each step adds white noise of this many times its own
+    /// standard deviation σ to its mean action (0: the mean, the paper's evaluation). As
+    /// `gateway --action-noise`.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) action_noise: f64,
     /// Output directory: study-robustness.{json,md,png}.
     #[arg(long, default_value = "study")]
     pub(crate) out: PathBuf,
@@ -181,6 +186,9 @@ pub struct RobustnessReport {
     pub draws: usize,
     pub seconds: f64,
     pub seed: u64,
+    /// `--action-noise`: the policy's run-time noise in units of its σ (0: its mean action).
+    #[serde(default)]
+    pub action_noise: f64,
     /// The hand-engineered gait's distance (m, mean over the bases) in `seconds`, on the same
     /// robot with the nominal rest-length window where it can roll (as `up`'s results): the bar
     /// asks the policy's nominal distance to be ≥ 2.5× this.
@@ -258,6 +266,12 @@ pub(crate) fn study_on(
     if a.draws == 0 {
         bail!("--draws = 0: must be at least 1");
     }
+    if !(a.action_noise.is_finite() && a.action_noise >= 0.0) {
+        bail!(
+            "--action-noise = {}: must be ≥ 0 (units of the policy's σ)",
+            a.action_noise
+        );
+    }
     let only = selected(&a.cells)?;
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let policy = MlpPolicy::load_saved(path)?;
@@ -270,6 +284,7 @@ pub(crate) fn study_on(
         draws: a.draws,
         seconds: a.seconds,
         seed: a.seed,
+        action_noise: a.action_noise,
         hand_gait_m: crate::eval::evaluate(
             &crate::eval::ControllerSpec::Hand,
             &crate::results::baseline_sim(sim),
@@ -285,8 +300,14 @@ pub(crate) fn study_on(
         .flatten()
         .and_then(|t| serde_json::from_str::<RobustnessReport>(&t).ok())
         .filter(|r| {
-            (&r.policy_sha256, r.draws, r.seconds, r.seed)
-                == (&report.policy_sha256, a.draws, a.seconds, a.seed)
+            (&r.policy_sha256, r.draws, r.seconds, r.seed, r.action_noise)
+                == (
+                    &report.policy_sha256,
+                    a.draws,
+                    a.seconds,
+                    a.seed,
+                    a.action_noise,
+                )
         });
     let mut nominal = None;
     for (i, (key, name, ranges)) in grid().into_iter().enumerate() {
@@ -340,7 +361,17 @@ fn run_cell(
         .collect();
     let summaries = jobs
         .par_iter()
-        .map(|&(k, base)| policy_on_robot(sim, policy, base, a.seconds, a.seed, &robots[k]))
+        .map(|&(k, base)| {
+            policy_on_robot(
+                sim,
+                policy,
+                base,
+                a.seconds,
+                a.seed,
+                &robots[k],
+                a.action_noise,
+            )
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let per_base_m = per_draw(&summaries, |r| r.distance_m);
     let per_base_end_xy_m = per_draw(&summaries, |r| [r.final_com[0], r.final_com[1]]);
@@ -376,14 +407,27 @@ fn per_draw<T>(summaries: &[RolloutSummary], f: impl Fn(&RolloutSummary) -> T) -
         .collect()
 }
 
+/// How the policy acted, in words.
+pub(crate) fn acting(action_noise: f64) -> String {
+    if action_noise > 0.0 {
+        format!("The policy samples its actions: white noise of {action_noise} σ per step.")
+    } else {
+        "The policy acts with its mean.".into()
+    }
+}
+
 fn table(r: &RobustnessReport) -> String {
     let mut md = format!(
         "# Robustness of {}\n\n{} robots drawn per cell (seed {}; one where the cell fixes the \
          robot: nominal, latency, friction), {} s from each of the six belt bases; a draw's \
-         distance is its mean over the bases.\n\n\
+         distance is its mean over the bases. {}\n\n\
          | cell | mean (m) | share of nominal | worst draw (m) | worst share | draws below 70 % |\n\
          |---|---|---|---|---|---|\n",
-        r.policy, r.draws, r.seed, r.seconds
+        r.policy,
+        r.draws,
+        r.seed,
+        r.seconds,
+        acting(r.action_noise)
     );
     let nominal_m = r.nominal_m();
     for c in &r.cells {

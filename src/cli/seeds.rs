@@ -34,6 +34,9 @@ pub struct SeedsArgs {
     /// Seconds of each robustness rollout.
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
+    /// The policies' run-time noise, as `study robustness --action-noise` (0: their mean).
+    #[arg(long, default_value_t = 0.0)]
+    action_noise: f64,
     /// Robustness cells by key, as `study robustness --cells` (default: the bar's).
     #[arg(long, value_delimiter = ',', default_value = "bar")]
     cells: Vec<String>,
@@ -80,6 +83,7 @@ pub fn study(a: SeedsArgs) -> Result<()> {
             draws: a.draws,
             seconds: a.seconds,
             seed: 0,
+            action_noise: a.action_noise,
             out: dir,
             resume: a.resume,
             cells: a.cells.clone(),
@@ -141,11 +145,12 @@ fn table(a: &SeedsArgs, rows: &[SeedRow]) -> String {
         .unwrap_or_default();
     let mut md = format!(
         "# Seeds 0–{} of one configuration\n\n{} robots per cell, {} s per rollout; per cell the \
-         worst draw's share of the seed's nominal distance and the draws below 70 %.\n\n\
+         worst draw's share of the seed's nominal distance and the draws below 70 %. {}\n\n\
          | seed | nominal (m) | × hand gait |",
         a.seeds - 1,
         a.draws,
-        a.seconds
+        a.seconds,
+        robustness::acting(a.action_noise)
     );
     for n in &names {
         md.push_str(&format!(" {n} |"));
