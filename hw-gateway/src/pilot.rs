@@ -276,16 +276,21 @@ mod tests {
         }
     }
 
-    #[test]
-    fn an_awaiting_policy_pilot_relaxes_until_its_first_version() {
-        let mut p = PolicyPilot::awaiting("acc6", &[8]).unwrap();
-        let frame = SensorFrame {
+    /// A frame whose contents the policy pilot ignores (it reads the observation).
+    fn idle_frame() -> SensorFrame {
+        SensorFrame {
             header: Header::default(),
             acc: [0.0; 6],
             encoders: [0.6; ACTION_DIM],
             status: 0,
             battery_v: 12.0,
-        };
+        }
+    }
+
+    #[test]
+    fn an_awaiting_policy_pilot_relaxes_until_its_first_version() {
+        let mut p = PolicyPilot::awaiting("acc6", &[8]).unwrap();
+        let frame = idle_frame();
         let mut u = [0.0; ACTION_DIM];
         assert_eq!(p.act(0, &frame, &[0.0; 6], &mut u), Decision::Relax);
         let source = MlpPolicy::new("acc6", 6, &[8], ACTION_DIM, 4);
@@ -302,13 +307,7 @@ mod tests {
     fn a_noisy_policy_pilot_samples_around_its_mean_from_its_seed_alone() {
         let mut policy = MlpPolicy::new("acc6", 6, &[8], ACTION_DIM, 4);
         policy.set_variance(&[1e-4; ACTION_DIM]);
-        let frame = SensorFrame {
-            header: Header::default(),
-            acc: [0.0; 6],
-            encoders: [0.6; ACTION_DIM],
-            status: 0,
-            battery_v: 12.0,
-        };
+        let frame = idle_frame();
         let obs = [0.5, -1.0, 9.0, 0.0, 2.0, -3.0];
         let mut mean = [0.0; ACTION_DIM];
         policy.forward(&obs, &mut MlpScratch::new(&policy, 1), &mut mean);
