@@ -168,3 +168,48 @@ fn action_noise_samples_the_policy_reproducibly() {
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("--action-noise = -1"), "{err}");
 }
+
+/// `--calibrate`: every drawn robot's cable offsets are estimated from its readings at rest and
+/// the commands corrected; the estimate's error is recorded per draw, and a calibrated study
+/// is not resumed from an uncalibrated one.
+#[test]
+fn calibrated_robots_record_their_calibration_error() {
+    let policy =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors");
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str]| {
+        let out_dir = tmp.path().join("cal");
+        let args: Vec<&str> = ["--cells", "asym5"].iter().chain(extra).copied().collect();
+        let out = study(&policy, &out_dir, &args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&json).unwrap()
+    };
+    let plain = run(&[]);
+    let calibrated = run(&["--calibrate", "--resume"]);
+    assert!(plain["cells"][1].get("calibration_error_m").is_none());
+    assert_eq!(calibrated["calibration_noise"], 0.05);
+    let asym = &calibrated["cells"][1];
+    assert_eq!(asym["name"], "asymmetry 5 %");
+    let errors = asym["calibration_error_m"].as_array().unwrap();
+    assert_eq!(errors.len(), 2);
+    // Offsets of up to 29 mm (5 % of 0.587 m), about 17 mm RMS: estimated to within 5 mm.
+    for e in errors {
+        let e = e.as_f64().unwrap();
+        assert!(e > 0.0 && e < 0.005, "calibration error {e} m");
+    }
+    assert_ne!(asym["per_base_m"], plain["cells"][1]["per_base_m"]);
+    let md = std::fs::read_to_string(tmp.path().join("cal/study-robustness.md")).unwrap();
+    assert!(md.contains("Every robot is calibrated first"), "{md}");
+    let bad = study(
+        &policy,
+        &tmp.path().join("bad"),
+        &["--calibrate", "--calibration-noise=-1"],
+    );
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--calibration-noise = -1"));
+}

@@ -2,6 +2,7 @@
 //! (belt heading +x), scored by the paper's cost — the paper's Fig. 4 protocol. The one evaluator
 //! behind `up`'s results, `eval`, `sim`, `render` and the studies.
 
+use crate::calibration::{Calibrated, Calibration};
 use crate::controller::Controller;
 use crate::controller::policy::PolicyController;
 use crate::cost::{CostParams, StepCost};
@@ -54,10 +55,18 @@ pub fn from_base(
     ))
 }
 
+/// How a policy runs on a robot, as the gateway runs it: with `action_noise` 0 it acts with its
+/// mean; with s > 0 it samples N(f_θ(o), (s·σ)²), the white noise drawn per step from the
+/// rollout's stream; with a `calibration` its commands go through that cable correction.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Deployment {
+    pub action_noise: f64,
+    pub calibration: Option<Calibration>,
+}
+
 /// `policy` for `seconds` from `base` on the robot `perturbation` describes (its masses, cables,
-/// motors, control delay and sensors; [`Perturbation::build`] re-settles it). With
-/// `action_noise` 0 the policy acts with its mean; with s > 0 it samples N(f_θ(o), (s·σ)²), the
-/// white noise drawn per step from the stream (seed, iteration u64::MAX, base), the same for every
+/// motors, control delay and sensors; [`Perturbation::build`] re-settles it), run as
+/// `deployment` says. The noise stream (seed, iteration u64::MAX, base) is the same for every
 /// robot (common random numbers across the draws of a study).
 pub fn policy_on_robot(
     config: &SimConfig,
@@ -66,11 +75,18 @@ pub fn policy_on_robot(
     seconds: f64,
     seed: u64,
     perturbation: &Perturbation,
-    action_noise: f64,
+    deployment: &Deployment,
 ) -> Result<RolloutSummary, ParamError> {
     let obs = ObservationSpace::parse(policy.obs_space())?;
     let mut sim = perturbation.build(&Simulator::settled_on(config, base)?);
-    let mut controller = PolicyController::with_noise(policy.clone(), action_noise);
+    let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
+    let mut controller: Box<dyn Controller> = match &deployment.calibration {
+        Some(c) => Box::new(Calibrated {
+            inner: acting,
+            calibration: c.clone(),
+        }),
+        None => Box::new(acting),
+    };
     let steps = (seconds / config.sim.control_period_s).round() as usize;
     let mut rng = rollout_rng(seed, u64::MAX, base as u64, 0);
     let opts = RolloutOptions {

@@ -17,6 +17,8 @@
 //! - [`seed`]: rollout seeds derived from (run seed, iteration, condition, sample).
 //! - [`randomization`]: domain randomization: `[randomization]` ranges, the per-rollout perturbed
 //!   robot drawn from a seed, and the sensor bias and noise (shared with the emulator).
+//! - [`calibration`]: the cable offsets identified from the robot at rest on its closed faces,
+//!   and the command correction they give.
 //! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
 //! - [`mlp`]: the global neural-network policy: inference and safetensors checkpoints.
 //! - [`ipc`]: iceoryx2 service names and zero-copy message types.
@@ -25,6 +27,7 @@
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
 pub mod assignment;
+pub mod calibration;
 pub mod config;
 pub mod controller;
 pub mod cost;

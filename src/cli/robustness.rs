@@ -14,8 +14,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tt4_shared::calibration::{self, Calibration, Calibrator};
 use tt4_shared::config::TrainConfig;
-use tt4_shared::evaluation::policy_on_robot;
+use tt4_shared::evaluation::{Deployment, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
@@ -47,6 +48,15 @@ pub struct RobustnessArgs {
     /// `gateway --action-noise`.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) action_noise: f64,
+    /// Calibrate every drawn robot before its rollouts: read it at rest on the eight closed faces
+    /// (every motor at the nominal rest length), estimate its cable offsets and correct the
+    /// policy's commands by them (`tt4_shared::calibration`).
+    #[arg(long)]
+    pub(crate) calibrate: bool,
+    /// --calibrate: accelerometer noise of the readings (m/s² per control step; 0.05 is the
+    /// noise the MDGPS SUPERball simulator injected, young-geng/gps_superball_public).
+    #[arg(long, default_value_t = 0.05, requires = "calibrate")]
+    pub(crate) calibration_noise: f64,
     /// Output directory: study-robustness.{json,md,png}.
     #[arg(long, default_value = "study")]
     pub(crate) out: PathBuf,
@@ -170,6 +180,10 @@ pub struct Cell {
     pub per_base_transitions: Vec<Vec<usize>>,
     /// Per draw: mean over the bases (m).
     pub per_draw_m: Vec<f64>,
+    /// `--calibrate`, per draw: RMS error of the estimated cable offsets about their mean (m,
+    /// `Calibration::asymmetry_error_m`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub calibration_error_m: Vec<f64>,
     pub mean_m: f64,
     pub worst_m: f64,
     /// mean_m and worst_m over the nominal cell's mean.
@@ -189,6 +203,9 @@ pub struct RobustnessReport {
     /// `--action-noise`: the policy's run-time noise in units of its σ (0: its mean action).
     #[serde(default)]
     pub action_noise: f64,
+    /// `--calibrate`: the readings' noise (m/s²); None: the robots are not calibrated.
+    #[serde(default)]
+    pub calibration_noise: Option<f64>,
     /// The hand-engineered gait's distance (m, mean over the bases) in `seconds`, on the same
     /// robot with the nominal rest-length window where it can roll (as `up`'s results): the bar
     /// asks the policy's nominal distance to be ≥ 2.5× this.
@@ -272,6 +289,12 @@ pub(crate) fn study_on(
             a.action_noise
         );
     }
+    if !(a.calibration_noise.is_finite() && a.calibration_noise >= 0.0) {
+        bail!(
+            "--calibration-noise = {}: must be ≥ 0 (m/s²)",
+            a.calibration_noise
+        );
+    }
     let only = selected(&a.cells)?;
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let policy = MlpPolicy::load_saved(path)?;
@@ -285,6 +308,7 @@ pub(crate) fn study_on(
         seconds: a.seconds,
         seed: a.seed,
         action_noise: a.action_noise,
+        calibration_noise: a.calibrate.then_some(a.calibration_noise),
         hand_gait_m: crate::eval::evaluate(
             &crate::eval::ControllerSpec::Hand,
             &crate::results::baseline_sim(sim),
@@ -300,15 +324,19 @@ pub(crate) fn study_on(
         .flatten()
         .and_then(|t| serde_json::from_str::<RobustnessReport>(&t).ok())
         .filter(|r| {
-            (&r.policy_sha256, r.draws, r.seconds, r.seed, r.action_noise)
-                == (
-                    &report.policy_sha256,
-                    a.draws,
-                    a.seconds,
-                    a.seed,
-                    a.action_noise,
-                )
+            (&r.policy_sha256, r.draws, r.seconds, r.seed)
+                == (&report.policy_sha256, a.draws, a.seconds, a.seed)
+                && (r.action_noise, r.calibration_noise)
+                    == (report.action_noise, report.calibration_noise)
         });
+    let subject = Subject {
+        policy: &policy,
+        sim,
+        calibrator: a
+            .calibrate
+            .then(|| Calibrator::new(sim, sim.robot.nominal_rest_length_m()))
+            .transpose()?,
+    };
     let mut nominal = None;
     for (i, (key, name, ranges)) in grid().into_iter().enumerate() {
         if only.as_ref().is_some_and(|o| !o.contains(&key)) {
@@ -321,7 +349,7 @@ pub(crate) fn study_on(
         });
         let cell = match kept {
             Some(c) => c.clone(),
-            None => run_cell(&policy, sim, a, i as u64, name, &ranges, nominal)?,
+            None => run_cell(&subject, a, i as u64, name, &ranges, nominal)?,
         };
         nominal.get_or_insert(cell.mean_m);
         eprintln!(
@@ -340,9 +368,16 @@ pub(crate) fn study_on(
     Ok(report)
 }
 
+/// The policy under study, the simulator it runs on and, with `--calibrate`, the calibrator
+/// every drawn robot is identified with.
+struct Subject<'a> {
+    policy: &'a MlpPolicy,
+    sim: &'a SimConfig,
+    calibrator: Option<Calibrator>,
+}
+
 fn run_cell(
-    policy: &MlpPolicy,
-    sim: &SimConfig,
+    subject: &Subject,
     a: &RobustnessArgs,
     index: u64,
     name: &str,
@@ -356,20 +391,62 @@ fn run_cell(
     let robots: Vec<Perturbation> = (0..draws as u64)
         .map(|k| Perturbation::draw(ranges, rollout_seed(a.seed, index, k, 0)))
         .collect();
+    let sim = subject.sim;
+    // Each robot read with its own noise stream (sample 1 of the draw's seed; 0 drew the robot).
+    let calibrations = robots
+        .par_iter()
+        .enumerate()
+        .map(|(k, robot)| {
+            subject
+                .calibrator
+                .as_ref()
+                .map(|c| {
+                    let noise_seed = rollout_seed(a.seed, index, k as u64, 1);
+                    let readings = calibration::measure(
+                        sim,
+                        robot,
+                        c.command_m(),
+                        a.calibration_noise,
+                        noise_seed,
+                    )?;
+                    c.estimate(&readings)
+                })
+                .transpose()
+        })
+        .collect::<Result<Vec<Option<Calibration>>, _>>()?;
+    let nominal_rest_m = sim.robot.nominal_rest_length_m();
+    let calibration_error_m = calibrations
+        .iter()
+        .zip(&robots)
+        .filter_map(|(c, r)| {
+            Some(
+                c.as_ref()?
+                    .asymmetry_error_m(&r.rest_offsets_m(nominal_rest_m)),
+            )
+        })
+        .collect();
+    let deployments: Vec<Deployment> = calibrations
+        .into_iter()
+        .map(|calibration| Deployment {
+            action_noise: a.action_noise,
+            calibration,
+        })
+        .collect();
     let jobs: Vec<(usize, usize)> = (0..draws)
         .flat_map(|k| BELT.iter().map(move |&b| (k, b)))
         .collect();
     let summaries = jobs
         .par_iter()
         .map(|&(k, base)| {
+            let robot = &robots[k];
             policy_on_robot(
                 sim,
-                policy,
+                subject.policy,
                 base,
                 a.seconds,
                 a.seed,
-                &robots[k],
-                a.action_noise,
+                robot,
+                &deployments[k],
             )
         })
         .collect::<Result<Vec<_>, _>>()?;
@@ -393,6 +470,7 @@ fn run_cell(
         mean_share: share(mean_m),
         worst_share: share(worst_m),
         per_draw_m,
+        calibration_error_m,
         mean_m,
         worst_m,
         wall_s: t0.elapsed().as_secs_f64(),
@@ -408,12 +486,19 @@ fn per_draw<T>(summaries: &[RolloutSummary], f: impl Fn(&RolloutSummary) -> T) -
 }
 
 /// How the policy acted, in words.
-pub(crate) fn acting(action_noise: f64) -> String {
-    if action_noise > 0.0 {
+pub(crate) fn acting(action_noise: f64, calibration_noise: Option<f64>) -> String {
+    let mut words = if action_noise > 0.0 {
         format!("The policy samples its actions: white noise of {action_noise} σ per step.")
     } else {
         "The policy acts with its mean.".into()
+    };
+    if let Some(noise) = calibration_noise {
+        words.push_str(&format!(
+            " Every robot is calibrated first (cable offsets from its readings at rest on the \
+             eight closed faces, {noise} m/s² of noise) and the commands corrected by them."
+        ));
     }
+    words
 }
 
 fn table(r: &RobustnessReport) -> String {
@@ -427,7 +512,7 @@ fn table(r: &RobustnessReport) -> String {
         r.draws,
         r.seed,
         r.seconds,
-        acting(r.action_noise)
+        acting(r.action_noise, r.calibration_noise)
     );
     let nominal_m = r.nominal_m();
     for c in &r.cells {

@@ -37,6 +37,12 @@ pub struct SeedsArgs {
     /// The policies' run-time noise, as `study robustness --action-noise` (0: their mean).
     #[arg(long, default_value_t = 0.0)]
     action_noise: f64,
+    /// Calibrate every drawn robot first, as `study robustness --calibrate`.
+    #[arg(long)]
+    calibrate: bool,
+    /// --calibrate: the readings' accelerometer noise (m/s² per control step).
+    #[arg(long, default_value_t = 0.05, requires = "calibrate")]
+    calibration_noise: f64,
     /// Robustness cells by key, as `study robustness --cells` (default: the bar's).
     #[arg(long, value_delimiter = ',', default_value = "bar")]
     cells: Vec<String>,
@@ -84,6 +90,8 @@ pub fn study(a: SeedsArgs) -> Result<()> {
             seconds: a.seconds,
             seed: 0,
             action_noise: a.action_noise,
+            calibrate: a.calibrate,
+            calibration_noise: a.calibration_noise,
             out: dir,
             resume: a.resume,
             cells: a.cells.clone(),
@@ -150,7 +158,7 @@ fn table(a: &SeedsArgs, rows: &[SeedRow]) -> String {
         a.seeds - 1,
         a.draws,
         a.seconds,
-        robustness::acting(a.action_noise)
+        robustness::acting(a.action_noise, a.calibrate.then_some(a.calibration_noise))
     );
     for n in &names {
         md.push_str(&format!(" {n} |"));

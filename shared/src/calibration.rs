@@ -1,0 +1,306 @@
+//! Cable-offset calibration: the 24 differences between each cable's physical rest length and its
+//! encoder reading (the asymmetry of [`crate::randomization`]), identified from the robot at rest
+//! on each of the eight closed faces with every motor held at one command, as its six rod-axis
+//! accelerometers read it (`acc6`), and the correction a controller's commands then go through.
+//!
+//! Identification. Stack the 8 × 6 static readings into y = h(a) + noise, with a the offsets as
+//! fractions of the nominal rest length and h the simulator's statics (the robot the
+//! randomization and the emulator build, so the model inverted here is the one they apply). The
+//! 48 × 24 Jacobian J of h at a = 0 has full rank. In the TT-4 hardware window its singular
+//! values are 8–26 m/s² per unit fraction (0.08 m/s² or more per 1 % of offset, against an
+//! accelerometer noise of about 0.05 m/s²) except one, about 1 m/s²: every cable longer by the
+//! same fraction scales the robot and hardly tilts a rod. That direction is the one estimated
+//! least well, and the one that matters least: it keeps the robot symmetric. [`Calibrator`] computes J once and runs chord
+//! iterations a ← a + (JᵀJ + λI)⁻¹ Jᵀ (y − h(a)), each one re-simulating h(a) on the eight faces.
+//!
+//! Correction. The physical rest length is the encoder reading plus the offset, so a controller
+//! that wants rest length u commands u − offset ([`Calibrated`]); the rollout's window clamp
+//! comes after, so an offset beyond the window's edge is corrected only up to it.
+
+use crate::controller::Controller;
+use crate::geometry::CLOSED_FACES;
+use crate::obs::ObservationSpace;
+use crate::params::{ParamError, SimConfig};
+use crate::randomization::Perturbation;
+use crate::sim::Simulator;
+use crate::state::{CABLES, RODS};
+use faer::Mat;
+use faer::linalg::solvers::Solve;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Time the robot settles on a face with its motors held before it is read (s).
+pub const SETTLE_S: f64 = 2.0;
+/// Control steps of the held command over which the readings are averaged.
+pub const HOLD_STEPS: usize = 10;
+/// Chord iterations of [`Calibrator::estimate`].
+pub const ITERATIONS: usize = 8;
+/// Tikhonov damping λ of the normal equations ((m/s²)², per unit fraction²).
+const DAMPING: f64 = 1e-3;
+/// Weight of the prior that the offsets average to zero ((m/s²)² per unit fraction²).
+const COMMON_PENALTY: f64 = 1e3;
+/// Finite-difference step of the Jacobian (fraction of the nominal rest length).
+const STEP: f64 = 0.005;
+
+/// The robot at rest on each closed face, every motor held at `command_m`: the face it settled
+/// on and its averaged `acc6` reading (m/s²).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StaticReadings {
+    pub command_m: f64,
+    /// (face it was put on, face it rests on, reading), one per closed face.
+    pub faces: Vec<(usize, usize, [f64; RODS])>,
+}
+
+/// Estimated physical − encoder rest length of each cable (m).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub rest_offset_m: [f64; CABLES],
+}
+
+impl Calibration {
+    /// RMS over the cables (m) of this estimate's error on the offsets `truth_m`, each side taken
+    /// about its mean: the error in the part of the offsets that makes the robot asymmetric.
+    pub fn asymmetry_error_m(&self, truth_m: &[f64; CABLES]) -> f64 {
+        let about_mean = |v: &[f64; CABLES]| {
+            let mean = v.iter().sum::<f64>() / CABLES as f64;
+            v.map(|x| x - mean)
+        };
+        let (t, e) = (about_mean(truth_m), about_mean(&self.rest_offset_m));
+        let sum: f64 = t.iter().zip(&e).map(|(t, e)| (t - e) * (t - e)).sum();
+        (sum / CABLES as f64).sqrt()
+    }
+
+    /// The commands that give the physical rest lengths `u` (m), in place.
+    pub fn correct(&self, u: &mut [f64]) {
+        for (v, o) in u.iter_mut().zip(&self.rest_offset_m) {
+            *v -= o;
+        }
+    }
+}
+
+/// A controller whose commands go through a [`Calibration`].
+pub struct Calibrated<C> {
+    pub inner: C,
+    pub calibration: Calibration,
+}
+
+impl<C: Controller> Controller for Calibrated<C> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+    fn act(&mut self, t: usize, x: &[f64], o: &[f64], noise: &[f64], u: &mut [f64]) {
+        self.inner.act(t, x, o, noise, u);
+        self.calibration.correct(u);
+    }
+}
+
+/// `robot` put on `face`, settled with every motor at `command_m`, then read for
+/// [`HOLD_STEPS`] control steps (with `noise_std` white noise per step, from `rng`).
+fn read_at_rest(
+    config: &SimConfig,
+    robot: &Perturbation,
+    face: usize,
+    command_m: f64,
+    noise_std: f64,
+    rng: &mut ChaCha8Rng,
+) -> Result<(usize, [f64; RODS]), ParamError> {
+    let acc6 = ObservationSpace::parse("acc6")?;
+    let mut settling = robot.clone();
+    settling.settle_s = SETTLE_S;
+    let mut sim = Simulator::settled_on(config, face)?;
+    settling.apply(&mut sim);
+    sim.settle(SETTLE_S);
+    let u = [command_m; CABLES];
+    let mut sum = [0.0; RODS];
+    let mut o = [0.0; RODS];
+    for _ in 0..HOLD_STEPS {
+        sim.step_control(&u);
+        acc6.observe(&sim, &mut o);
+        for (s, v) in sum.iter_mut().zip(&o) {
+            *s += v + noise_std * rng.sample::<f64, _>(StandardNormal);
+        }
+    }
+    Ok((sim.ground_face(), sum.map(|s| s / HOLD_STEPS as f64)))
+}
+
+/// What `robot` reads at rest on the eight closed faces, each reading with white noise of
+/// `noise_std` (m/s²) per control step drawn from `seed`.
+pub fn measure(
+    config: &SimConfig,
+    robot: &Perturbation,
+    command_m: f64,
+    noise_std: f64,
+    seed: u64,
+) -> Result<StaticReadings, ParamError> {
+    let faces = CLOSED_FACES
+        .par_iter()
+        .enumerate()
+        .map(|(k, &face)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
+            let (rests, reading) =
+                read_at_rest(config, robot, face, command_m, noise_std, &mut rng)?;
+            Ok((face, rests, reading))
+        })
+        .collect::<Result<Vec<_>, ParamError>>()?;
+    Ok(StaticReadings { command_m, faces })
+}
+
+/// The model's noise-free readings for offsets `a` (fractions), stacked face by face.
+fn model(config: &SimConfig, a: &[f64; CABLES], command_m: f64) -> Result<Vec<f64>, ParamError> {
+    let mut robot = Perturbation::none();
+    robot.rest_offset_fraction = *a;
+    Ok(measure(config, &robot, command_m, 0.0, 0)?
+        .faces
+        .iter()
+        .flat_map(|f| f.2)
+        .collect())
+}
+
+/// The statics' Jacobian at a = 0 for one command, ready to estimate any robot's offsets.
+pub struct Calibrator {
+    config: SimConfig,
+    command_m: f64,
+    jacobian: Mat<f64>,
+    /// The faces the nominal robot rests on when put on each closed face.
+    nominal_faces: Vec<usize>,
+}
+
+impl Calibrator {
+    /// Computes J by forward differences (25 × 8 settled robots, in parallel).
+    pub fn new(config: &SimConfig, command_m: f64) -> Result<Self, ParamError> {
+        let zero = [0.0; CABLES];
+        let nominal = measure(config, &Perturbation::none(), command_m, 0.0, 0)?;
+        let y0: Vec<f64> = nominal.faces.iter().flat_map(|f| f.2).collect();
+        let columns = (0..CABLES)
+            .into_par_iter()
+            .map(|i| {
+                let mut a = zero;
+                a[i] = STEP;
+                let y = model(config, &a, command_m)?;
+                Ok(y.iter().zip(&y0).map(|(p, q)| (p - q) / STEP).collect())
+            })
+            .collect::<Result<Vec<Vec<f64>>, ParamError>>()?;
+        Ok(Self {
+            config: config.clone(),
+            command_m,
+            jacobian: Mat::from_fn(y0.len(), CABLES, |r, c| columns[c][r]),
+            nominal_faces: nominal.faces.iter().map(|f| f.1).collect(),
+        })
+    }
+
+    /// The command every motor holds while the robot is read (m).
+    pub fn command_m(&self) -> f64 {
+        self.command_m
+    }
+
+    /// Singular values of J, largest first (m/s² per unit fraction).
+    pub fn singular_values(&self) -> Vec<f64> {
+        self.jacobian
+            .singular_values()
+            .map(|s| s.to_vec())
+            .unwrap_or_default()
+    }
+
+    /// The offsets that explain `readings`. Faces on which the robot did not rest where the
+    /// nominal robot does (it tipped while settling) are left out of the fit.
+    pub fn estimate(&self, readings: &StaticReadings) -> Result<Calibration, ParamError> {
+        if readings.command_m != self.command_m || readings.faces.len() != CLOSED_FACES.len() {
+            return Err(ParamError::new(
+                "calibration readings",
+                format!("{} faces at {} m", readings.faces.len(), readings.command_m),
+                &format!(
+                    "need the {} closed faces at the calibrator's command {} m",
+                    CLOSED_FACES.len(),
+                    self.command_m
+                ),
+            ));
+        }
+        let used: Vec<bool> = readings
+            .faces
+            .iter()
+            .zip(&self.nominal_faces)
+            .map(|(f, &nominal)| f.1 == nominal)
+            .collect();
+        let rows: Vec<usize> = (0..readings.faces.len() * RODS)
+            .filter(|r| used[r / RODS])
+            .collect();
+        let y: Vec<f64> = readings.faces.iter().flat_map(|f| f.2).collect();
+        let j = Mat::from_fn(rows.len(), CABLES, |r, c| self.jacobian[(rows[r], c)]);
+        let mut normal = j.transpose() * &j;
+        // The common offset is pinned at zero: ≈ 1 m/s² per unit fraction, it would drift with
+        // every chord step, and as a symmetric change it does not turn the robot.
+        for k in 0..CABLES {
+            normal[(k, k)] += DAMPING;
+            for l in 0..CABLES {
+                normal[(k, l)] += COMMON_PENALTY / CABLES as f64;
+            }
+        }
+        let lu = normal.partial_piv_lu();
+        let mut a = [0.0; CABLES];
+        for _ in 0..ITERATIONS {
+            let h = model(&self.config, &a, self.command_m)?;
+            let residual = Mat::from_fn(rows.len(), 1, |r, _| y[rows[r]] - h[rows[r]]);
+            let step = lu.solve(j.transpose() * &residual);
+            for (k, v) in a.iter_mut().enumerate() {
+                *v += step[(k, 0)];
+            }
+        }
+        let nominal = self.config.robot.nominal_rest_length_m();
+        Ok(Calibration {
+            rest_offset_m: a.map(|f| f * nominal),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TrainConfig;
+    use crate::randomization::RandomizationConfig;
+
+    /// A robot with 5 % cable offsets, read with 0.05 m/s² of noise: its offsets come back to
+    /// well under a fifth of their size, and a reading set without every face is refused.
+    #[test]
+    fn the_offsets_of_an_asymmetric_robot_are_recovered_from_its_readings() {
+        let config = TrainConfig::default().sim;
+        let command = config.robot.nominal_rest_length_m();
+        let calibrator = Calibrator::new(&config, command).unwrap();
+        let sv = calibrator.singular_values();
+        assert_eq!(sv.len(), CABLES);
+        assert!(
+            sv[CABLES - 1] > 0.5 && sv[CABLES - 2] > 5.0,
+            "J has full rank: {sv:?}"
+        );
+        let ranges = RandomizationConfig {
+            asymmetry: 0.05,
+            ..Default::default()
+        };
+        let robot = Perturbation::draw(&ranges, 7);
+        let truth = robot.rest_offsets_m(command);
+        let readings = measure(&config, &robot, command, 0.05, 1).unwrap();
+        assert_eq!(
+            readings,
+            measure(&config, &robot, command, 0.05, 1).unwrap()
+        );
+        let estimate = calibrator.estimate(&readings).unwrap();
+        // The asymmetric part (the common part is pinned, see `estimate`).
+        let error = estimate.asymmetry_error_m(&truth);
+        let size = Calibration {
+            rest_offset_m: [0.0; CABLES],
+        }
+        .asymmetry_error_m(&truth);
+        assert!(
+            error < 0.2 * size,
+            "error {error} m for offsets of {size} m"
+        );
+        let mut short = readings.clone();
+        short.faces.pop();
+        assert!(calibrator.estimate(&short).is_err());
+    }
+}
