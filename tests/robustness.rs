@@ -122,25 +122,30 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     );
 }
 
+fn deployable() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors")
+}
+
+/// The study of the deployable fixture on one cell (`extra` flags added), as its JSON report.
+fn deployable_study(out_dir: &Path, cell: &str, extra: &[&str]) -> serde_json::Value {
+    let args: Vec<&str> = ["--cells", cell].iter().chain(extra).copied().collect();
+    let out = study(&deployable(), out_dir, &args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
+    serde_json::from_str(&json).unwrap()
+}
+
 /// `--action-noise`: the policy samples its actions, reproducibly from the study's seed; a
 /// noisy study is not resumed from a noise-free one; a negative scale is refused.
 #[test]
 fn action_noise_samples_the_policy_reproducibly() {
-    let policy =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors");
     let tmp = tempfile::tempdir().unwrap();
-    let report = |dir: &str, extra: &[&str]| {
-        let out_dir = tmp.path().join(dir);
-        let args: Vec<&str> = ["--cells", "lat100"].iter().chain(extra).copied().collect();
-        let out = study(&policy, &out_dir, &args);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
-        serde_json::from_str::<serde_json::Value>(&json).unwrap()
-    };
+    let report =
+        |dir: &str, extra: &[&str]| deployable_study(&tmp.path().join(dir), "lat100", extra);
     let mean = report("mean", &[]);
     let noisy = report("noisy", &["--action-noise", "0.5"]);
     let again = report("again", &["--action-noise", "0.5"]);
@@ -163,7 +168,11 @@ fn action_noise_samples_the_policy_reproducibly() {
     );
     let md = std::fs::read_to_string(tmp.path().join("noisy/study-robustness.md")).unwrap();
     assert!(md.contains("white noise of 0.5 σ"), "{md}");
-    let bad = study(&policy, &tmp.path().join("bad"), &["--action-noise=-1"]);
+    let bad = study(
+        &deployable(),
+        &tmp.path().join("bad"),
+        &["--action-noise=-1"],
+    );
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("--action-noise = -1"), "{err}");
@@ -174,21 +183,8 @@ fn action_noise_samples_the_policy_reproducibly() {
 /// is not resumed from an uncalibrated one.
 #[test]
 fn calibrated_robots_record_their_calibration_error() {
-    let policy =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors");
     let tmp = tempfile::tempdir().unwrap();
-    let run = |extra: &[&str]| {
-        let out_dir = tmp.path().join("cal");
-        let args: Vec<&str> = ["--cells", "asym5"].iter().chain(extra).copied().collect();
-        let out = study(&policy, &out_dir, &args);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
-        serde_json::from_str::<serde_json::Value>(&json).unwrap()
-    };
+    let run = |extra: &[&str]| deployable_study(&tmp.path().join("cal"), "asym5", extra);
     let plain = run(&[]);
     let calibrated = run(&["--calibrate", "--resume"]);
     assert!(plain["cells"][1].get("calibration_error_m").is_none());
@@ -206,7 +202,7 @@ fn calibrated_robots_record_their_calibration_error() {
     let md = std::fs::read_to_string(tmp.path().join("cal/study-robustness.md")).unwrap();
     assert!(md.contains("Every robot is calibrated first"), "{md}");
     let bad = study(
-        &policy,
+        &deployable(),
         &tmp.path().join("bad"),
         &["--calibrate", "--calibration-noise=-1"],
     );
