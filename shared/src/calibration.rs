@@ -100,21 +100,19 @@ impl<C: Controller> Controller for Calibrated<C> {
     }
 }
 
-/// `robot` put on `face`, settled with every motor at `command_m`, then read for
-/// [`HOLD_STEPS`] control steps (with `noise_std` white noise per step, from `rng`).
+/// `robot` made from the settled nominal robot `start`, settled with every motor at
+/// `command_m`, then read for [`HOLD_STEPS`] control steps (with `noise_std` white noise per
+/// step, from `rng`).
 fn read_at_rest(
-    config: &SimConfig,
+    start: &Simulator,
     robot: &Perturbation,
-    face: usize,
     command_m: f64,
     noise_std: f64,
     rng: &mut ChaCha8Rng,
 ) -> Result<(usize, [f64; RODS]), ParamError> {
     let acc6 = ObservationSpace::parse("acc6")?;
-    let mut settling = robot.clone();
-    settling.settle_s = SETTLE_S;
-    let mut sim = Simulator::settled_on(config, face)?;
-    settling.apply(&mut sim);
+    let mut sim = start.clone();
+    robot.apply(&mut sim);
     sim.settle(SETTLE_S);
     let u = [command_m; CABLES];
     let mut sum = [0.0; RODS];
@@ -129,6 +127,14 @@ fn read_at_rest(
     Ok((sim.ground_face(), sum.map(|s| s / HOLD_STEPS as f64)))
 }
 
+/// The nominal robot settled on each closed face: where every reading starts.
+fn closed_face_starts(config: &SimConfig) -> Result<Vec<Simulator>, ParamError> {
+    CLOSED_FACES
+        .par_iter()
+        .map(|&face| Simulator::settled_on(config, face))
+        .collect()
+}
+
 /// What `robot` reads at rest on the eight closed faces, each reading with white noise of
 /// `noise_std` (m/s²) per control step drawn from `seed`.
 pub fn measure(
@@ -138,13 +144,29 @@ pub fn measure(
     noise_std: f64,
     seed: u64,
 ) -> Result<StaticReadings, ParamError> {
+    measure_from(
+        &closed_face_starts(config)?,
+        robot,
+        command_m,
+        noise_std,
+        seed,
+    )
+}
+
+fn measure_from(
+    starts: &[Simulator],
+    robot: &Perturbation,
+    command_m: f64,
+    noise_std: f64,
+    seed: u64,
+) -> Result<StaticReadings, ParamError> {
     let faces = CLOSED_FACES
         .par_iter()
+        .zip(starts)
         .enumerate()
-        .map(|(k, &face)| {
+        .map(|(k, (&face, start))| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
-            let (rests, reading) =
-                read_at_rest(config, robot, face, command_m, noise_std, &mut rng)?;
+            let (rests, reading) = read_at_rest(start, robot, command_m, noise_std, &mut rng)?;
             Ok((face, rests, reading))
         })
         .collect::<Result<Vec<_>, ParamError>>()?;
@@ -152,10 +174,10 @@ pub fn measure(
 }
 
 /// The model's noise-free readings for offsets `a` (fractions), stacked face by face.
-fn model(config: &SimConfig, a: &[f64; CABLES], command_m: f64) -> Result<Vec<f64>, ParamError> {
+fn model(starts: &[Simulator], a: &[f64; CABLES], command_m: f64) -> Result<Vec<f64>, ParamError> {
     let mut robot = Perturbation::none();
     robot.rest_offset_fraction = *a;
-    Ok(measure(config, &robot, command_m, 0.0, 0)?
+    Ok(measure_from(starts, &robot, command_m, 0.0, 0)?
         .faces
         .iter()
         .flat_map(|f| f.2)
@@ -165,6 +187,7 @@ fn model(config: &SimConfig, a: &[f64; CABLES], command_m: f64) -> Result<Vec<f6
 /// The statics' Jacobian at a = 0 for one command, ready to estimate any robot's offsets.
 pub struct Calibrator {
     config: SimConfig,
+    starts: Vec<Simulator>,
     command_m: f64,
     jacobian: Mat<f64>,
     /// The faces the nominal robot rests on when put on each closed face.
@@ -175,23 +198,35 @@ impl Calibrator {
     /// Computes J by forward differences (25 × 8 settled robots, in parallel).
     pub fn new(config: &SimConfig, command_m: f64) -> Result<Self, ParamError> {
         let zero = [0.0; CABLES];
-        let nominal = measure(config, &Perturbation::none(), command_m, 0.0, 0)?;
+        let starts = closed_face_starts(config)?;
+        let nominal = measure_from(&starts, &Perturbation::none(), command_m, 0.0, 0)?;
         let y0: Vec<f64> = nominal.faces.iter().flat_map(|f| f.2).collect();
         let columns = (0..CABLES)
             .into_par_iter()
             .map(|i| {
                 let mut a = zero;
                 a[i] = STEP;
-                let y = model(config, &a, command_m)?;
+                let y = model(&starts, &a, command_m)?;
                 Ok(y.iter().zip(&y0).map(|(p, q)| (p - q) / STEP).collect())
             })
             .collect::<Result<Vec<Vec<f64>>, ParamError>>()?;
         Ok(Self {
             config: config.clone(),
+            starts,
             command_m,
             jacobian: Mat::from_fn(y0.len(), CABLES, |r, c| columns[c][r]),
             nominal_faces: nominal.faces.iter().map(|f| f.1).collect(),
         })
+    }
+
+    /// [`measure`] at this calibrator's command, from its settled starts.
+    pub fn measure(
+        &self,
+        robot: &Perturbation,
+        noise_std: f64,
+        seed: u64,
+    ) -> Result<StaticReadings, ParamError> {
+        measure_from(&self.starts, robot, self.command_m, noise_std, seed)
     }
 
     /// The command every motor holds while the robot is read (m).
@@ -244,7 +279,7 @@ impl Calibrator {
         let lu = normal.partial_piv_lu();
         let mut a = [0.0; CABLES];
         for _ in 0..ITERATIONS {
-            let h = model(&self.config, &a, self.command_m)?;
+            let h = model(&self.starts, &a, self.command_m)?;
             let residual = Mat::from_fn(rows.len(), 1, |r, _| y[rows[r]] - h[rows[r]]);
             let step = lu.solve(j.transpose() * &residual);
             for (k, v) in a.iter_mut().enumerate() {

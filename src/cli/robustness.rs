@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use tt4_shared::calibration::{self, Calibration, Calibrator};
+use tt4_shared::calibration::{Calibration, Calibrator};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::evaluation::{Deployment, policy_on_robot};
 use tt4_shared::geometry::BELT;
@@ -402,13 +402,7 @@ fn run_cell(
                 .as_ref()
                 .map(|c| {
                     let noise_seed = rollout_seed(a.seed, index, k as u64, 1);
-                    let readings = calibration::measure(
-                        sim,
-                        robot,
-                        c.command_m(),
-                        a.calibration_noise,
-                        noise_seed,
-                    )?;
+                    let readings = c.measure(robot, a.calibration_noise, noise_seed)?;
                     c.estimate(&readings)
                 })
                 .transpose()
