@@ -58,6 +58,8 @@ enum Command {
     Bench(cli::bench::BenchCommand),
     /// Drive the TT-4 (or its emulator) over UDP with a policy, a run's policy, or the hand gait.
     Gateway(cli::gateway::GatewayArgs),
+    /// A robot's cable offsets from its readings at rest on the eight closed faces.
+    Calibrate(cli::calibrate::CalibrateArgs),
     /// The simulator behind the robot protocol, with latency, loss and motor faults.
     EmulateRobot(cli::gateway::EmulateArgs),
     /// Write a new random pre-shared key for the robot link (hex, mode 600).
@@ -86,6 +88,7 @@ fn main() -> ExitCode {
         Command::Join(a) => cli::net::join(a),
         Command::Bridge(a) => cli::net::bridge(a),
         Command::Gateway(a) => cli::gateway::gateway(a),
+        Command::Calibrate(a) => cli::calibrate::calibrate(a),
         Command::EmulateRobot(a) => cli::gateway::emulate_robot(a),
         Command::Keygen(a) => cli::gateway::keygen(a),
     };

@@ -9,6 +9,8 @@
 //! - [`pilot`]: the pilot interface, observations built from sensor frames, the MLP policy pilot.
 //! - [`sensing`]: ground face and rest detection from the six rod IMUs.
 //! - [`hand`]: the hand-engineered punctuated-rolling gait on sensor frames.
+//! - [`calibrate`]: the cable-offset calibration on the robot: the rest-reading pilot, a face's
+//!   reading, and the pilot wrapper that corrects commands by a calibration.
 //! - [`gateway`]: the 10 Hz control loop.
 //! - [`follow`]: `--follow`: policy updates from the cluster, trajectories back to it.
 //! - [`faults`]: the hardware faults the emulator reproduces (latency, loss, motors, asymmetry).
@@ -20,6 +22,7 @@
 //!   (for `tt4-cluster bench gateway`).
 pub mod auth;
 pub mod bench;
+pub mod calibrate;
 pub mod emulator;
 pub mod faults;
 pub mod follow;

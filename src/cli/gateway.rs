@@ -4,9 +4,10 @@
 use anyhow::{Context, Result, bail};
 use clap::{ArgGroup, Args};
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tt4_hw_gateway::auth::{self, KeySource};
+use tt4_hw_gateway::calibrate::{CalibratedPilot, REST_CYCLES, RestPilot, add_face};
 use tt4_hw_gateway::emulator::{Emulator, EmulatorConfig, RobotFile};
 use tt4_hw_gateway::faults::FaultConfig;
 use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON};
@@ -14,7 +15,10 @@ use tt4_hw_gateway::gateway::{self, CycleHook, Gateway, GatewayConfig, parse_rob
 use tt4_hw_gateway::hand::SensorHand;
 use tt4_hw_gateway::pilot::{Pilot, PolicyPilot};
 use tt4_hw_gateway::signal::StopSignal;
+use tt4_shared::calibration::StaticReadings;
 use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::params::SimConfig;
+use tt4_shared::run::write_atomic;
 
 /// The link's authentication: exactly one of the two flags.
 #[derive(Args, Clone, Debug)]
@@ -64,9 +68,21 @@ pub struct GatewayArgs {
     /// Seed of the --action-noise stream.
     #[arg(long, default_value_t = 0, requires = "policy")]
     noise_seed: u64,
-    /// A built-in controller: hand (the punctuated-rolling gait from sensor frames).
+    /// A built-in controller: hand (the punctuated-rolling gait from sensor frames), or rest
+    /// (every motor at the nominal rest length; with --face and --readings, one face of the
+    /// cable calibration, `tt4-cluster calibrate`).
     #[arg(long)]
     controller: Option<String>,
+    /// --controller rest: the closed face the robot was put on.
+    #[arg(long)]
+    face: Option<usize>,
+    /// --controller rest: the calibration readings file this face's reading is added to
+    /// (created if absent; an earlier reading of the face is replaced).
+    #[arg(long)]
+    readings: Option<PathBuf>,
+    /// Correct every command by this cable calibration (`tt4-cluster calibrate --out`).
+    #[arg(long, conflicts_with = "follow")]
+    calibration: Option<PathBuf>,
     /// Control period (ms); default: the simulator's control period (100 ms, 10 Hz).
     #[arg(long)]
     period_ms: Option<f64>,
@@ -179,8 +195,16 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
                 .with_context(|| format!("--action-noise {}", a.action_noise))?,
         ),
         (None, Some("hand")) => Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
-        (None, Some(other)) => bail!("unknown controller {other:?}; known: hand"),
+        (None, Some("rest")) => return read_rest(&a, &sim, config, &stop),
+        (None, Some(other)) => bail!("unknown controller {other:?}; known: hand, rest"),
         (None, None) => unreachable!("clap requires one pilot"),
+    };
+    let pilot = match &a.calibration {
+        Some(path) => Box::new(CalibratedPilot {
+            inner: pilot,
+            calibration: read_json(path)?,
+        }),
+        None => pilot,
     };
     let mut gw = Gateway::new(config, pilot)?;
     tracing::info!(robot = %robot, local = %gw.local_addr()?, "gateway running; Ctrl-C RELAXes the robot and exits");
@@ -191,6 +215,68 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
         print_gateway(&r);
         Ok(())
     }
+}
+
+/// A JSON file as `T`, or an error naming the file.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a valid file", path.display()))
+}
+
+/// `--controller rest`: hold the motors for [`REST_CYCLES`] cycles and add the face's reading to
+/// `--readings`.
+fn read_rest(
+    a: &GatewayArgs,
+    sim: &SimConfig,
+    config: GatewayConfig,
+    stop: &StopSignal,
+) -> Result<()> {
+    let (Some(face), Some(path)) = (a.face, &a.readings) else {
+        bail!("--controller rest: give --face F and --readings FILE");
+    };
+    let command_m = sim.robot.nominal_rest_length_m();
+    let mut readings = if path.exists() {
+        read_json::<StaticReadings>(path)?
+    } else {
+        StaticReadings {
+            command_m,
+            faces: Vec::new(),
+        }
+    };
+    if readings.command_m != command_m {
+        bail!(
+            "{}: command_m = {}, but this robot's nominal rest length is {command_m} m",
+            path.display(),
+            readings.command_m
+        );
+    }
+    let (pilot, frames) = RestPilot::new(command_m)?;
+    let mut gw = Gateway::new(config, Box::new(pilot))?;
+    let r = gateway::run(&mut gw, stop, None::<&mut dyn CycleHook>, Some(REST_CYCLES))?;
+    let frames = frames.lock().expect("rest frames").clone();
+    let rests = add_face(&mut readings, sim, face, &frames).with_context(|| {
+        format!(
+            "after {} cycles, {} commands",
+            r.stats.cycles, r.stats.commands
+        )
+    })?;
+    if rests != face {
+        bail!(
+            "put on face {face}, the robot rests on face {rests}: nothing written; put it back and \
+             read again"
+        );
+    }
+    let json = serde_json::to_string_pretty(&readings)?;
+    write_atomic(path, json.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    println!(
+        "face {face}: {} of {} faces read into {}",
+        readings.faces.len(),
+        tt4_shared::geometry::CLOSED_FACES.len(),
+        path.display()
+    );
+    Ok(())
 }
 
 fn print_gateway(r: &gateway::GatewayReport) {

@@ -1,0 +1,198 @@
+//! The cable-offset calibration on the robot (`tt4_shared::calibration` is the estimate): a
+//! pilot that holds every motor at the nominal rest length and records the six rod IMUs, the
+//! reading of one closed face it makes, and a pilot wrapper that corrects every command by a
+//! calibration.
+//!
+//! The procedure: put the robot on a closed face, run `gateway --controller rest --face F
+//! --readings FILE` for [`REST_CYCLES`] cycles (2 s settling, then the last
+//! [`calibration::HOLD_STEPS`] frames averaged, as the estimate's model reads it), repeat for the
+//! eight closed faces, then `tt4-cluster calibrate --readings FILE --out calibration.json`, and
+//! `gateway --policy P --calibration calibration.json`.
+
+use crate::pilot::{Decision, Pilot};
+use crate::protocol::SensorFrame;
+use crate::sensing::FaceSignatures;
+use anyhow::{Result, bail};
+use std::sync::{Arc, Mutex};
+use tt4_shared::calibration::{self, Calibration, StaticReadings};
+use tt4_shared::geometry::CLOSED_FACES;
+use tt4_shared::obs::ObservationSpace;
+use tt4_shared::params::SimConfig;
+use tt4_shared::state::{ACTION_DIM, RODS};
+
+/// Cycles of one face's reading: the settling time, then the averaged frames.
+pub const REST_CYCLES: u64 = 20 + calibration::HOLD_STEPS as u64;
+
+/// The IMU readings of every frame a [`RestPilot`] saw, shared with whoever runs it.
+pub type RestFrames = Arc<Mutex<Vec<[f64; RODS]>>>;
+
+/// Holds every motor at `command_m` and keeps the IMU readings of every frame.
+pub struct RestPilot {
+    space: ObservationSpace,
+    command_m: f64,
+    frames: RestFrames,
+}
+
+impl RestPilot {
+    /// The pilot, and the readings it will have recorded.
+    pub fn new(command_m: f64) -> Result<(Self, RestFrames)> {
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let pilot = Self {
+            space: ObservationSpace::parse("acc6")?,
+            command_m,
+            frames: frames.clone(),
+        };
+        Ok((pilot, frames))
+    }
+}
+
+impl Pilot for RestPilot {
+    fn name(&self) -> &str {
+        "rest"
+    }
+    fn obs_space(&self) -> &ObservationSpace {
+        &self.space
+    }
+    fn act(
+        &mut self,
+        _t: u64,
+        frame: &SensorFrame,
+        _obs: &[f64],
+        u: &mut [f64; ACTION_DIM],
+    ) -> Decision {
+        self.frames
+            .lock()
+            .expect("rest frames")
+            .push(frame.acc.map(f64::from));
+        u.fill(self.command_m);
+        Decision::Command
+    }
+}
+
+/// `readings` with the face `face` read from `frames` (their last [`calibration::HOLD_STEPS`]
+/// averaged), replacing an earlier reading of that face; faces kept in [`CLOSED_FACES`] order.
+pub fn add_face(
+    readings: &mut StaticReadings,
+    sim: &SimConfig,
+    face: usize,
+    frames: &[[f64; RODS]],
+) -> Result<usize> {
+    if !CLOSED_FACES.contains(&face) {
+        bail!("--face {face}: not a closed face (closed: {CLOSED_FACES:?})");
+    }
+    let n = calibration::HOLD_STEPS;
+    if frames.len() < n {
+        bail!(
+            "{} sensor frames: need at least {n} to average",
+            frames.len()
+        );
+    }
+    let mut reading = [0.0; RODS];
+    for f in &frames[frames.len() - n..] {
+        for (r, v) in reading.iter_mut().zip(f) {
+            *r += v / n as f64;
+        }
+    }
+    let rests = FaceSignatures::new(sim).classify(&reading).face;
+    readings.faces.retain(|f| f.0 != face);
+    readings.faces.push((face, rests, reading));
+    readings
+        .faces
+        .sort_by_key(|f| CLOSED_FACES.iter().position(|&c| c == f.0));
+    Ok(rests)
+}
+
+/// Any pilot whose commands go through a calibration before the safety clamp.
+pub struct CalibratedPilot {
+    pub inner: Box<dyn Pilot>,
+    pub calibration: Calibration,
+}
+
+impl Pilot for CalibratedPilot {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn obs_space(&self) -> &ObservationSpace {
+        self.inner.obs_space()
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+    fn act(
+        &mut self,
+        t: u64,
+        frame: &SensorFrame,
+        obs: &[f64],
+        u: &mut [f64; ACTION_DIM],
+    ) -> Decision {
+        let decision = self.inner.act(t, frame, obs, u);
+        self.calibration.correct(u);
+        decision
+    }
+    fn policy_version(&self) -> Option<u64> {
+        self.inner.policy_version()
+    }
+    fn update_policy(&mut self, version: u64, params: &[f32]) -> Result<()> {
+        self.inner.update_policy(version, params)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::Header;
+
+    fn frame() -> SensorFrame {
+        SensorFrame {
+            header: Header::default(),
+            acc: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            encoders: [0.6; ACTION_DIM],
+            status: 0,
+            battery_v: 12.0,
+        }
+    }
+
+    #[test]
+    fn a_face_reading_averages_the_last_frames_and_replaces_an_earlier_one() {
+        let sim = SimConfig::default();
+        let at_rest = FaceSignatures::new(&sim).at_rest(5);
+        let mut frames = vec![[0.0; RODS]; 5];
+        frames.extend(std::iter::repeat_n(at_rest, calibration::HOLD_STEPS));
+        let mut readings = StaticReadings {
+            command_m: 0.58,
+            faces: Vec::new(),
+        };
+        assert_eq!(add_face(&mut readings, &sim, 5, &frames).unwrap(), 5);
+        assert_eq!(add_face(&mut readings, &sim, 0, &frames).unwrap(), 5);
+        assert_eq!(add_face(&mut readings, &sim, 5, &frames).unwrap(), 5);
+        let faces: Vec<usize> = readings.faces.iter().map(|f| f.0).collect();
+        assert_eq!(faces, [0, 5]);
+        for (r, w) in readings.faces[1].2.iter().zip(&at_rest) {
+            assert!((r - w).abs() < 1e-12);
+        }
+        assert!(add_face(&mut readings, &sim, 1, &frames).is_err());
+        assert!(add_face(&mut readings, &sim, 5, &frames[..3]).is_err());
+    }
+
+    #[test]
+    fn a_calibrated_pilot_commands_the_rest_length_minus_the_offset() {
+        let (rest, frames) = RestPilot::new(0.58).unwrap();
+        let mut offsets = [0.0; ACTION_DIM];
+        offsets[3] = 0.01;
+        offsets[7] = -0.02;
+        let mut pilot = CalibratedPilot {
+            inner: Box::new(rest),
+            calibration: Calibration {
+                rest_offset_m: offsets,
+            },
+        };
+        let mut u = [0.0; ACTION_DIM];
+        assert_eq!(pilot.act(0, &frame(), &[], &mut u), Decision::Command);
+        assert!((u[3] - 0.57).abs() < 1e-12 && (u[7] - 0.60).abs() < 1e-12);
+        assert!((u[0] - 0.58).abs() < 1e-12);
+        assert_eq!(
+            frames.lock().unwrap().as_slice(),
+            &[[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]]
+        );
+    }
+}

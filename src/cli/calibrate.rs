@@ -1,0 +1,46 @@
+//! `calibrate`: the cable offsets of a robot from its readings at rest on the eight closed faces
+//! (`gateway --controller rest --face F --readings FILE`, once per face), as the calibration file
+//! `gateway --calibration` corrects its commands by (`tt4_shared::calibration`).
+
+use super::gateway::read_json;
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use tt4_shared::calibration::{Calibrator, StaticReadings};
+use tt4_shared::run::write_atomic;
+
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// The readings of the eight closed faces.
+    #[arg(long)]
+    readings: PathBuf,
+    /// Where to write the calibration (JSON: `rest_offset_m`, one per cable).
+    #[arg(long)]
+    out: PathBuf,
+    /// Robot parameters (`[sim.robot]`, `[sim.sim]`), in the layout of `up --config`: the model
+    /// the offsets are estimated on.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+pub fn calibrate(a: CalibrateArgs) -> Result<()> {
+    let sim = super::sim_config(a.config.as_deref(), None, None)?;
+    let readings: StaticReadings = read_json(&a.readings)?;
+    let calibrator = Calibrator::new(&sim, readings.command_m)?;
+    let calibration = calibrator
+        .estimate(&readings)
+        .with_context(|| a.readings.display().to_string())?;
+    let json = serde_json::to_string_pretty(&calibration)?;
+    write_atomic(&a.out, json.as_bytes())
+        .with_context(|| format!("{}: cannot write", a.out.display()))?;
+    let offsets = &calibration.rest_offset_m;
+    let rms = (offsets.iter().map(|o| o * o).sum::<f64>() / offsets.len() as f64).sqrt();
+    let max = offsets.iter().fold(0.0_f64, |m, o| m.max(o.abs()));
+    println!(
+        "cable offsets {:.1} mm RMS, {:.1} mm at most, written to {}",
+        1e3 * rms,
+        1e3 * max,
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,179 @@
+//! The cable calibration on an emulated robot, as real processes on loopback: `gateway
+//! --controller rest` reads the robot at rest on each closed face, `calibrate` estimates its cable
+//! offsets, and `gateway --calibration` drives it with the corrected commands.
+
+use std::net::UdpSocket;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use tt4_shared::calibration::Calibration;
+use tt4_shared::config::TrainConfig;
+use tt4_shared::geometry::CLOSED_FACES;
+use tt4_shared::randomization::{Perturbation, RandomizationConfig};
+use tt4_shared::seed::perturbation_seed;
+
+const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+
+fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `emulate-robot` with 5 % cable offsets (seed 3) on `base`, ten times faster than real time,
+/// beside one `gateway` run with `gateway_args`: the gateway's output.
+fn on_emulated_robot(dir: &Path, base: usize, gateway_args: &[&str]) -> std::process::Output {
+    let listen = format!("127.0.0.1:{}", free_udp_port());
+    let emulator = Command::new(EXE)
+        .args(["emulate-robot", "--listen", &listen, "--insecure-no-key"])
+        .args([
+            "--asymmetry",
+            "0.05",
+            "--seed",
+            "3",
+            "--base",
+            &base.to_string(),
+        ])
+        .args(["--period-ms", "10", "--seconds", "5", "--config"])
+        .arg(dir.join("hw.toml"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let out = Command::new(EXE)
+        .args([
+            "gateway",
+            "--robot",
+            &format!("udp://{listen}"),
+            "--insecure-no-key",
+        ])
+        .args(["--period-ms", "10", "--config"])
+        .arg(dir.join("hw.toml"))
+        .args(gateway_args)
+        .output()
+        .unwrap();
+    emulator.wait_with_output().unwrap();
+    out
+}
+
+#[test]
+fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    std::fs::write(
+        dir.join("hw.toml"),
+        "[sim.robot]\nrest_length_min_m = 0.50\nrest_length_max_m = 0.66\n",
+    )
+    .unwrap();
+    let readings = dir.join("readings.json");
+    let readings_arg = readings.to_str().unwrap();
+    for face in CLOSED_FACES {
+        let out = on_emulated_robot(
+            dir,
+            face,
+            &[
+                "--controller",
+                "rest",
+                "--face",
+                &face.to_string(),
+                "--readings",
+                readings_arg,
+            ],
+        );
+        assert!(
+            out.status.success(),
+            "face {face}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // The robot put on face 0 but said to be on face 5: refused, nothing written.
+    let before = std::fs::read(&readings).unwrap();
+    let wrong = on_emulated_robot(
+        dir,
+        0,
+        &[
+            "--controller",
+            "rest",
+            "--face",
+            "5",
+            "--readings",
+            readings_arg,
+        ],
+    );
+    assert!(!wrong.status.success());
+    assert!(String::from_utf8_lossy(&wrong.stderr).contains("rests on face 0"));
+    assert_eq!(std::fs::read(&readings).unwrap(), before);
+
+    let cal = dir.join("calibration.json");
+    let out = Command::new(EXE)
+        .args(["calibrate", "--readings", readings_arg, "--out"])
+        .arg(&cal)
+        .arg("--config")
+        .arg(dir.join("hw.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let estimate: Calibration =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    // The emulator's robot, drawn as it draws it.
+    let ranges = RandomizationConfig {
+        asymmetry: 0.05,
+        ..Default::default()
+    };
+    let l0 = TrainConfig::default().sim.robot.nominal_rest_length_m();
+    let truth = Perturbation::draw(&ranges, perturbation_seed(3)).rest_offsets_m(l0);
+    let size = Calibration {
+        rest_offset_m: [0.0; 24],
+    }
+    .asymmetry_error_m(&truth);
+    let error = estimate.asymmetry_error_m(&truth);
+    println!(
+        "offsets {:.1} mm RMS, estimated within {:.2} mm",
+        1e3 * size,
+        1e3 * error
+    );
+    // Offsets of 18.3 mm RMS, estimated within 0.7 mm on 2026-12-16. The emulator settles on
+    // its own schedule (its draw's settle, then cycles) rather than the model's, and frames may
+    // be late under load: allow 15 % of the offsets (2.7 mm).
+    assert!(
+        error < 0.15 * size,
+        "error {error} m for offsets of {size} m"
+    );
+
+    let policy =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors");
+    let policy_arg = policy.to_str().unwrap();
+    let cal_arg = cal.to_str().unwrap();
+    let drive = on_emulated_robot(
+        dir,
+        0,
+        &[
+            "--policy",
+            policy_arg,
+            "--calibration",
+            cal_arg,
+            "--cycles",
+            "20",
+            "--json",
+        ],
+    );
+    assert!(
+        drive.status.success(),
+        "{}",
+        String::from_utf8_lossy(&drive.stderr)
+    );
+    let missing = on_emulated_robot(
+        dir,
+        0,
+        &["--policy", policy_arg, "--calibration", "nope.json"],
+    );
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("nope.json"));
+}
