@@ -25,6 +25,17 @@ fn free_udp_port() -> u16 {
 /// `emulate-robot` with 5 % cable offsets (seed 3) on `base`, ten times faster than real time,
 /// beside one `gateway` run with `gateway_args`: the gateway's output.
 fn on_emulated_robot(dir: &Path, base: usize, gateway_args: &[&str]) -> std::process::Output {
+    on_emulated_robot_for(dir, base, 5.0, gateway_args).0
+}
+
+/// [`on_emulated_robot`] for `seconds` of robot time: the gateway's output and the emulator's
+/// JSON report.
+fn on_emulated_robot_for(
+    dir: &Path,
+    base: usize,
+    seconds: f64,
+    gateway_args: &[&str],
+) -> (std::process::Output, serde_json::Value) {
     let listen = format!("127.0.0.1:{}", free_udp_port());
     let emulator = Command::new(EXE)
         .args(["emulate-robot", "--listen", &listen, "--insecure-no-key"])
@@ -36,9 +47,16 @@ fn on_emulated_robot(dir: &Path, base: usize, gateway_args: &[&str]) -> std::pro
             "--base",
             &base.to_string(),
         ])
-        .args(["--period-ms", "10", "--seconds", "5", "--config"])
+        .args([
+            "--period-ms",
+            "10",
+            "--seconds",
+            &seconds.to_string(),
+            "--json",
+            "--config",
+        ])
         .arg(dir.join("hw.toml"))
-        .stdout(Stdio::null())
+        .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -55,8 +73,9 @@ fn on_emulated_robot(dir: &Path, base: usize, gateway_args: &[&str]) -> std::pro
         .args(gateway_args)
         .output()
         .unwrap();
-    emulator.wait_with_output().unwrap();
-    out
+    let robot = emulator.wait_with_output().unwrap();
+    let report = serde_json::from_slice(&robot.stdout).unwrap_or(serde_json::Value::Null);
+    (out, report)
 }
 
 #[test]
@@ -151,16 +170,22 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policy-deployable.safetensors");
     let policy_arg = policy.to_str().unwrap();
     let cal_arg = cal.to_str().unwrap();
-    let drive = on_emulated_robot(
+    // The default policy on the calibrated robot, sampling a quarter of its σ (the deployment
+    // docs/RESULTS.md measures): rolling, by the threshold of tests/deploy.rs (> 2 m, ≥ 5 faces
+    // in 20 s).
+    let (drive, report) = on_emulated_robot_for(
         dir,
         0,
+        20.0,
         &[
             "--policy",
             policy_arg,
             "--calibration",
             cal_arg,
+            "--action-noise",
+            "0.25",
             "--cycles",
-            "20",
+            "200",
             "--json",
         ],
     );
@@ -169,6 +194,10 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         "{}",
         String::from_utf8_lossy(&drive.stderr)
     );
+    let distance = report["distance_m"].as_f64().unwrap();
+    let faces = report["faces"].as_array().unwrap().len();
+    println!("calibrated robot: {distance:.2} m over {faces} faces in 20 s");
+    assert!(distance > 2.0 && faces >= 5, "{report}");
     let missing = on_emulated_robot(
         dir,
         0,
