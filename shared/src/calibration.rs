@@ -113,6 +113,8 @@ fn read_at_rest(
     let acc6 = ObservationSpace::parse("acc6")?;
     let mut sim = start.clone();
     robot.apply(&mut sim);
+    // Always settled, unlike `Perturbation::build`: the nominal robot's reading and a perturbed
+    // one must share one schedule, or the Jacobian measures the settling instead of the offsets.
     sim.settle(SETTLE_S);
     let u = [command_m; CABLES];
     let mut sum = [0.0; RODS];
@@ -186,7 +188,8 @@ fn model(starts: &[Simulator], a: &[f64; CABLES], command_m: f64) -> Result<Vec<
 
 /// The statics' Jacobian at a = 0 for one command, ready to estimate any robot's offsets.
 pub struct Calibrator {
-    config: SimConfig,
+    /// The robot's nominal rest length l0 (m): offsets are fitted as fractions of it.
+    nominal_rest_m: f64,
     starts: Vec<Simulator>,
     command_m: f64,
     jacobian: Mat<f64>,
@@ -211,7 +214,7 @@ impl Calibrator {
             })
             .collect::<Result<Vec<Vec<f64>>, ParamError>>()?;
         Ok(Self {
-            config: config.clone(),
+            nominal_rest_m: config.robot.nominal_rest_length_m(),
             starts,
             command_m,
             jacobian: Mat::from_fn(y0.len(), CABLES, |r, c| columns[c][r]),
@@ -227,11 +230,6 @@ impl Calibrator {
         seed: u64,
     ) -> Result<StaticReadings, ParamError> {
         measure_from(&self.starts, robot, self.command_m, noise_std, seed)
-    }
-
-    /// The command every motor holds while the robot is read (m).
-    pub fn command_m(&self) -> f64 {
-        self.command_m
     }
 
     /// Singular values of J, largest first (m/s² per unit fraction).
@@ -286,9 +284,8 @@ impl Calibrator {
                 *v += step[(k, 0)];
             }
         }
-        let nominal = self.config.robot.nominal_rest_length_m();
         Ok(Calibration {
-            rest_offset_m: a.map(|f| f * nominal),
+            rest_offset_m: a.map(|f| f * self.nominal_rest_m),
         })
     }
 }
