@@ -284,7 +284,8 @@ impl Gateway {
             tracing::info!(robot = %self.config.robot, "robot link up");
         }
         let frame = r.frame;
-        self.obs.build(&frame, &mut self.obs_buf);
+        let last_command = self.have_command.then_some(&self.command);
+        self.obs.build(&frame, last_command, &mut self.obs_buf);
         let decision = self.pilot.act(self.t, &frame, &self.obs_buf, &mut self.raw);
         self.t += 1;
         self.last_answered = Some(frame.header);

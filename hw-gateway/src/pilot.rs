@@ -3,7 +3,8 @@
 //!
 //! The gateway has no 96-d state, only the frame: so a pilot sees the frame and the observation,
 //! and only the observation blocks the robot can measure exist here: `acc6`, `acc3` (the rod-axis
-//! specific force, identical to [`tt4_shared::obs`]) and `motors` (the encoders).
+//! specific force, identical to [`tt4_shared::obs`]), `motors` (the encoders) and `command` (the
+//! last command the gateway sent, which it knows without a sensor).
 
 use crate::protocol::SensorFrame;
 use anyhow::{Context, Result, bail};
@@ -72,9 +73,11 @@ impl ObsBuilder {
                 ObsBlock::Acc6 { gravity: true }
                     | ObsBlock::Acc3 { gravity: true }
                     | ObsBlock::Motors
+                    | ObsBlock::Command
             ) {
                 bail!(
-                    "observation space {:?}: the robot measures only acc6, acc3 and motors \
+                    "observation space {:?}: the robot measures only acc6, acc3 and motors, \
+                     and the gateway knows its command \
                      (block {b:?} needs the simulator's state)",
                     space.name()
                 );
@@ -91,8 +94,15 @@ impl ObsBuilder {
         &self.space
     }
 
-    /// Writes the observation of `frame` into `out` (length [`Self::dim`]).
-    pub fn build(&self, frame: &SensorFrame, out: &mut [f64]) {
+    /// Writes the observation of `frame` into `out` (length [`Self::dim`]). `last_command` is
+    /// the command sent on the previous cycle; without one (the first cycle, or after a RELAX)
+    /// the `command` block reads the encoders, as the simulator's does at a rollout's start.
+    pub fn build(
+        &self,
+        frame: &SensorFrame,
+        last_command: Option<&[f32; ACTION_DIM]>,
+        out: &mut [f64],
+    ) {
         assert_eq!(out.len(), self.dim(), "observation buffer");
         let mut i = 0;
         for &b in self.space.blocks() {
@@ -112,6 +122,13 @@ impl ObsBuilder {
                 ObsBlock::Motors => {
                     for (o, &e) in out[i..i + CABLES].iter_mut().zip(&frame.encoders) {
                         *o = e as f64;
+                    }
+                    i += CABLES;
+                }
+                ObsBlock::Command => {
+                    let held = last_command.unwrap_or(&frame.encoders);
+                    for (o, &c) in out[i..i + CABLES].iter_mut().zip(held) {
+                        *o = c as f64;
                     }
                     i += CABLES;
                 }
@@ -243,6 +260,7 @@ mod tests {
         let mut sim = Simulator::settled_on(&config, 5).unwrap();
         let mut u = [config.robot.nominal_rest_length_m(); ACTION_DIM];
         u[3] = 0.3;
+        u[4] = 5.0;
         for _ in 0..5 {
             sim.step_control(&u);
         }
@@ -255,13 +273,23 @@ mod tests {
             status: 0,
             battery_v: 12.0,
         };
-        for name in ["acc6", "acc3", "motors", "acc6+motors", "motors+acc3"] {
+        // What the gateway sent last: the simulator's last command, window-clamped (u[4] is not).
+        let sent: [f32; ACTION_DIM] = sim.motors().commanded().map(|c| c as f32);
+        assert!(sent[4] < 1.0 && (sent[3] - 0.3).abs() < 1e-6, "{sent:?}");
+        for name in [
+            "acc6",
+            "acc3",
+            "motors",
+            "acc6+motors",
+            "motors+acc3",
+            "acc6+command",
+        ] {
             let space = ObservationSpace::parse(name).unwrap();
             let mut want = vec![0.0; space.dim()];
             space.observe(&sim, &mut want);
             let builder = ObsBuilder::new(space).unwrap();
             let mut got = vec![0.0; builder.dim()];
-            builder.build(&frame, &mut got);
+            builder.build(&frame, Some(&sent), &mut got);
             for (g, w) in got.iter().zip(&want) {
                 // The frame carries f32.
                 assert!(
@@ -274,6 +302,12 @@ mod tests {
             let err = ObsBuilder::new(ObservationSpace::parse(name).unwrap()).unwrap_err();
             assert!(err.to_string().contains("measures only"), "{name}: {err}");
         }
+        // Before the first command (and after a RELAX) the command block reads the encoders,
+        // as a rollout's first observation reads the start rest lengths.
+        let builder = ObsBuilder::new(ObservationSpace::parse("command").unwrap()).unwrap();
+        let mut got = vec![0.0; builder.dim()];
+        builder.build(&frame, None, &mut got);
+        assert_eq!(got, frame.encoders.map(f64::from).to_vec());
     }
 
     /// A frame whose contents the policy pilot ignores (it reads the observation).

@@ -16,6 +16,7 @@
 //! | `gravity` | 12 | −g on both axes of every rod (orientation only) |
 //! | `rods` | 18 | rod vectors a − b (m) in the world frame |
 //! | `motors` | 24 | motor rest lengths (m) |
+//! | `command` | 24 | the previous control step's motor command (m, window-clamped) |
 //!
 //! Spaces combine with `+`, e.g. `rods+motors` (42-d), in the order written.
 
@@ -41,6 +42,9 @@ pub enum ObsBlock {
     Gravity,
     Rods,
     Motors,
+    /// The last motor command (24-d, m): what the motors head to once the control delay has
+    /// passed. With latency the encoders lag it; the gateway knows it without a sensor.
+    Command,
     /// The goal direction (world +x) along each rod's axis (6-d): what a rod-axis magnetometer
     /// reads when its field is calibrated to point at the goal. Simulation only: the TT-4's
     /// gateway does not read magnetometers.
@@ -61,6 +65,7 @@ impl ObsBlock {
             "gravity" => Self::Gravity,
             "rods" => Self::Rods,
             "motors" => Self::Motors,
+            "command" => Self::Command,
             "compass" => Self::Compass,
             _ => return None,
         })
@@ -73,13 +78,13 @@ impl ObsBlock {
             Self::Acc6 { .. } | Self::Compass => RODS,
             Self::Acc3 { .. } => 3,
             Self::Rods => 3 * RODS,
-            Self::Motors => CABLES,
+            Self::Motors | Self::Command => CABLES,
         }
     }
 }
 
 /// The names accepted by [`ObservationSpace::parse`] (each may be combined with `+`).
-pub const OBS_NAMES: [&str; 10] = [
+pub const OBS_NAMES: [&str; 11] = [
     "acc12",
     "acc6",
     "acc3",
@@ -89,6 +94,7 @@ pub const OBS_NAMES: [&str; 10] = [
     "gravity",
     "rods",
     "motors",
+    "command",
     "compass",
 ];
 
@@ -190,6 +196,10 @@ impl ObservationSpace {
                 }
                 ObsBlock::Motors => {
                     out[i..i + CABLES].copy_from_slice(sim.rest_lengths());
+                    i += CABLES;
+                }
+                ObsBlock::Command => {
+                    out[i..i + CABLES].copy_from_slice(sim.motors().commanded());
                     i += CABLES;
                 }
                 ObsBlock::Compass => {

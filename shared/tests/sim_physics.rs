@@ -135,7 +135,7 @@ fn searched_lookup_table_matches_the_research_note() {
 fn observation_spaces_are_physical_at_rest() {
     let cfg = SimConfig::default();
     let sim = Simulator::settled_on(&cfg, 5).unwrap();
-    let dims = [12, 6, 3, 12, 6, 3, 12, 18, 24, 6];
+    let dims = [12, 6, 3, 12, 6, 3, 12, 18, 24, 24, 6];
     for (name, dim) in OBS_NAMES.iter().zip(dims) {
         assert_eq!(ObservationSpace::parse(name).unwrap().dim(), dim, "{name}");
     }

@@ -36,6 +36,9 @@ pub struct Motors {
     max_m: f64,
     /// Physics steps between a command and its effect.
     delay_steps: u64,
+    /// The last command (m, encoder coordinates, clamped to the window): the targets the motors
+    /// will head to once the control delay has passed.
+    commanded: [f64; CABLES],
     /// Physics steps taken so far, and the commands waiting for their step.
     step: u64,
     pending: VecDeque<(u64, [f64; CABLES])>,
@@ -51,6 +54,7 @@ impl Motors {
             max_step_m: [law.max_step_m; CABLES],
             min_m: law.min_rest,
             max_m: law.max_rest,
+            commanded: [rest_m; CABLES],
             delay_steps: 0,
             step: 0,
             pending: VecDeque::new(),
@@ -103,6 +107,12 @@ impl Motors {
         self.delay_steps
     }
 
+    /// The last command given with [`Motors::command`] (m, clamped to the window; the start
+    /// positions before the first).
+    pub fn commanded(&self) -> &[f64; CABLES] {
+        &self.commanded
+    }
+
     /// Sets the targets now, clamped to the window; a non-finite target keeps the old one.
     pub fn set_targets(&mut self, targets: &[f64]) {
         let (lo, hi) = (self.min_m, self.max_m);
@@ -113,6 +123,10 @@ impl Motors {
 
     /// A command: applied after the control delay (at once without one).
     pub fn command(&mut self, targets: &[f64]) {
+        let (lo, hi) = (self.min_m, self.max_m);
+        for (c, &u) in self.commanded.iter_mut().zip(targets) {
+            *c = if u.is_finite() { u.clamp(lo, hi) } else { *c };
+        }
         if self.delay_steps == 0 {
             self.set_targets(targets);
         } else {
@@ -126,6 +140,7 @@ impl Motors {
     pub fn set_positions(&mut self, rest_m: &[f64]) {
         self.position.copy_from_slice(rest_m);
         self.target.copy_from_slice(rest_m);
+        self.commanded.copy_from_slice(rest_m);
         self.pending.clear();
     }
 
@@ -211,6 +226,9 @@ mod tests {
         let mut m = Motors::new(&law, 0.6);
         m.set_delay_steps(30);
         m.command(&[0.55; CABLES]);
+        // The last command is known at once (the `command` observation), while the old target
+        // still applies.
+        assert_eq!(m.commanded()[0], 0.55);
         for s in 0..40 {
             m.begin_step();
             let want = if s < 30 { 0.6 } else { 0.55 };
@@ -225,6 +243,7 @@ mod tests {
             m.end_step();
         }
         m.command(&[0.62; CABLES]);
+        assert_eq!(m.commanded()[0], 0.62);
         let mut seen = Vec::new();
         for _ in 0..200 {
             m.begin_step();
