@@ -416,7 +416,8 @@ fn a_condition_left_short_of_valid_rollouts_gets_replacement_rounds() {
 fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
-    let cfg = tiny_config(tmp.path(), 6, "obs_space = \"acc6+motors\"");
+    // Every block the gateway builds: the IMUs, the encoders and its own last command.
+    let cfg = tiny_config(tmp.path(), 6, "obs_space = \"acc6+motors+command\"");
     let text = std::fs::read_to_string(&cfg)
         .unwrap()
         .replace("horizon = 10", "horizon = 30");
@@ -431,6 +432,13 @@ fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
         .unwrap();
     assert!(keygen.status.success(), "{keygen:?}");
     let key = key.to_str().unwrap();
+    // The deployment that meets the sim-to-real bar: calibrated, a quarter of σ of noise.
+    let calibration = tmp.path().join("calibration.json");
+    std::fs::write(
+        &calibration,
+        format!("{{\"rest_offset_m\": [{}]}}", ["0.002"; 24].join(", ")),
+    )
+    .unwrap();
     let mut emulator = Command::new(EXE)
         .args(["emulate-robot", "--listen", &robot, "--key", key])
         .stdout(Stdio::null())
@@ -439,6 +447,28 @@ fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
     let gateway = format!("udp://{robot}");
+    // A missing calibration is refused before anything starts, naming the file.
+    let missing = tmp.path().join("no-such-calibration.json");
+    let refused = up_with(
+        &cfg,
+        &tmp.path().join("refused"),
+        &[
+            "--workers",
+            "1",
+            "--gateway",
+            &gateway,
+            "--gateway-key",
+            key,
+            "--gateway-calibration",
+            missing.to_str().unwrap(),
+        ],
+    )
+    .output()
+    .unwrap();
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(stderr.contains("no-such-calibration.json"), "{stderr}");
+    assert!(!tmp.path().join("refused").exists(), "nothing written");
     let out = up_with(
         &cfg,
         &run,
@@ -450,6 +480,10 @@ fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
             &gateway,
             "--gateway-key",
             key,
+            "--gateway-action-noise",
+            "0.25",
+            "--gateway-calibration",
+            calibration.to_str().unwrap(),
         ],
     )
     .output()
@@ -469,6 +503,10 @@ fn up_with_gateway_drives_the_emulated_robot_with_the_runs_policy() {
         .and_then(|n| n.trim().parse().ok())
         .unwrap_or_else(|| panic!("no follow report in the gateway log:\n{log}"));
     assert!(received >= 1, "{log}");
+    assert!(
+        log.contains("policy sampled at 0.25 σ, calibrated on"),
+        "the gateway runs the deployment asked for:\n{log}"
+    );
     let commands: u64 = log
         .lines()
         .find_map(|l| l.split(" cycles, ").nth(1))

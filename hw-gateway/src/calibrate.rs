@@ -104,13 +104,33 @@ pub fn add_face(
 
 /// Any pilot whose commands go through a calibration before the safety clamp.
 pub struct CalibratedPilot {
-    pub inner: Box<dyn Pilot>,
-    pub calibration: Calibration,
+    /// The inner pilot's name, `, calibrated`.
+    name: String,
+    inner: Box<dyn Pilot>,
+    calibration: Calibration,
+}
+
+impl CalibratedPilot {
+    pub fn new(inner: Box<dyn Pilot>, calibration: Calibration) -> Self {
+        Self {
+            name: format!("{}, calibrated", inner.name()),
+            inner,
+            calibration,
+        }
+    }
+
+    /// `pilot` corrected by `calibration`, or `pilot` itself without one.
+    pub fn wrap(pilot: Box<dyn Pilot>, calibration: Option<Calibration>) -> Box<dyn Pilot> {
+        match calibration {
+            Some(calibration) => Box::new(Self::new(pilot, calibration)),
+            None => pilot,
+        }
+    }
 }
 
 impl Pilot for CalibratedPilot {
     fn name(&self) -> &str {
-        self.inner.name()
+        &self.name
     }
     fn obs_space(&self) -> &ObservationSpace {
         self.inner.obs_space()
@@ -180,12 +200,13 @@ mod tests {
         let mut offsets = [0.0; ACTION_DIM];
         offsets[3] = 0.01;
         offsets[7] = -0.02;
-        let mut pilot = CalibratedPilot {
-            inner: Box::new(rest),
-            calibration: Calibration {
+        let mut pilot = CalibratedPilot::new(
+            Box::new(rest),
+            Calibration {
                 rest_offset_m: offsets,
             },
-        };
+        );
+        assert_eq!(pilot.name(), "rest, calibrated");
         let mut u = [0.0; ACTION_DIM];
         assert_eq!(pilot.act(0, &frame(), &[], &mut u), Decision::Command);
         assert!((u[3] - 0.57).abs() < 1e-12 && (u[7] - 0.60).abs() < 1e-12);

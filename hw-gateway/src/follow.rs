@@ -19,6 +19,7 @@
 //!   the cycle's timing ([`x_col`]); `x[72..96]` are the encoder rest lengths (m), as in the state.
 
 use crate::auth::KeySource;
+use crate::calibrate::CalibratedPilot;
 use crate::gateway::{
     self, CycleHook, CycleKind, CycleRecord, Gateway, GatewayConfig, GatewayReport,
 };
@@ -33,6 +34,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
+use tt4_shared::calibration::Calibration;
 use tt4_shared::ipc::{
     IpcConfig, IpcNode, PolicySubscriber, RunDomain, TrajectoryHeader, TrajectoryPublisher,
     TrajectoryStream, now_unix_ns,
@@ -91,21 +93,38 @@ pub struct FollowReport {
     pub rows_dropped: u64,
 }
 
+/// How the followed policy runs on the robot: its mean, or sampled with `action_noise` times its
+/// σ from the stream of `noise_seed`, and its commands corrected by a cable `calibration`
+/// (`tt4_shared::evaluation::Deployment` in simulation).
+#[derive(Clone, Debug, Default)]
+pub struct FollowDeployment {
+    pub action_noise: f64,
+    pub noise_seed: u64,
+    pub calibration: Option<Calibration>,
+}
+
 /// Runs the gateway on the policy of the cluster run in `run_dir` until `stop` (or
-/// `max_cycles`), publishing `horizon`-row trajectories back to it.
+/// `max_cycles`), as `deployment` says, publishing `horizon`-row trajectories back to it.
 pub fn follow(
     config: GatewayConfig,
     run_dir: &Path,
     horizon: usize,
+    deployment: FollowDeployment,
     stop: &StopSignal,
     max_cycles: Option<u64>,
 ) -> Result<FollowReport> {
     let run = RunDir::new(run_dir)
         .read_manifest()
         .map_err(anyhow::Error::msg)?;
-    let pilot = PolicyPilot::awaiting(&run.config.obs_space, &run.config.hidden)?;
+    let pilot = PolicyPilot::awaiting(
+        &run.config.obs_space,
+        &run.config.hidden,
+        deployment.action_noise,
+        deployment.noise_seed,
+    )?;
     let dim_o = pilot.obs_space().dim();
-    let mut gateway = Gateway::new(config, Box::new(pilot))?;
+    let pilot = CalibratedPilot::wrap(Box::new(pilot), deployment.calibration);
+    let mut gateway = Gateway::new(config, pilot)?;
     let mut follower = Follower::start(&run, dim_o, horizon)?;
     let status = follower.status();
     tracing::info!(prefix = %run.ipc_prefix, obs = %run.config.obs_space, "following the cluster run");
@@ -123,15 +142,28 @@ pub fn follow(
 
 /// The arguments `tt4-cluster up --gateway URL` passes to its own executable to start the
 /// gateway as one more supervised process following the run in `run_dir`, authenticating the
-/// link as `key` says.
-pub fn supervised_gateway_args(robot_url: &str, run_dir: &Path, key: &KeySource) -> Vec<OsString> {
+/// link as `key` says, sampling the policy with `action_noise` times its σ and correcting its
+/// commands by the calibration file `calibration` (an absolute path).
+pub fn supervised_gateway_args(
+    robot_url: &str,
+    run_dir: &Path,
+    key: &KeySource,
+    action_noise: f64,
+    calibration: Option<&Path>,
+) -> Vec<OsString> {
     let mut args: Vec<OsString> = vec![
         "gateway".into(),
         "--robot".into(),
         robot_url.into(),
         "--follow".into(),
         run_dir.as_os_str().to_owned(),
+        "--action-noise".into(),
+        action_noise.to_string().into(),
     ];
+    if let Some(path) = calibration {
+        args.push("--calibration".into());
+        args.push(path.as_os_str().to_owned());
+    }
     args.extend(key.args());
     args
 }
@@ -445,7 +477,13 @@ mod tests {
     #[test]
     fn the_supervisor_starts_the_gateway_following_its_run() {
         let key = KeySource::File("/keys/robot.key".into());
-        let args = supervised_gateway_args("udp://10.0.0.7:9000", Path::new("/runs/a"), &key);
+        let args = supervised_gateway_args(
+            "udp://10.0.0.7:9000",
+            Path::new("/runs/a"),
+            &key,
+            0.25,
+            Some(Path::new("/cal/tt4.json")),
+        );
         let args: Vec<&str> = args.iter().map(|a| a.to_str().unwrap()).collect();
         assert_eq!(
             args,
@@ -455,6 +493,10 @@ mod tests {
                 "udp://10.0.0.7:9000",
                 "--follow",
                 "/runs/a",
+                "--action-noise",
+                "0.25",
+                "--calibration",
+                "/cal/tt4.json",
                 "--key",
                 "/keys/robot.key"
             ]
@@ -463,7 +505,10 @@ mod tests {
             "udp://127.0.0.1:9",
             Path::new("/r"),
             &KeySource::InsecureLoopback,
+            0.0,
+            None,
         );
+        assert!(!loopback.iter().any(|a| a == "--calibration"));
         assert_eq!(loopback.last().unwrap(), "--insecure-no-key");
     }
 }

@@ -141,6 +141,8 @@ impl ObsBuilder {
 /// The global policy as on evaluation ([`PolicyController`]): its mean action f_θ(o), or with
 /// action noise s > 0 a sample f_θ(o) + s·σ·ε, ε white from the pilot's own seeded stream.
 pub struct PolicyPilot {
+    /// `policy`, or `policy sampled at s σ`: the report says how it ran.
+    name: String,
     space: ObservationSpace,
     controller: PolicyController,
     action_noise: f64,
@@ -163,7 +165,13 @@ impl PolicyPilot {
         }
         let space = ObservationSpace::parse(policy.obs_space())?;
         check_dims(&policy, &space)?;
+        let name = if action_noise > 0.0 {
+            format!("policy sampled at {action_noise} σ")
+        } else {
+            "policy".into()
+        };
         Ok(Self {
+            name,
             space,
             controller: PolicyController::with_noise(policy, action_noise),
             action_noise,
@@ -173,11 +181,17 @@ impl PolicyPilot {
         })
     }
 
-    /// A pilot for the run's architecture that RELAXes until [`Pilot::update_policy`].
-    pub fn awaiting(obs_space: &str, hidden: &[usize]) -> Result<Self> {
+    /// A pilot for the run's architecture that RELAXes until [`Pilot::update_policy`], then
+    /// samples each version as [`PolicyPilot::with_noise`] does.
+    pub fn awaiting(
+        obs_space: &str,
+        hidden: &[usize],
+        action_noise: f64,
+        seed: u64,
+    ) -> Result<Self> {
         let space = ObservationSpace::parse(obs_space)?;
         let policy = MlpPolicy::new(obs_space, space.dim(), hidden, ACTION_DIM, 0);
-        let mut pilot = Self::new(policy)?;
+        let mut pilot = Self::with_noise(policy, action_noise, seed)?;
         pilot.version = None;
         Ok(pilot)
     }
@@ -202,7 +216,7 @@ fn check_dims(policy: &MlpPolicy, space: &ObservationSpace) -> Result<()> {
 
 impl Pilot for PolicyPilot {
     fn name(&self) -> &str {
-        "policy"
+        &self.name
     }
 
     fn obs_space(&self) -> &ObservationSpace {
@@ -323,7 +337,7 @@ mod tests {
 
     #[test]
     fn an_awaiting_policy_pilot_relaxes_until_its_first_version() {
-        let mut p = PolicyPilot::awaiting("acc6", &[8]).unwrap();
+        let mut p = PolicyPilot::awaiting("acc6", &[8], 0.0, 0).unwrap();
         let frame = idle_frame();
         let mut u = [0.0; ACTION_DIM];
         assert_eq!(p.act(0, &frame, &[0.0; 6], &mut u), Decision::Relax);

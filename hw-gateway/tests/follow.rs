@@ -63,7 +63,14 @@ fn the_gateway_follows_policy_versions_and_publishes_hardware_trajectories() {
         let run_dir = dir.path().to_path_buf();
         let gw = std::thread::spawn(move || {
             let (stop, _) = StopSignal::manual();
-            follow::follow(config, &run_dir, HORIZON, &stop, Some(CYCLES))
+            follow::follow(
+                config,
+                &run_dir,
+                HORIZON,
+                follow::FollowDeployment::default(),
+                &stop,
+                Some(CYCLES),
+            )
         });
         let mut received = Vec::new();
         let mut published_v2 = false;

@@ -132,7 +132,7 @@ fn rollout(
             battery_v: 12.0,
         };
         let mut o = [0.0; DIM_O];
-        builder.build(&frame, &mut o);
+        builder.build(&frame, None, &mut o);
         let mut label = [0.0; ACTION_DIM];
         expert.act(t as u64, &frame, &o, &mut label);
         data.push((o, label));

@@ -10,12 +10,12 @@ use tt4_hw_gateway::auth::{self, KeySource};
 use tt4_hw_gateway::calibrate::{CalibratedPilot, REST_CYCLES, RestPilot, add_face};
 use tt4_hw_gateway::emulator::{Emulator, EmulatorConfig, RobotFile};
 use tt4_hw_gateway::faults::FaultConfig;
-use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON};
+use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON, FollowDeployment};
 use tt4_hw_gateway::gateway::{self, CycleHook, Gateway, GatewayConfig, parse_robot_url};
 use tt4_hw_gateway::hand::SensorHand;
 use tt4_hw_gateway::pilot::{Pilot, PolicyPilot};
 use tt4_hw_gateway::signal::StopSignal;
-use tt4_shared::calibration::StaticReadings;
+use tt4_shared::calibration::{Calibration, StaticReadings};
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
 use tt4_shared::run::write_atomic;
@@ -61,12 +61,13 @@ pub struct GatewayArgs {
     /// Follow the cluster run in this directory (its run.json) over iceoryx2.
     #[arg(long)]
     follow: Option<PathBuf>,
-    /// --policy: sample the policy's actions, adding white noise of this many times its σ to
-    /// its mean at every cycle (0: the mean). `study robustness --action-noise` measures it.
-    #[arg(long, default_value_t = 0.0, requires = "policy")]
+    /// --policy, --follow: sample the policy's actions, adding white noise of this many times
+    /// its σ to its mean at every cycle (0: the mean). `study robustness --action-noise`
+    /// measures it.
+    #[arg(long, default_value_t = 0.0, conflicts_with = "controller")]
     action_noise: f64,
     /// Seed of the --action-noise stream.
-    #[arg(long, default_value_t = 0, requires = "policy")]
+    #[arg(long, default_value_t = 0, conflicts_with = "controller")]
     noise_seed: u64,
     /// A built-in controller: hand (the punctuated-rolling gait from sensor frames), or rest
     /// (every motor at the nominal rest length; with --face and --readings, one face of the
@@ -81,7 +82,7 @@ pub struct GatewayArgs {
     #[arg(long)]
     readings: Option<PathBuf>,
     /// Correct every command by this cable calibration (`tt4-cluster calibrate --out`).
-    #[arg(long, conflicts_with = "follow")]
+    #[arg(long)]
     calibration: Option<PathBuf>,
     /// Control period (ms); default: the simulator's control period (100 ms, 10 Hz).
     #[arg(long)]
@@ -175,9 +176,16 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
     config.period = period(a.period_ms, sim.sim.control_period_s)?;
     config.max_age = 2 * config.period;
     config.relax_after = a.relax_after;
+    let calibration: Option<Calibration> = a.calibration.as_deref().map(read_json).transpose()?;
     let (stop, _) = StopSignal::with_termination().map_err(anyhow::Error::msg)?;
     if let Some(run_dir) = &a.follow {
-        let r = follow::follow(config, run_dir, a.horizon, &stop, a.cycles)?;
+        let deployment = FollowDeployment {
+            action_noise: a.action_noise,
+            noise_seed: a.noise_seed,
+            calibration,
+        };
+        let r = follow::follow(config, run_dir, a.horizon, deployment, &stop, a.cycles)
+            .with_context(|| format!("--action-noise {}", a.action_noise))?;
         return if a.json {
             super::print_json(&r)
         } else {
@@ -195,17 +203,14 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
                 .with_context(|| format!("--action-noise {}", a.action_noise))?,
         ),
         (None, Some("hand")) => Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
+        (None, Some("rest")) if a.calibration.is_some() => {
+            bail!("--controller rest reads the uncorrected robot: drop --calibration")
+        }
         (None, Some("rest")) => return read_rest(&a, &sim, config, &stop),
         (None, Some(other)) => bail!("unknown controller {other:?}; known: hand, rest"),
         (None, None) => unreachable!("clap requires one pilot"),
     };
-    let pilot = match &a.calibration {
-        Some(path) => Box::new(CalibratedPilot {
-            inner: pilot,
-            calibration: read_json(path)?,
-        }),
-        None => pilot,
-    };
+    let pilot = CalibratedPilot::wrap(pilot, calibration);
     let mut gw = Gateway::new(config, pilot)?;
     tracing::info!(robot = %robot, local = %gw.local_addr()?, "gateway running; Ctrl-C RELAXes the robot and exits");
     let r = gateway::run(&mut gw, &stop, None::<&mut dyn CycleHook>, a.cycles)?;

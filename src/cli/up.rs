@@ -49,6 +49,13 @@ pub struct UpArgs {
     /// --gateway: run the robot link without authentication (loopback robot address only).
     #[arg(long, requires = "gateway")]
     gateway_insecure_no_key: bool,
+    /// --gateway: sample the policy with white noise of this many times its σ at every cycle
+    /// (0: its mean), as `gateway --action-noise`.
+    #[arg(long, requires = "gateway", default_value_t = 0.0)]
+    gateway_action_noise: f64,
+    /// --gateway: correct every command by this cable calibration (`tt4-cluster calibrate`).
+    #[arg(long, requires = "gateway")]
+    gateway_calibration: Option<PathBuf>,
     /// Let workers on other hosts take part (`tt4-cluster join`): listen on this Zenoh
     /// endpoint, e.g. tcp/0.0.0.0:7447. Without it nothing is reachable from outside.
     #[arg(long)]
@@ -112,6 +119,16 @@ fn gateway_key(args: &UpArgs) -> Result<KeySource> {
         .context("--gateway: give --gateway-key FILE, or --gateway-insecure-no-key on loopback")
 }
 
+/// `--gateway-calibration`, made absolute (the gateway is restarted from the supervisor).
+fn gateway_calibration(args: &UpArgs) -> Result<Option<PathBuf>> {
+    args.gateway_calibration
+        .as_ref()
+        .map(|p| {
+            std::path::absolute(p).with_context(|| format!("--gateway-calibration {}", p.display()))
+        })
+        .transpose()
+}
+
 /// The embedded defaults, then `--config`, then the flags; validated.
 fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
     let mut config = match &args.config {
@@ -156,6 +173,13 @@ fn resolve(args: &UpArgs) -> Result<(RunDir, RunManifest, bool)> {
                 "--gateway {robot}: the policy's observation space must be one the robot measures"
             )
         })?;
+        let noise = args.gateway_action_noise;
+        if !(noise.is_finite() && noise >= 0.0) {
+            bail!("--gateway-action-noise = {noise}: must be ≥ 0 (units of the policy's σ)");
+        }
+        if let Some(path) = gateway_calibration(args)? {
+            super::gateway::read_json::<tt4_shared::calibration::Calibration>(&path)?;
+        }
     }
     let run_dir = RunDir::new(
         args.run_dir
@@ -337,11 +361,18 @@ fn train(
         Some(robot) => Some((robot.as_str(), gateway_key(args)?)),
         None => None,
     };
+    let calibration = gateway_calibration(args)?;
     let gateway_args = |(robot, key): &(&str, KeySource)| -> Vec<String> {
-        tt4_hw_gateway::follow::supervised_gateway_args(robot, run_dir.path(), key)
-            .into_iter()
-            .map(|a| a.to_string_lossy().into_owned())
-            .collect()
+        tt4_hw_gateway::follow::supervised_gateway_args(
+            robot,
+            run_dir.path(),
+            key,
+            args.gateway_action_noise,
+            calibration.as_deref(),
+        )
+        .into_iter()
+        .map(|a| a.to_string_lossy().into_owned())
+        .collect()
     };
     let mut sup = Supervisor::new(run_dir.clone(), lock.fd())?;
     let mut learner_args = supervisor::learner_args(run_dir.path(), resume);
