@@ -2,7 +2,6 @@
 //! --controller rest` reads the robot at rest on each closed face, `calibrate` estimates its cable
 //! offsets, and `gateway --calibration` drives it with the corrected commands.
 
-use std::net::UdpSocket;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -12,15 +11,11 @@ use tt4_shared::geometry::CLOSED_FACES;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
 use tt4_shared::seed::perturbation_seed;
 
-const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+// The `up` helpers are for the other tests.
+#[allow(dead_code)]
+mod common;
 
-fn free_udp_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use common::{EXE, free_udp_port};
 
 /// `emulate-robot` with 5 % cable offsets (seed 3) on `base`, ten times faster than real time,
 /// beside one `gateway` run with `gateway_args`: the gateway's output.

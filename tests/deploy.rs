@@ -8,15 +8,11 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
+// The `up` helpers are for the other tests.
+#[allow(dead_code)]
+mod common;
 
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use common::{EXE, free_udp_port};
 
 /// The deployable fixture through `gateway` (its `extra` flags) on the emulated imperfect robot
 /// for 20 s: the emulator's distance (m) and faces, as its JSON report.

@@ -1,5 +1,5 @@
-//! What the end-to-end tests of `up` share: the binary, a tiny training configuration and the
-//! `up` command line.
+//! What the end-to-end tests share: the binary, a tiny training configuration, the `up` command
+//! line and a free loopback port.
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -49,6 +49,16 @@ pub fn run_ok(mut c: Command) -> Output {
     let out = c.output().expect("spawn tt4-cluster");
     assert_ok(&out, "tt4-cluster");
     out
+}
+
+/// A UDP port on loopback that was free a moment ago (for an emulated robot).
+#[allow(dead_code)] // for the tests that run the gateway
+pub fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// Every line of RUN/metrics.jsonl (none if it does not exist yet).
