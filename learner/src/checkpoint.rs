@@ -244,13 +244,21 @@ impl Mdgps {
             path: &spath,
         };
         let (m_, t_) = (config.conditions.len(), config.horizon);
+        // The planning state (`dynamics.previous_command`): the window's and, once a C-step has
+        // run, the local controllers' (the initial ones read the state alone).
+        let dp = if config.dynamics.previous_command {
+            DX + DU
+        } else {
+            DX
+        };
+        let local_dx = if manifest.iteration > 0 { dp } else { DX };
         let mut local = Vec::with_capacity(m_);
         for m in 0..m_ {
             let bias = r.values(&format!("local.{m}.bias"), &[t_, DU])?;
             // The factors as the C-step computed them, verified against Σ: recomputing them
             // would move their last bits and a resumed run would not repeat an uninterrupted one.
             let lg = LinearGaussian::from_factors(
-                r.mats(&format!("local.{m}.gain"), t_, DU, DX)?,
+                r.mats(&format!("local.{m}.gain"), t_, DU, local_dx)?,
                 (0..t_)
                     .map(|t| Col::from_fn(DU, |i| bias[t * DU + i]))
                     .collect(),
@@ -259,7 +267,7 @@ impl Mdgps {
                 r.mats(&format!("local.{m}.inv_cov"), t_, DU, DU)?,
             )
             .with_context(|| format!("{}: local controller {m}", spath.display()))?;
-            if (lg.horizon, lg.dim_x, lg.dim_u) != (t_, DX, DU) {
+            if (lg.horizon, lg.dim_x, lg.dim_u) != (t_, local_dx, DU) {
                 bail!("{}: local controller {m}: wrong shape", spath.display());
             }
             local.push(lg);
@@ -268,7 +276,7 @@ impl Mdgps {
         for m in 0..m_ {
             let mut j = 0;
             while r.tensors.tensor(&format!("window.{m}.{j}.x")).is_ok() {
-                let x = r.mats(&format!("window.{m}.{j}.x"), 1, t_, DX)?.remove(0);
+                let x = r.mats(&format!("window.{m}.{j}.x"), 1, t_, dp)?.remove(0);
                 let u = r.mats(&format!("window.{m}.{j}.u"), 1, t_, DU)?.remove(0);
                 window.push(m, x, u);
                 j += 1;

@@ -102,6 +102,29 @@ impl QuadraticCost {
         }
     }
 
+    /// The same cost on a state extended to `dim_x` components that it does not depend on (the
+    /// planning state of `dynamics.previous_command`): zero rows and columns appended.
+    pub fn extended_to(mut self, dim_x: usize) -> Self {
+        assert!(dim_x >= self.dim_x, "a cost's state can only grow");
+        let (old, du) = (self.dim_x, self.dim_u);
+        let grow = |m: &Mat<f64>, rows: usize| {
+            Mat::from_fn(rows, dim_x, |i, j| {
+                if j < old && i < m.nrows() {
+                    m[(i, j)]
+                } else {
+                    0.0
+                }
+            })
+        };
+        for t in 0..self.horizon {
+            self.lxx[t] = grow(&self.lxx[t], dim_x);
+            self.lux[t] = grow(&self.lux[t], du);
+            self.lx[t] = Col::from_fn(dim_x, |i| if i < old { self.lx[t][i] } else { 0.0 });
+        }
+        self.dim_x = dim_x;
+        self
+    }
+
     /// The model's value at (x, u) and step t.
     pub fn value(&self, t: usize, x: &[f64], u: &[f64]) -> f64 {
         let (x, u) = (ColRef::from_slice(x), ColRef::from_slice(u));

@@ -59,10 +59,7 @@ impl Sampler {
         let m_ = config.conditions.len();
         let all: Vec<usize> = (0..m_).collect();
         self.inner.prepare(&plan, learner.policy(), &all)?;
-        let dim_o = self.inner.observation_space().dim();
-        let mut valid: Vec<SampleStore> = (0..m_)
-            .map(|_| SampleStore::new(config.horizon, dim_o))
-            .collect();
+        let mut valid: Vec<SampleStore> = (0..m_).map(|_| learner.sample_store()).collect();
         let mut distance = vec![0.0; m_];
         let mut rejected = 0;
         let need = learner.min_valid_samples();

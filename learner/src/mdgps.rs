@@ -228,7 +228,9 @@ impl Mdgps {
         let dynamics = timed(&mut sec.dynamics, fit)?;
         // 3. Iteration 0: the policy catches up with the initial controllers.
         if self.iteration == 0 {
-            let initial = self.local.clone();
+            let dp = self.plan_dim();
+            let initial: Vec<LinearGaussian> =
+                self.local.iter().map(|lg| lg.extended_to(dp)).collect();
             timed(&mut sec.s_step, || self.s_step(&batch, &initial, None, 0));
         }
         // 4. The policy linearised around each condition's samples (MDGPS; PIGPS for its gains).

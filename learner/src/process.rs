@@ -129,10 +129,7 @@ pub fn run(
         // Sample: the rounds of `sampling::rounds`, each a command to the workers that own the
         // short conditions, answered by trajectories copied into `stores` as they arrive.
         let mut slots: Vec<Vec<Slot>> = (0..conditions).map(|_| Vec::new()).collect();
-        let dim_o = mdgps.observation_space().dim();
-        let mut stores: Vec<SampleStore> = (0..conditions)
-            .map(|_| SampleStore::new(horizon, dim_o))
-            .collect();
+        let mut stores: Vec<SampleStore> = (0..conditions).map(|_| mdgps.sample_store()).collect();
         let mut rejected = 0;
         let mut reassigned = 0;
         let need = mdgps.min_valid_samples();

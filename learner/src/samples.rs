@@ -1,6 +1,11 @@
 //! The samples of one condition in one iteration, in the layout every step of [`crate::mdgps`]
 //! reads: contiguous row-major x, u and o, row n·T + t for step t of sample n.
 //!
+//! With `dynamics.previous_command` the store also holds the planning state of every row,
+//! x̃_t = [x_t; u_{t−1}] (u_{−1}: the start rest lengths, which the motors hold before the first
+//! command), which the dynamics fit, the policy linearisation and the C-step's controllers read;
+//! the cost still reads x_t.
+//!
 //! A sample is copied into its condition's store once, as it arrives — from shared memory in
 //! [`crate::process`], from an in-process [`tt4_shared::rollout::Trajectory`] in
 //! [`crate::inprocess`] — and its source is dropped at once: the learner holds no shared-memory
@@ -10,7 +15,7 @@ use crate::cost_expansion::Samples;
 use anyhow::{Result, ensure};
 use faer::MatRef;
 use tt4_shared::rollout::TrajectoryView;
-use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
+use tt4_shared::state::{ACTION_DIM as DU, REST_OFFSET, STATE_DIM as DX};
 
 /// One condition's samples of an iteration; see the module documentation.
 #[derive(Clone, Debug)]
@@ -21,6 +26,10 @@ pub struct SampleStore {
     x: Vec<f64>,
     u: Vec<f64>,
     o: Vec<f64>,
+    /// Dimension of the planning state: DX, or DX + DU with the previous command.
+    dim_plan: usize,
+    /// The planning states (empty when they are the states).
+    x_plan: Vec<f64>,
 }
 
 impl SampleStore {
@@ -33,7 +42,24 @@ impl SampleStore {
             x: Vec::new(),
             u: Vec::new(),
             o: Vec::new(),
+            dim_plan: DX,
+            x_plan: Vec::new(),
         }
+    }
+
+    /// With `previous_command`, the planning state is x̃_t = [x_t; u_{t−1}] (empty stores only).
+    pub fn previous_command(mut self, previous_command: bool) -> Self {
+        assert!(
+            self.is_empty(),
+            "the planning state is chosen before any sample"
+        );
+        self.dim_plan = if previous_command { DX + DU } else { DX };
+        self
+    }
+
+    /// Dimension of the planning state (the dynamics' and the local controllers' x).
+    pub fn plan_dim(&self) -> usize {
+        self.dim_plan
     }
 
     pub fn horizon(&self) -> usize {
@@ -75,6 +101,18 @@ impl SampleStore {
         self.x[at(DX)].copy_from_slice(sample.x());
         self.u[at(DU)].copy_from_slice(sample.u());
         self.o[at(d_o)].copy_from_slice(sample.o());
+        if self.dim_plan != DX {
+            let dp = self.dim_plan;
+            self.x_plan.resize(self.n * t_ * dp, 0.0);
+            let (x, u) = (sample.x(), sample.u());
+            for (t, row) in self.x_plan[at(dp)].chunks_exact_mut(dp).enumerate() {
+                row[..DX].copy_from_slice(&x[t * DX..(t + 1) * DX]);
+                row[DX..].copy_from_slice(match t {
+                    0 => &x[REST_OFFSET..REST_OFFSET + DU],
+                    _ => &u[(t - 1) * DU..t * DU],
+                });
+            }
+        }
         Ok(())
     }
 
@@ -87,8 +125,16 @@ impl SampleStore {
                 continue;
             }
             if kept != i {
-                for (v, d) in [(&mut self.x, DX), (&mut self.u, DU), (&mut self.o, d_o)] {
-                    v.copy_within(i * t_ * d..(i + 1) * t_ * d, kept * t_ * d);
+                let dp = self.dim_plan;
+                for (v, d) in [
+                    (&mut self.x, DX),
+                    (&mut self.u, DU),
+                    (&mut self.o, d_o),
+                    (&mut self.x_plan, dp),
+                ] {
+                    if !v.is_empty() {
+                        v.copy_within(i * t_ * d..(i + 1) * t_ * d, kept * t_ * d);
+                    }
                 }
             }
             kept += 1;
@@ -97,6 +143,9 @@ impl SampleStore {
         self.x.truncate(kept * t_ * DX);
         self.u.truncate(kept * t_ * DU);
         self.o.truncate(kept * t_ * d_o);
+        if !self.x_plan.is_empty() {
+            self.x_plan.truncate(kept * t_ * self.dim_plan);
+        }
     }
 
     /// States of every sample (n·T × dX).
@@ -110,6 +159,21 @@ impl SampleStore {
     /// Observations of every sample (n·T × dO).
     pub fn o(&self) -> &[f64] {
         &self.o
+    }
+    /// Planning states of every sample (n·T × [`Self::plan_dim`]).
+    pub fn x_plan(&self) -> &[f64] {
+        if self.dim_plan == DX {
+            &self.x
+        } else {
+            &self.x_plan
+        }
+    }
+    /// Each sample's planning states as a T × [`Self::plan_dim`] matrix.
+    pub fn x_plan_refs(&self) -> Vec<MatRef<'_, f64>> {
+        let (t_, dp) = (self.horizon, self.dim_plan);
+        (0..self.n)
+            .map(|i| MatRef::from_row_major_slice(&self.x_plan()[i * t_ * dp..][..t_ * dp], t_, dp))
+            .collect()
     }
     /// States of sample `i` (T × dX).
     pub fn x_of(&self, i: usize) -> &[f64] {
@@ -168,5 +232,29 @@ mod tests {
         assert_eq!(store.o().len(), 3 * t_ * d_o);
         assert_eq!(store.o()[2 * t_ * d_o], 3.0);
         assert!(store.put(0, &trajectory(t_ + 1, d_o, 0.0)).is_err());
+    }
+
+    #[test]
+    fn the_planning_state_appends_the_previous_command_and_follows_retain() {
+        let (t_, d_o) = (3, 1);
+        let mut store = SampleStore::new(t_, d_o).previous_command(true);
+        assert_eq!(store.plan_dim(), DX + DU);
+        for (position, value) in [(1, 1.0), (0, 0.0)] {
+            let mut t = trajectory(t_, d_o, value);
+            for (k, u) in t.u.iter_mut().enumerate() {
+                *u = value + 10.0 + (k / DU) as f64;
+            }
+            store.put(position, &t).unwrap();
+        }
+        store.retain(|i| i == 1);
+        let p = store.x_plan_refs()[0];
+        for t in 0..t_ {
+            assert!((0..DX).all(|i| p[(t, i)] == 1.0));
+            // Step 0: the start rest lengths; then the command of the step before.
+            let want = if t == 0 { 1.0 } else { 11.0 + (t - 1) as f64 };
+            assert!((DX..DX + DU).all(|i| p[(t, i)] == want), "step {t}");
+        }
+        let plain = SampleStore::new(t_, d_o);
+        assert_eq!(plain.plan_dim(), DX);
     }
 }

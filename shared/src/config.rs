@@ -269,6 +269,16 @@ impl TrainConfig {
         let horizon_s = self.horizon as f64 * self.sim.sim.control_period_s;
         self.randomization.validate_for_horizon(horizon_s)?;
         non_negative("dynamics.regularisation", self.dynamics.regularisation)?;
+        if self.dynamics.previous_command
+            && (self.algorithm != Algorithm::Mdgps || !self.sample_on_policy)
+        {
+            // The workers run local controllers on the 96-d state, and PI² samples them.
+            return Err(ParamError::new(
+                "dynamics.previous_command",
+                true,
+                "needs algorithm = \"mdgps\" and sample_on_policy = true",
+            ));
+        }
         self.dynamics.prior.validate("dynamics.prior")?;
         self.policy_prior.validate("policy_prior")?;
         self.validate_c_step()?;

@@ -216,6 +216,21 @@ impl LinearGaussian {
         Ok(lg)
     }
 
+    /// The same controller on a state extended to `dim_x` components it does not read (zero
+    /// gain columns appended): the initial controllers on the planning state of the learner's
+    /// `dynamics.previous_command`.
+    pub fn extended_to(&self, dim_x: usize) -> Self {
+        assert!(dim_x >= self.dim_x, "a controller's state can only grow");
+        let mut lg = self.clone();
+        for g in &mut lg.gain {
+            *g = Mat::from_fn(self.dim_u, dim_x, |i, j| {
+                if j < self.dim_x { g[(i, j)] } else { 0.0 }
+            });
+        }
+        lg.dim_x = dim_x;
+        lg
+    }
+
     /// Builds a controller from gains, biases and covariances, computing the factors.
     pub fn from_parts(
         gain: Vec<Mat<f64>>,

@@ -17,7 +17,17 @@ fn reports(r: &crate::inprocess::TrainResult) -> Vec<String> {
 
 #[test]
 fn a_resumed_run_repeats_an_uninterrupted_one_exactly() {
+    resume_repeats(small_config());
+}
+
+#[test]
+fn a_resumed_run_with_the_previous_command_in_the_state_repeats_too() {
     let mut config = small_config();
+    config.dynamics.previous_command = true;
+    resume_repeats(config);
+}
+
+fn resume_repeats(mut config: TrainConfig) {
     config.iterations = 3;
     let straight = train_in_process(&config, |_, _| Ok(())).unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -15,6 +15,25 @@ use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpScratch;
 use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
 
+impl Mdgps {
+    /// Dimension of the planning state x̃ of the dynamics, the policy linearisation and the
+    /// local controllers: the 96-d state, and the previous command with
+    /// `dynamics.previous_command` ([`crate::samples`]).
+    pub fn plan_dim(&self) -> usize {
+        if self.config.dynamics.previous_command {
+            DX + DU
+        } else {
+            DX
+        }
+    }
+
+    /// An empty sample store laid out for this learner's planning state.
+    pub fn sample_store(&self) -> SampleStore {
+        SampleStore::new(self.config.horizon, self.obs.dim())
+            .previous_command(self.config.dynamics.previous_command)
+    }
+}
+
 /// Seed domains, so that e.g. the S-step shuffle never equals a GMM seed.
 pub(super) const SEED_POLICY_INIT: u64 = 0x5eed_0001;
 pub(super) const SEED_DYNAMICS_PRIOR: u64 = 0x5eed_0002;
@@ -80,6 +99,13 @@ impl Mdgps {
                     s.dim_o()
                 );
             }
+            if s.plan_dim() != self.plan_dim() {
+                bail!(
+                    "condition {m}: samples of planning state {} for {} (dynamics.previous_command)",
+                    s.plan_dim(),
+                    self.plan_dim()
+                );
+            }
             if s.len() < need {
                 bail!(
                     "condition {m} has {} valid samples; at least {need} needed",
@@ -91,6 +117,7 @@ impl Mdgps {
             .par_iter()
             .map(|s| {
                 let (quadratic, cs) = expand_cost(&self.cost, &s.xu());
+                let quadratic = quadratic.extended_to(s.plan_dim());
                 let mc_cost = cs.iter().sum::<f64>() / s.len() as f64;
                 ConditionBatch {
                     samples: s,
@@ -105,9 +132,9 @@ impl Mdgps {
     /// Step 2: the batch joins the window, the dynamics prior is refitted on the window, then
     /// each condition's dynamics are fitted to its batch.
     pub(super) fn fit_dynamics(&mut self, batch: &[ConditionBatch]) -> Result<Vec<LinearDynamics>> {
-        let t_ = self.config.horizon;
+        let (t_, dp) = (self.config.horizon, self.plan_dim());
         for (m, b) in batch.iter().enumerate() {
-            for (x, u) in b.samples.x_refs().into_iter().zip(b.samples.u_refs()) {
+            for (x, u) in b.samples.x_plan_refs().into_iter().zip(b.samples.u_refs()) {
                 self.window.push(m, x.to_owned(), u.to_owned());
             }
         }
@@ -116,12 +143,12 @@ impl Mdgps {
         let rows = self.window.all().count() * (t_ - 1);
         let fewest = batch.iter().map(ConditionBatch::n).min().unwrap_or(0);
         let strength = self.config.dynamics.prior.strength;
-        if prior_is_proper(rows, 2 * DX + DU, fewest, strength) {
+        if prior_is_proper(rows, 2 * dp + DU, fewest, strength) {
             prior
                 .update(&self.window)
                 .context("dynamics prior (GMM) update")?;
         }
-        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.x_refs()).collect();
+        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.x_plan_refs()).collect();
         let us: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.u_refs()).collect();
         let conds: Vec<ConditionSamples> = xs
             .iter()
@@ -147,14 +174,14 @@ impl Mdgps {
                     .collect()
             })
             .collect();
-        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.x_refs()).collect();
+        let xs: Vec<Vec<MatRef<'_, f64>>> = batch.iter().map(|b| b.samples.x_plan_refs()).collect();
         let config = self.config.policy_prior;
         let seed = self.seed(SEED_POLICY_PRIOR, 0);
         let mut prior = PolicyPrior::new(config, seed);
         let (all_x, all_mu) = (xs.concat(), mus.concat());
         let kept = all_x.len().min(config.max_samples);
         let fewest = batch.iter().map(ConditionBatch::n).min().unwrap_or(0);
-        if prior_is_proper(kept * t_, DX + DU, fewest, config.strength) {
+        if prior_is_proper(kept * t_, self.plan_dim() + DU, fewest, config.strength) {
             prior
                 .update(&all_x, &all_mu)
                 .context("policy prior (GMM) update")?;
@@ -217,7 +244,7 @@ impl Mdgps {
         shift: Option<&[PolicyShift]>,
         pass: u64,
     ) -> SStepReport {
-        let (t_, d_o) = (self.config.horizon, self.obs.dim());
+        let (t_, d_o, dp) = (self.config.horizon, self.obs.dim(), self.plan_dim());
         let total: usize = batch.iter().map(|b| b.n() * t_).sum();
         let mut obs = Mat::<f64>::zeros(total, d_o);
         let mut mean = Mat::<f64>::zeros(total, DU);
@@ -235,7 +262,8 @@ impl Mdgps {
                             }
                         }
                         None => {
-                            lg.act(t, &b.samples.x()[row * DX..(row + 1) * DX], &zeros, &mut u);
+                            let x = &b.samples.x_plan()[row * dp..(row + 1) * dp];
+                            lg.act(t, x, &zeros, &mut u);
                             for j in 0..DU {
                                 mean[(r, j)] = u[j];
                             }

@@ -109,3 +109,21 @@ fn the_pi2_shift_weights_the_samples_exploration_noise() {
         }
     }
 }
+
+/// With the previous command in the planning state, the C-step's controllers read it: after an
+/// iteration they are 120-d and some of their gain sits on the command.
+#[test]
+fn the_previous_command_is_part_of_the_local_controllers_state() {
+    let mut config = crate::inprocess::tests::tiny_config();
+    config.iterations = 2;
+    config.dynamics.previous_command = true;
+    let r = crate::inprocess::train_in_process(&config, |_, _| Ok(())).unwrap();
+    let lg = r.learner.local_controller(0);
+    assert_eq!(lg.dim_x, DX + DU);
+    let on_command: f64 = lg
+        .gain
+        .iter()
+        .map(|k| k.as_ref().subcols(DX, DU).norm_l2())
+        .sum();
+    assert!(on_command > 0.0, "no gain on the previous command");
+}

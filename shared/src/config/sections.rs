@@ -189,6 +189,10 @@ impl Default for PriorParams {
 pub struct DynamicsParams {
     /// Ridge on the [x; u] block of every joint fit (the reference examples' `regularization`).
     pub regularisation: f64,
+    /// Fit the dynamics, and plan the C-step, on x̃_t = [x_t; u_{t−1}] (96 + 24 = 120-d): with
+    /// control latency the previous command still acts during step t, which a fit on x_t alone
+    /// cannot attribute (docs/algorithm.md, "Latency in the C-step"). MDGPS, on-policy only.
+    pub previous_command: bool,
     pub prior: PriorParams,
 }
 
@@ -196,6 +200,7 @@ impl Default for DynamicsParams {
     fn default() -> Self {
         Self {
             regularisation: 1e-6,
+            previous_command: false,
             prior: PriorParams::default(),
         }
     }

@@ -98,6 +98,10 @@ fn errors_name_the_file_the_field_and_the_value() {
             "randomization.latency_ms = [50, 10]: min must not exceed max",
         ),
         (
+            "algorithm = \"pigps\"\n[dynamics]\nprevious_command = true\n",
+            "dynamics.previous_command = true: needs algorithm = \"mdgps\"",
+        ),
+        (
             "horizon = 20\n[randomization]\nlatency_ms = [0.0, 2500.0]\n",
             "randomization.latency_ms = [0, 2500]: must be shorter than the horizon (2000 ms)",
         ),
