@@ -106,6 +106,9 @@ impl QuadraticCost {
     /// planning state of `dynamics.previous_command`): zero rows and columns appended.
     pub fn extended_to(mut self, dim_x: usize) -> Self {
         assert!(dim_x >= self.dim_x, "a cost's state can only grow");
+        if dim_x == self.dim_x {
+            return self;
+        }
         let (old, du) = (self.dim_x, self.dim_u);
         let grow = |m: &Mat<f64>, rows: usize| {
             Mat::from_fn(rows, dim_x, |i, j| {

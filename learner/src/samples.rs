@@ -188,12 +188,6 @@ impl SampleStore {
     pub fn xu(&self) -> Samples<'_> {
         Samples::new(self.n, self.horizon, DX, DU, &self.x, &self.u)
     }
-    /// Each sample's states as a T × dX matrix.
-    pub fn x_refs(&self) -> Vec<MatRef<'_, f64>> {
-        (0..self.n)
-            .map(|i| MatRef::from_row_major_slice(self.x_of(i), self.horizon, DX))
-            .collect()
-    }
     /// Each sample's actions as a T × dU matrix.
     pub fn u_refs(&self) -> Vec<MatRef<'_, f64>> {
         (0..self.n)
