@@ -386,6 +386,14 @@ fn train(
         sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
     }
     if let Some(g) = &gateway {
+        if calibration.is_none() {
+            // The robot's cable offsets turn it; the bar was met calibrated (docs/RESULTS.md).
+            tracing::warn!(
+                "driving the robot uncalibrated: calibrate it once (docs/robot-protocol.md, \
+                 `gateway --controller rest`, `tt4-cluster calibrate`) and pass \
+                 --gateway-calibration FILE"
+            );
+        }
         sup.spawn(Role::Gateway, &gateway_args(g))?;
     }
     let bridge_args = listen_args(args, run_dir)?;
