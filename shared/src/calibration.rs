@@ -11,7 +11,8 @@
 //! accelerometer noise of about 0.05 m/s²) except one, about 1 m/s²: every cable longer by the
 //! same fraction scales the robot and hardly tilts a rod. That direction is the one estimated
 //! least well, and the one that matters least: it keeps the robot symmetric. [`Calibrator`] computes J once and runs chord
-//! iterations a ← a + (JᵀJ + λI)⁻¹ Jᵀ (y − h(a)), each one re-simulating h(a) on the eight faces.
+//! iterations a ← a + (JᵀJ + λI)⁻¹ Jᵀ (y − h(a)), each one re-simulating h(a) on the eight faces;
+//! a step that more than doubles the residual is halved (J at zero can be far from J at a).
 //!
 //! Correction. The physical rest length is the encoder reading plus the offset, so a controller
 //! that wants rest length u commands u − offset ([`Calibrated`]); the rollout's window clamp
@@ -44,6 +45,10 @@ const DAMPING: f64 = 1e-3;
 const COMMON_PENALTY: f64 = 1e3;
 /// Finite-difference step of the Jacobian (fraction of the nominal rest length).
 const STEP: f64 = 0.005;
+/// A chord step is accepted unless it multiplies the residual by more than this.
+const GROWTH_LIMIT: f64 = 2.0;
+/// Halvings of a rejected chord step before the iteration stops where it is.
+const HALVINGS: usize = 6;
 
 /// The robot at rest on each closed face, every motor held at `command_m`: the face it settled
 /// on and its averaged `acc6` reading (m/s²).
@@ -275,14 +280,30 @@ impl Calibrator {
             }
         }
         let lu = normal.partial_piv_lu();
+        let residual_at = |a: &[f64; CABLES]| -> Result<(Mat<f64>, f64), ParamError> {
+            let h = model(&self.starts, a, self.command_m)?;
+            let r = Mat::from_fn(rows.len(), 1, |r, _| y[rows[r]] - h[rows[r]]);
+            let norm = r.norm_l2();
+            Ok((r, norm))
+        };
         let mut a = [0.0; CABLES];
-        for _ in 0..ITERATIONS {
-            let h = model(&self.starts, &a, self.command_m)?;
-            let residual = Mat::from_fn(rows.len(), 1, |r, _| y[rows[r]] - h[rows[r]]);
+        let (mut residual, mut norm) = residual_at(&a)?;
+        'chord: for _ in 0..ITERATIONS {
             let step = lu.solve(j.transpose() * &residual);
-            for (k, v) in a.iter_mut().enumerate() {
-                *v += step[(k, 0)];
+            // J is taken at a = 0: far from it (offsets of several per cent on cables the
+            // statics are most sensitive to) a full chord step can overshoot and the iteration
+            // diverge. A step that more than doubles the residual is halved until it does not.
+            let mut scale = 1.0;
+            for _ in 0..=HALVINGS {
+                let trial: [f64; CABLES] = std::array::from_fn(|k| a[k] + scale * step[(k, 0)]);
+                let (r, n) = residual_at(&trial)?;
+                if n <= GROWTH_LIMIT * norm {
+                    (a, residual, norm) = (trial, r, n);
+                    continue 'chord;
+                }
+                scale *= 0.5;
             }
+            break;
         }
         Ok(Calibration {
             rest_offset_m: a.map(|f| f * self.nominal_rest_m),
@@ -334,5 +355,29 @@ mod tests {
         let mut short = readings.clone();
         short.faces.pop();
         assert!(calibrator.estimate(&short).is_err());
+        // A robot on which the chord step from a = 0 overshoots (its residual triples): the
+        // halved steps still find its offsets (34 cm RMS off without them).
+        let three = RandomizationConfig {
+            asymmetry: 0.05,
+            motor_spread: 0.2,
+            latency_ms: [100.0, 100.0],
+            ..Default::default()
+        };
+        let robot = Perturbation::draw(&three, crate::seed::rollout_seed(1, 10, 1, 0));
+        let truth = robot.rest_offsets_m(command);
+        let noise_seed = crate::seed::rollout_seed(1, 10, 1, 1);
+        let readings = calibrator.measure(&robot, 0.05, noise_seed).unwrap();
+        let error = calibrator
+            .estimate(&readings)
+            .unwrap()
+            .asymmetry_error_m(&truth);
+        let size = Calibration {
+            rest_offset_m: [0.0; CABLES],
+        }
+        .asymmetry_error_m(&truth);
+        assert!(
+            error < 0.2 * size,
+            "error {error} m for offsets of {size} m"
+        );
     }
 }
