@@ -391,7 +391,8 @@ fn train(
             tracing::warn!(
                 "driving the robot uncalibrated: calibrate it once (docs/robot-protocol.md, \
                  `gateway --controller rest`, `tt4-cluster calibrate`) and pass \
-                 --gateway-calibration FILE"
+                 --gateway-calibration FILE (with --gateway-action-noise 0.35: docs/RESULTS.md, \
+                 \"Calibrating the cable offsets\")"
             );
         }
         sup.spawn(Role::Gateway, &gateway_args(g))?;
