@@ -334,24 +334,30 @@ mod tests {
             asymmetry: 0.05,
             ..Default::default()
         };
+        // The asymmetric part of the estimate's error (the common part is pinned, see
+        // `estimate`), against the asymmetric part of the offsets.
+        let assert_recovered = |robot: &Perturbation, readings: &StaticReadings| {
+            let truth = robot.rest_offsets_m(command);
+            let error = calibrator
+                .estimate(readings)
+                .unwrap()
+                .asymmetry_error_m(&truth);
+            let size = Calibration {
+                rest_offset_m: [0.0; CABLES],
+            }
+            .asymmetry_error_m(&truth);
+            assert!(
+                error < 0.2 * size,
+                "error {error} m for offsets of {size} m"
+            );
+        };
         let robot = Perturbation::draw(&ranges, 7);
-        let truth = robot.rest_offsets_m(command);
         let readings = measure(&config, &robot, command, 0.05, 1).unwrap();
         assert_eq!(
             readings,
             measure(&config, &robot, command, 0.05, 1).unwrap()
         );
-        let estimate = calibrator.estimate(&readings).unwrap();
-        // The asymmetric part (the common part is pinned, see `estimate`).
-        let error = estimate.asymmetry_error_m(&truth);
-        let size = Calibration {
-            rest_offset_m: [0.0; CABLES],
-        }
-        .asymmetry_error_m(&truth);
-        assert!(
-            error < 0.2 * size,
-            "error {error} m for offsets of {size} m"
-        );
+        assert_recovered(&robot, &readings);
         let mut short = readings.clone();
         short.faces.pop();
         assert!(calibrator.estimate(&short).is_err());
@@ -364,20 +370,10 @@ mod tests {
             ..Default::default()
         };
         let robot = Perturbation::draw(&three, crate::seed::rollout_seed(1, 10, 1, 0));
-        let truth = robot.rest_offsets_m(command);
         let noise_seed = crate::seed::rollout_seed(1, 10, 1, 1);
-        let readings = calibrator.measure(&robot, 0.05, noise_seed).unwrap();
-        let error = calibrator
-            .estimate(&readings)
-            .unwrap()
-            .asymmetry_error_m(&truth);
-        let size = Calibration {
-            rest_offset_m: [0.0; CABLES],
-        }
-        .asymmetry_error_m(&truth);
-        assert!(
-            error < 0.2 * size,
-            "error {error} m for offsets of {size} m"
+        assert_recovered(
+            &robot,
+            &calibrator.measure(&robot, 0.05, noise_seed).unwrap(),
         );
     }
 }
