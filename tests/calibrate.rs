@@ -134,6 +134,16 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The emulated robot is the model with offsets: they explain its readings to about their
+    // noise (the emulator adds none; the link carries f32).
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let residual: f64 = stdout
+        .split("fitted to ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no residual in {stdout:?}"));
+    assert!(residual < 0.05, "{stdout}");
     let estimate: Calibration =
         serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     // The emulator's robot, drawn as it draws it.

@@ -245,6 +245,36 @@ impl Calibrator {
             .unwrap_or_default()
     }
 
+    /// The readings the fit uses: those of the faces the robot rested on where the nominal robot
+    /// does.
+    fn fitted_rows(&self, readings: &StaticReadings) -> Vec<usize> {
+        let used: Vec<bool> = readings
+            .faces
+            .iter()
+            .zip(&self.nominal_faces)
+            .map(|(f, &nominal)| f.1 == nominal)
+            .collect();
+        (0..readings.faces.len() * RODS)
+            .filter(|r| used[r / RODS])
+            .collect()
+    }
+
+    /// How well `calibration` explains `readings`: the RMS over the fitted readings of reading
+    /// minus model (m/s²), and their count. About the readings' own noise when the robot is the
+    /// model with those offsets; well above it, the robot is not, or a face was misread.
+    pub fn residual_rms(
+        &self,
+        readings: &StaticReadings,
+        calibration: &Calibration,
+    ) -> Result<(f64, usize), ParamError> {
+        let rows = self.fitted_rows(readings);
+        let a = calibration.rest_offset_m.map(|o| o / self.nominal_rest_m);
+        let h = model(&self.starts, &a, self.command_m)?;
+        let y: Vec<f64> = readings.faces.iter().flat_map(|f| f.2).collect();
+        let sum: f64 = rows.iter().map(|&r| (y[r] - h[r]).powi(2)).sum();
+        Ok(((sum / rows.len().max(1) as f64).sqrt(), rows.len()))
+    }
+
     /// The offsets that explain `readings`. Faces on which the robot did not rest where the
     /// nominal robot does (it tipped while settling) are left out of the fit.
     pub fn estimate(&self, readings: &StaticReadings) -> Result<Calibration, ParamError> {
@@ -259,15 +289,7 @@ impl Calibrator {
                 ),
             ));
         }
-        let used: Vec<bool> = readings
-            .faces
-            .iter()
-            .zip(&self.nominal_faces)
-            .map(|(f, &nominal)| f.1 == nominal)
-            .collect();
-        let rows: Vec<usize> = (0..readings.faces.len() * RODS)
-            .filter(|r| used[r / RODS])
-            .collect();
+        let rows = self.fitted_rows(readings);
         let y: Vec<f64> = readings.faces.iter().flat_map(|f| f.2).collect();
         let j = Mat::from_fn(rows.len(), CABLES, |r, c| self.jacobian[(rows[r], c)]);
         let mut normal = j.transpose() * &j;
@@ -371,9 +393,20 @@ mod tests {
         };
         let robot = Perturbation::draw(&three, crate::seed::rollout_seed(1, 10, 1, 0));
         let noise_seed = crate::seed::rollout_seed(1, 10, 1, 1);
-        assert_recovered(
-            &robot,
-            &calibrator.measure(&robot, 0.05, noise_seed).unwrap(),
+        let readings = calibrator.measure(&robot, 0.05, noise_seed).unwrap();
+        assert_recovered(&robot, &readings);
+        // The estimate explains the readings to about their noise (0.05 m/s² per step, averaged
+        // over HOLD_STEPS); no correction leaves the asymmetry's tilt in them.
+        let estimate = calibrator.estimate(&readings).unwrap();
+        let (fitted, n) = calibrator.residual_rms(&readings, &estimate).unwrap();
+        let none = Calibration {
+            rest_offset_m: [0.0; CABLES],
+        };
+        let (uncorrected, _) = calibrator.residual_rms(&readings, &none).unwrap();
+        assert_eq!(n, CLOSED_FACES.len() * RODS);
+        assert!(
+            fitted < 0.03 && uncorrected > 10.0 * fitted,
+            "{fitted} vs {uncorrected}"
         );
     }
 }

@@ -30,6 +30,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let calibration = calibrator
         .estimate(&readings)
         .with_context(|| a.readings.display().to_string())?;
+    let (residual, fitted) = calibrator.residual_rms(&readings, &calibration)?;
     let json = serde_json::to_string_pretty(&calibration)?;
     write_atomic(&a.out, json.as_bytes())
         .with_context(|| format!("{}: cannot write", a.out.display()))?;
@@ -37,7 +38,8 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let rms = (offsets.iter().map(|o| o * o).sum::<f64>() / offsets.len() as f64).sqrt();
     let max = offsets.iter().fold(0.0_f64, |m, o| m.max(o.abs()));
     println!(
-        "cable offsets {:.1} mm RMS, {:.1} mm at most, written to {}",
+        "cable offsets {:.1} mm RMS, {:.1} mm at most, written to {}; the {fitted} readings \
+         fitted to {residual:.3} m/s² RMS (about their noise if the robot is the model)",
         1e3 * rms,
         1e3 * max,
         a.out.display()
