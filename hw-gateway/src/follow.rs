@@ -34,7 +34,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
-use tt4_shared::calibration::Calibration;
+use tt4_shared::evaluation::Deployment;
 use tt4_shared::ipc::{
     IpcConfig, IpcNode, PolicySubscriber, RunDomain, TrajectoryHeader, TrajectoryPublisher,
     TrajectoryStream, now_unix_ns,
@@ -93,23 +93,15 @@ pub struct FollowReport {
     pub rows_dropped: u64,
 }
 
-/// How the followed policy runs on the robot: its mean, or sampled with `action_noise` times its
-/// σ from the stream of `noise_seed`, and its commands corrected by a cable `calibration`
-/// (`tt4_shared::evaluation::Deployment` in simulation).
-#[derive(Clone, Debug, Default)]
-pub struct FollowDeployment {
-    pub action_noise: f64,
-    pub noise_seed: u64,
-    pub calibration: Option<Calibration>,
-}
-
 /// Runs the gateway on the policy of the cluster run in `run_dir` until `stop` (or
-/// `max_cycles`), as `deployment` says, publishing `horizon`-row trajectories back to it.
+/// `max_cycles`), as `deployment` says (its action noise drawn from `noise_seed`, as
+/// [`PolicyPilot::with_noise`]), publishing `horizon`-row trajectories back to it.
 pub fn follow(
     config: GatewayConfig,
     run_dir: &Path,
     horizon: usize,
-    deployment: FollowDeployment,
+    deployment: Deployment,
+    noise_seed: u64,
     stop: &StopSignal,
     max_cycles: Option<u64>,
 ) -> Result<FollowReport> {
@@ -120,7 +112,7 @@ pub fn follow(
         &run.config.obs_space,
         &run.config.hidden,
         deployment.action_noise,
-        deployment.noise_seed,
+        noise_seed,
     )?;
     let dim_o = pilot.obs_space().dim();
     let pilot = CalibratedPilot::wrap(Box::new(pilot), deployment.calibration);

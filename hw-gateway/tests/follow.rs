@@ -67,7 +67,8 @@ fn the_gateway_follows_policy_versions_and_publishes_hardware_trajectories() {
                 config,
                 &run_dir,
                 HORIZON,
-                follow::FollowDeployment::default(),
+                tt4_shared::evaluation::Deployment::default(),
+                0,
                 &stop,
                 Some(CYCLES),
             )

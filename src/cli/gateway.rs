@@ -10,12 +10,13 @@ use tt4_hw_gateway::auth::{self, KeySource};
 use tt4_hw_gateway::calibrate::{CalibratedPilot, REST_CYCLES, RestPilot, add_face};
 use tt4_hw_gateway::emulator::{Emulator, EmulatorConfig, RobotFile};
 use tt4_hw_gateway::faults::FaultConfig;
-use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON, FollowDeployment};
+use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON};
 use tt4_hw_gateway::gateway::{self, CycleHook, Gateway, GatewayConfig, parse_robot_url};
 use tt4_hw_gateway::hand::SensorHand;
 use tt4_hw_gateway::pilot::{Pilot, PolicyPilot};
 use tt4_hw_gateway::signal::StopSignal;
 use tt4_shared::calibration::{Calibration, StaticReadings};
+use tt4_shared::evaluation::Deployment;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
 use tt4_shared::run::write_atomic;
@@ -179,13 +180,20 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
     let calibration: Option<Calibration> = a.calibration.as_deref().map(read_json).transpose()?;
     let (stop, _) = StopSignal::with_termination().map_err(anyhow::Error::msg)?;
     if let Some(run_dir) = &a.follow {
-        let deployment = FollowDeployment {
+        let deployment = Deployment {
             action_noise: a.action_noise,
-            noise_seed: a.noise_seed,
             calibration,
         };
-        let r = follow::follow(config, run_dir, a.horizon, deployment, &stop, a.cycles)
-            .with_context(|| format!("--action-noise {}", a.action_noise))?;
+        let r = follow::follow(
+            config,
+            run_dir,
+            a.horizon,
+            deployment,
+            a.noise_seed,
+            &stop,
+            a.cycles,
+        )
+        .with_context(|| format!("--action-noise {}", a.action_noise))?;
         return if a.json {
             super::print_json(&r)
         } else {
