@@ -246,11 +246,7 @@ impl Mdgps {
         let (m_, t_) = (config.conditions.len(), config.horizon);
         // The planning state (`dynamics.previous_command`): the window's and, once a C-step has
         // run, the local controllers' (the initial ones read the state alone).
-        let dp = if config.dynamics.previous_command {
-            DX + DU
-        } else {
-            DX
-        };
+        let dp = config.dynamics.plan_dim();
         let local_dx = if manifest.iteration > 0 { dp } else { DX };
         let mut local = Vec::with_capacity(m_);
         for m in 0..m_ {

@@ -179,6 +179,17 @@ impl Mdgps {
     pub fn iteration(&self) -> usize {
         self.iteration
     }
+    /// Dimension of the planning state x̃ of the dynamics, the policy linearisation and the
+    /// local controllers (`dynamics.previous_command`, [`crate::samples`]).
+    pub fn plan_dim(&self) -> usize {
+        self.config.dynamics.plan_dim()
+    }
+
+    /// An empty sample store laid out for this learner's planning state.
+    pub fn sample_store(&self) -> SampleStore {
+        SampleStore::new(self.config.horizon, self.obs.dim()).planning(&self.config.dynamics)
+    }
+
     pub fn local_controller(&self, m: usize) -> &LinearGaussian {
         &self.local[m]
     }

@@ -14,6 +14,7 @@
 use crate::cost_expansion::Samples;
 use anyhow::{Result, ensure};
 use faer::MatRef;
+use tt4_shared::config::DynamicsParams;
 use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::state::{ACTION_DIM as DU, REST_OFFSET, STATE_DIM as DX};
 
@@ -47,13 +48,14 @@ impl SampleStore {
         }
     }
 
-    /// With `previous_command`, the planning state is x̃_t = [x_t; u_{t−1}] (empty stores only).
-    pub fn previous_command(mut self, previous_command: bool) -> Self {
+    /// The planning state of `dynamics` (empty stores only): x̃_t = [x_t; u_{t−1}] with
+    /// `previous_command`, else x_t.
+    pub fn planning(mut self, dynamics: &DynamicsParams) -> Self {
         assert!(
             self.is_empty(),
             "the planning state is chosen before any sample"
         );
-        self.dim_plan = if previous_command { DX + DU } else { DX };
+        self.dim_plan = dynamics.plan_dim();
         self
     }
 
@@ -231,7 +233,11 @@ mod tests {
     #[test]
     fn the_planning_state_appends_the_previous_command_and_follows_retain() {
         let (t_, d_o) = (3, 1);
-        let mut store = SampleStore::new(t_, d_o).previous_command(true);
+        let dynamics = DynamicsParams {
+            previous_command: true,
+            ..Default::default()
+        };
+        let mut store = SampleStore::new(t_, d_o).planning(&dynamics);
         assert_eq!(store.plan_dim(), DX + DU);
         for (position, value) in [(1, 1.0), (0, 0.0)] {
             let mut t = trajectory(t_, d_o, value);

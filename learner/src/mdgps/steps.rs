@@ -13,26 +13,7 @@ use faer::{Mat, MatRef};
 use rayon::prelude::*;
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpScratch;
-use tt4_shared::state::{ACTION_DIM as DU, STATE_DIM as DX};
-
-impl Mdgps {
-    /// Dimension of the planning state x̃ of the dynamics, the policy linearisation and the
-    /// local controllers: the 96-d state, and the previous command with
-    /// `dynamics.previous_command` ([`crate::samples`]).
-    pub fn plan_dim(&self) -> usize {
-        if self.config.dynamics.previous_command {
-            DX + DU
-        } else {
-            DX
-        }
-    }
-
-    /// An empty sample store laid out for this learner's planning state.
-    pub fn sample_store(&self) -> SampleStore {
-        SampleStore::new(self.config.horizon, self.obs.dim())
-            .previous_command(self.config.dynamics.previous_command)
-    }
-}
+use tt4_shared::state::ACTION_DIM as DU;
 
 /// Seed domains, so that e.g. the S-step shuffle never equals a GMM seed.
 pub(super) const SEED_POLICY_INIT: u64 = 0x5eed_0001;

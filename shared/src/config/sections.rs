@@ -196,6 +196,15 @@ pub struct DynamicsParams {
     pub prior: PriorParams,
 }
 
+impl DynamicsParams {
+    /// Dimension of the planning state: the 96-d state, plus the 24-d previous command with
+    /// `previous_command`.
+    pub fn plan_dim(&self) -> usize {
+        use crate::state::{ACTION_DIM, STATE_DIM};
+        STATE_DIM + if self.previous_command { ACTION_DIM } else { 0 }
+    }
+}
+
 impl Default for DynamicsParams {
     fn default() -> Self {
         Self {
