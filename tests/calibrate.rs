@@ -3,8 +3,7 @@
 //! offsets, and `gateway --calibration` drives it with the corrected commands.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 use tt4_shared::calibration::Calibration;
 use tt4_shared::config::TrainConfig;
 use tt4_shared::geometry::CLOSED_FACES;
@@ -15,7 +14,7 @@ use tt4_shared::seed::perturbation_seed;
 #[allow(dead_code)]
 mod common;
 
-use common::{EXE, free_udp_port};
+use common::{EXE, assert_ok, gateway_on_emulator};
 
 /// `emulate-robot` with 5 % cable offsets (seed 3) on `base`, ten times faster than real time,
 /// beside one `gateway` run with `gateway_args`: the gateway's output.
@@ -31,44 +30,26 @@ fn on_emulated_robot_for(
     seconds: f64,
     gateway_args: &[&str],
 ) -> (std::process::Output, serde_json::Value) {
-    let listen = format!("127.0.0.1:{}", free_udp_port());
-    let emulator = Command::new(EXE)
-        .args(["emulate-robot", "--listen", &listen, "--insecure-no-key"])
-        .args([
-            "--asymmetry",
-            "0.05",
-            "--seed",
-            "3",
-            "--base",
-            &base.to_string(),
-        ])
-        .args([
-            "--period-ms",
-            "10",
-            "--seconds",
-            &seconds.to_string(),
-            "--json",
-            "--config",
-        ])
-        .arg(dir.join("hw.toml"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
-    let out = Command::new(EXE)
-        .args([
-            "gateway",
-            "--robot",
-            &format!("udp://{listen}"),
-            "--insecure-no-key",
-        ])
-        .args(["--period-ms", "10", "--config"])
-        .arg(dir.join("hw.toml"))
-        .args(gateway_args)
-        .output()
-        .unwrap();
-    let robot = emulator.wait_with_output().unwrap();
+    let config = dir.join("hw.toml");
+    let config = config.to_str().unwrap();
+    let (base, seconds) = (base.to_string(), seconds.to_string());
+    let emulator = [
+        "--asymmetry",
+        "0.05",
+        "--seed",
+        "3",
+        "--base",
+        &base,
+        "--period-ms",
+        "10",
+        "--seconds",
+        &seconds,
+        "--json",
+        "--config",
+        config,
+    ];
+    let gateway = [&["--period-ms", "10", "--config", config], gateway_args].concat();
+    let (out, robot) = gateway_on_emulator(&emulator, &gateway);
     let report = serde_json::from_slice(&robot.stdout).unwrap_or(serde_json::Value::Null);
     (out, report)
 }
@@ -129,11 +110,7 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         .arg(dir.join("hw.toml"))
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out, "calibrate");
     // The emulated robot is the model with offsets: they explain its readings to about their
     // noise (the emulator adds none; the link carries f32).
     let stdout = String::from_utf8_lossy(&out.stdout);

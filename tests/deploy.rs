@@ -5,14 +5,13 @@
 //! spread and ±5 % cable asymmetry, at real time (10 Hz) for 20 s.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::process::Command;
 
 // The `up` helpers are for the other tests.
 #[allow(dead_code)]
 mod common;
 
-use common::{EXE, free_udp_port};
+use common::{EXE, assert_ok, gateway_on_emulator};
 
 /// The deployable fixture through `gateway` (its `extra` flags) on the emulated imperfect robot
 /// for 20 s: the emulator's distance (m) and faces, as its JSON report.
@@ -26,53 +25,34 @@ fn roll_imperfect_robot(extra: &[&str]) -> (f64, usize, serde_json::Value) {
         "[sim.robot]\nrest_length_min_m = 0.50\nrest_length_max_m = 0.66\n",
     )
     .unwrap();
-    let port = free_udp_port();
-    let listen = format!("127.0.0.1:{port}");
+    let policy = policy.to_str().unwrap();
+    let robot_cfg = robot_cfg.to_str().unwrap();
     // One-way 50 ms each way: the command answering a frame lands 100 ms after the frame left.
-    let emulator = Command::new(EXE)
-        .args(["emulate-robot", "--listen", &listen, "--insecure-no-key"])
-        .args([
-            "--latency-ms",
-            "50",
-            "--motor-spread",
-            "0.2",
-            "--asymmetry",
-            "0.05",
-        ])
-        .args(["--seed", "3", "--seconds", "20", "--json", "--config"])
-        .arg(&robot_cfg)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
-    let gateway = Command::new(EXE)
-        .args([
-            "gateway",
-            "--robot",
-            &format!("udp://{listen}"),
-            "--insecure-no-key",
-        ])
-        .arg("--policy")
-        .arg(&policy)
-        .args(["--cycles", "200", "--json", "--config"])
-        .arg(&robot_cfg)
-        .args(extra)
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    let robot = emulator.wait_with_output().unwrap();
-    assert!(
-        gateway.status.success(),
-        "gateway: {}",
-        String::from_utf8_lossy(&gateway.stderr)
-    );
-    assert!(
-        robot.status.success(),
-        "emulator: {}",
-        String::from_utf8_lossy(&robot.stderr)
-    );
+    let emulator = [
+        "--latency-ms",
+        "50",
+        "--motor-spread",
+        "0.2",
+        "--asymmetry",
+        "0.05",
+        "--seed",
+        "3",
+        "--seconds",
+        "20",
+        "--json",
+        "--config",
+        robot_cfg,
+    ];
+    let gateway = [
+        &[
+            "--policy", policy, "--cycles", "200", "--json", "--config", robot_cfg,
+        ],
+        extra,
+    ]
+    .concat();
+    let (gateway, robot) = gateway_on_emulator(&emulator, &gateway);
+    assert_ok(&gateway, "gateway");
+    assert_ok(&robot, "emulator");
     let report: serde_json::Value = serde_json::from_slice(&robot.stdout).unwrap();
     let distance = report["distance_m"].as_f64().unwrap();
     let faces = report["faces"].as_array().unwrap().len();

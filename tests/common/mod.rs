@@ -61,6 +61,29 @@ pub fn free_udp_port() -> u16 {
         .port()
 }
 
+/// `emulate-robot --listen <a free loopback port> --insecure-no-key EMULATOR_ARGS`, then, once
+/// it listens, `gateway --robot udp://… --insecure-no-key GATEWAY_ARGS` to its end: the
+/// gateway's output and the emulator's (which ends on its own `--seconds`).
+#[allow(dead_code)] // for the tests that run the gateway
+pub fn gateway_on_emulator(emulator_args: &[&str], gateway_args: &[&str]) -> (Output, Output) {
+    let listen = format!("127.0.0.1:{}", free_udp_port());
+    let emulator = Command::new(EXE)
+        .args(["emulate-robot", "--listen", &listen, "--insecure-no-key"])
+        .args(emulator_args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let robot = format!("udp://{listen}");
+    let gateway = Command::new(EXE)
+        .args(["gateway", "--robot", &robot, "--insecure-no-key"])
+        .args(gateway_args)
+        .output()
+        .unwrap();
+    (gateway, emulator.wait_with_output().unwrap())
+}
+
 /// Every line of RUN/metrics.jsonl (none if it does not exist yet).
 #[allow(dead_code)] // not every test crate reads metrics
 pub fn metrics(run: &Path) -> Vec<Value> {
