@@ -17,6 +17,7 @@
 //! | `rods` | 18 | rod vectors a − b (m) in the world frame |
 //! | `motors` | 24 | motor rest lengths (m) |
 //! | `command` | 24 | the previous control step's motor command (m, window-clamped) |
+//! | `acc6-prev` | 6 | the `acc6` readings of the previous control step |
 //!
 //! Spaces combine with `+`, e.g. `rods+motors` (42-d), in the order written.
 
@@ -45,6 +46,11 @@ pub enum ObsBlock {
     /// The last motor command (24-d, m): what the motors head to once the control delay has
     /// passed. With latency the encoders lag it; the gateway knows it without a sensor.
     Command,
+    /// The `acc6` readings of the previous control step (6-d, m/s²): with the current ones, the
+    /// rods' rate of tilt, which a delayed command needs to act ahead. The current readings at a
+    /// rollout's start (the robot is at rest). Simulation only: measured and not adopted
+    /// (docs/RESULTS.md, "Levers on the latency"), so the gateway does not build it.
+    Acc6Previous,
     /// The goal direction (world +x) along each rod's axis (6-d): what a rod-axis magnetometer
     /// reads when its field is calibrated to point at the goal. Simulation only: the TT-4's
     /// gateway does not read magnetometers.
@@ -66,6 +72,7 @@ impl ObsBlock {
             "rods" => Self::Rods,
             "motors" => Self::Motors,
             "command" => Self::Command,
+            "acc6-prev" => Self::Acc6Previous,
             "compass" => Self::Compass,
             _ => return None,
         })
@@ -75,7 +82,7 @@ impl ObsBlock {
     pub fn dim(self) -> usize {
         match self {
             Self::Acc12 { .. } | Self::Gravity => 2 * RODS,
-            Self::Acc6 { .. } | Self::Compass => RODS,
+            Self::Acc6 { .. } | Self::Acc6Previous | Self::Compass => RODS,
             Self::Acc3 { .. } => 3,
             Self::Rods => 3 * RODS,
             Self::Motors | Self::Command => CABLES,
@@ -84,7 +91,7 @@ impl ObsBlock {
 }
 
 /// The names accepted by [`ObservationSpace::parse`] (each may be combined with `+`).
-pub const OBS_NAMES: [&str; 11] = [
+pub const OBS_NAMES: [&str; 12] = [
     "acc12",
     "acc6",
     "acc3",
@@ -95,6 +102,7 @@ pub const OBS_NAMES: [&str; 11] = [
     "rods",
     "motors",
     "command",
+    "acc6-prev",
     "compass",
 ];
 
@@ -202,6 +210,14 @@ impl ObservationSpace {
                     out[i..i + CABLES].copy_from_slice(sim.motors().commanded());
                     i += CABLES;
                 }
+                ObsBlock::Acc6Previous => {
+                    let previous = match sim.previous_acc6() {
+                        Some(p) => *p,
+                        None => acc6_readings(sim),
+                    };
+                    out[i..i + RODS].copy_from_slice(&previous);
+                    i += RODS;
+                }
                 ObsBlock::Compass => {
                     for frame in &frames {
                         out[i] = frame.axis[0];
@@ -227,6 +243,14 @@ impl std::str::FromStr for ObservationSpace {
     fn from_str(s: &str) -> Result<Self, ParamError> {
         Self::parse(s)
     }
+}
+
+/// The six rod-axis accelerometer readings (the `acc6` block, m/s²) of the simulator's state.
+pub fn acc6_readings(sim: &Simulator) -> [f64; RODS] {
+    let frames = rod_frames(sim);
+    let g = sim.config().sim.gravity_m_per_s2;
+    let acc = sim.rod_accelerations();
+    std::array::from_fn(|r| geometry::dot([acc[r][0], acc[r][1], acc[r][2] + g], frames[r].axis))
 }
 
 /// The two sensing axes of a rod (unit vectors, world frame).

@@ -135,7 +135,7 @@ fn searched_lookup_table_matches_the_research_note() {
 fn observation_spaces_are_physical_at_rest() {
     let cfg = SimConfig::default();
     let sim = Simulator::settled_on(&cfg, 5).unwrap();
-    let dims = [12, 6, 3, 12, 6, 3, 12, 18, 24, 24, 6];
+    let dims = [12, 6, 3, 12, 6, 3, 12, 18, 24, 24, 6, 6];
     for (name, dim) in OBS_NAMES.iter().zip(dims) {
         assert_eq!(ObservationSpace::parse(name).unwrap().dim(), dim, "{name}");
     }
@@ -341,4 +341,37 @@ fn unknown_names_and_bad_bases_are_rejected() {
         .unwrap()
         .to_string();
     assert!(e.contains("base") && e.contains('1'), "{e}");
+}
+
+/// `acc6-prev` is what `acc6` read one control step earlier (the current readings at a start
+/// state), so a policy can see the rods' rate of tilt.
+#[test]
+fn the_previous_readings_are_the_last_steps_acc6() {
+    let cfg = SimConfig::default();
+    let mut sim = Simulator::settled_on(&cfg, 0).unwrap();
+    let both = ObservationSpace::parse("acc6+acc6-prev").unwrap();
+    let mut o = [0.0; 12];
+    both.observe(&sim, &mut o);
+    assert_eq!(
+        o[..6],
+        o[6..],
+        "at a start state the previous readings are the current ones"
+    );
+    let mut hand = HandEngineered::new(&cfg);
+    let (mut x, mut u) = ([0.0; STATE_DIM], [0.0; ACTION_DIM]);
+    let mut before = [0.0; 12];
+    let mut changed = 0;
+    for t in 0..100 {
+        both.observe(&sim, &mut before);
+        sim.write_state(&mut x);
+        hand.act(t, &x, &before[..6], &[0.0; ACTION_DIM], &mut u);
+        sim.step_control(&u);
+        both.observe(&sim, &mut o);
+        assert_eq!(o[6..], before[..6], "step {t}");
+        changed += (o[..6] != o[6..]) as usize;
+    }
+    assert!(
+        changed > 50,
+        "the readings move while the gait rolls: {changed} of 100 steps"
+    );
 }

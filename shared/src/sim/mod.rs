@@ -68,6 +68,9 @@ pub struct Simulator {
     /// acceleration over the last completed control step (m/s²).
     rod_vel_at_control_start: [[f64; 3]; RODS],
     rod_accel: [[f64; 3]; RODS],
+    /// The rod-axis accelerometer readings (`acc6`, m/s²) at the start of the current control
+    /// step, i.e. what the policy read one control step ago; `None` at a start state.
+    previous_acc6: Option<[f64; RODS]>,
     tension: [f64; CABLES],
     /// Cable anchors in their rods' frames, the rods' world frames, and the anchors' world
     /// positions (m) and velocities (m/s), refreshed with the nodes.
@@ -94,6 +97,7 @@ impl Clone for Simulator {
             node_vel: self.node_vel,
             rod_vel_at_control_start: self.rod_vel_at_control_start,
             rod_accel: self.rod_accel,
+            previous_acc6: self.previous_acc6,
             tension: self.tension,
             anchors: self.anchors,
             frames: self.frames,
@@ -184,6 +188,7 @@ impl Simulator {
             node_vel: [[0.0; 3]; NODES],
             rod_vel_at_control_start: [[0.0; 3]; RODS],
             rod_accel: [[0.0; 3]; RODS],
+            previous_acc6: None,
             tension: [0.0; CABLES],
             anchors: [[Anchor {
                 rod: 0,
@@ -297,6 +302,7 @@ impl Simulator {
     /// accelerometer estimates. Returns the invalid reason, if the state blew up.
     pub fn step_control(&mut self, targets: &[f64]) -> Option<Invalid> {
         self.motors.command(targets);
+        self.previous_acc6 = Some(crate::obs::acc6_readings(self));
         self.rod_vel_at_control_start = self.rod_velocities();
         for _ in 0..self.config.sim.substeps() {
             self.step_physics();
@@ -393,9 +399,15 @@ impl Simulator {
         &self.rod_accel
     }
 
+    /// The `acc6` readings of one control step ago (m/s²); `None` at a start state.
+    pub fn previous_acc6(&self) -> Option<&[f64; RODS]> {
+        self.previous_acc6.as_ref()
+    }
+
     /// Forgets the acceleration history (start states are at rest).
     pub fn clear_accelerations(&mut self) {
         self.rod_accel = [[0.0; 3]; RODS];
+        self.previous_acc6 = None;
     }
 
     /// Simulated time since the build (s).
