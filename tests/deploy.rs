@@ -60,22 +60,22 @@ fn roll_imperfect_robot(extra: &[&str]) -> (f64, usize, serde_json::Value) {
     (distance, faces, report)
 }
 
+/// The gateway's defaults: the policy sampled at `DEFAULT_ACTION_NOISE` (0.25 σ).
 #[test]
 fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
     let (distance, faces, report) = roll_imperfect_robot(&[]);
     // Rolling, not rocking: at least four face transitions' worth (≈ 0.49 m each on this model)
-    // in 20 s, along the heading. This fixture makes 7.1 m over 16 faces here (2026-12-16); the
-    // hand gait in its own window ≈ 2 m.
+    // in 20 s, along the heading. This fixture makes 6.53 m over 15 faces here (2026-12-16,
+    // 0.25 σ); the hand gait in its own window ≈ 2 m.
     assert!(distance > 2.0, "{distance} m in 20 s: {report}");
     assert!(faces >= 5, "faces {}", report["faces"]);
 }
 
-/// The same robot with the policy sampling its actions (`--action-noise 0.5`, the setting
-/// RESULTS measures): still rolling, by the same threshold.
+/// The same robot with the policy's mean action (`--action-noise 0`, as the evaluations run
+/// it): still rolling, by the same threshold (7.1 m over 16 faces, 2026-12-16).
 #[test]
-fn a_sampling_policy_rolls_the_imperfect_robot_too() {
-    let (distance, faces, report) =
-        roll_imperfect_robot(&["--action-noise", "0.5", "--noise-seed", "1"]);
+fn the_mean_policy_rolls_the_imperfect_robot_too() {
+    let (distance, faces, report) = roll_imperfect_robot(&["--action-noise", "0"]);
     assert!(distance > 2.0, "{distance} m in 20 s: {report}");
     assert!(faces >= 5, "faces {}", report["faces"]);
 }

@@ -13,7 +13,7 @@ use tt4_hw_gateway::faults::FaultConfig;
 use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON};
 use tt4_hw_gateway::gateway::{self, CycleHook, Gateway, GatewayConfig, parse_robot_url};
 use tt4_hw_gateway::hand::SensorHand;
-use tt4_hw_gateway::pilot::{Pilot, PolicyPilot};
+use tt4_hw_gateway::pilot::{DEFAULT_ACTION_NOISE, Pilot, PolicyPilot};
 use tt4_hw_gateway::signal::StopSignal;
 use tt4_shared::calibration::{Calibration, StaticReadings};
 use tt4_shared::evaluation::Deployment;
@@ -64,8 +64,8 @@ pub struct GatewayArgs {
     follow: Option<PathBuf>,
     /// --policy, --follow: sample the policy's actions, adding white noise of this many times
     /// its σ to its mean at every cycle (0: the mean). `study robustness --action-noise`
-    /// measures it.
-    #[arg(long, default_value_t = 0.0, conflicts_with = "controller")]
+    /// measures it (the default: `tt4_hw_gateway::pilot::DEFAULT_ACTION_NOISE`).
+    #[arg(long, default_value_t = DEFAULT_ACTION_NOISE, conflicts_with = "controller")]
     action_noise: f64,
     /// Seed of the --action-noise stream.
     #[arg(long, default_value_t = 0, conflicts_with = "controller")]

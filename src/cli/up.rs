@@ -51,7 +51,7 @@ pub struct UpArgs {
     gateway_insecure_no_key: bool,
     /// --gateway: sample the policy with white noise of this many times its σ at every cycle
     /// (0: its mean), as `gateway --action-noise`.
-    #[arg(long, requires = "gateway", default_value_t = 0.0)]
+    #[arg(long, requires = "gateway", default_value_t = tt4_hw_gateway::pilot::DEFAULT_ACTION_NOISE)]
     gateway_action_noise: f64,
     /// --gateway: correct every command by this cable calibration (`tt4-cluster calibrate`).
     #[arg(long, requires = "gateway")]
@@ -391,8 +391,7 @@ fn train(
             tracing::warn!(
                 "driving the robot uncalibrated: calibrate it once (docs/robot-protocol.md, \
                  `gateway --controller rest`, `tt4-cluster calibrate`) and pass \
-                 --gateway-calibration FILE (with --gateway-action-noise 0.35: docs/RESULTS.md, \
-                 \"Calibrating the cable offsets\")"
+                 --gateway-calibration FILE (docs/RESULTS.md, \"Calibrating the cable offsets\")"
             );
         }
         sup.spawn(Role::Gateway, &gateway_args(g))?;
