@@ -143,6 +143,20 @@ impl ObservationSpace {
         &self.name
     }
 
+    /// The entries a sensor reads, in order: every block but `command`, which the gateway knows
+    /// exactly (sensor bias and noise apply to these only).
+    pub fn sensed_channels(&self) -> Vec<usize> {
+        let mut channels = Vec::with_capacity(self.dim);
+        let mut i = 0;
+        for &b in &self.blocks {
+            if b != ObsBlock::Command {
+                channels.extend(i..i + b.dim());
+            }
+            i += b.dim();
+        }
+        channels
+    }
+
     pub fn dim(&self) -> usize {
         self.dim
     }

@@ -119,7 +119,7 @@ pub fn run_observed(
 }
 
 /// [`run`] on a robot already made by `perturbation` ([`Perturbation::build`]), with its sensor
-/// bias and noise on every observation.
+/// bias and noise on every sensed observation channel.
 #[allow(clippy::too_many_arguments)]
 pub fn run_perturbed(
     sim: &mut Simulator,
@@ -131,7 +131,7 @@ pub fn run_perturbed(
     perturbation: &Perturbation,
     out: Option<TrajectoryBuffers<'_>>,
 ) -> RolloutSummary {
-    let mut sensors = perturbation.sensors(obs.dim());
+    let mut sensors = perturbation.sensors_of(obs);
     let sensors = Some(&mut sensors);
     run_with(
         sim,

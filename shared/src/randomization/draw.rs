@@ -8,6 +8,7 @@
 //! then encoders, are exactly what an `acc6` or `acc6+motors` policy sees).
 
 use super::RandomizationConfig;
+use crate::obs::ObservationSpace;
 use crate::sim::Simulator;
 use crate::state::{CABLES, RODS};
 use rand::{Rng, SeedableRng};
@@ -135,12 +136,24 @@ impl Perturbation {
             .collect()
     }
 
-    /// The sensor model of one rollout with `dim` observation channels.
+    /// The sensor model of `dim` channels, every one read by a sensor (the emulated robot's).
     pub fn sensors(&self, dim: usize) -> SensorModel {
+        self.sensors_on((0..dim).collect())
+    }
+
+    /// The sensor model of one rollout observing `obs`: bias and noise on the channels a sensor
+    /// reads ([`ObservationSpace::sensed_channels`]), drawn for them in order, so that
+    /// `acc6+command` sees the bias of the robot's six IMUs and its command is exact.
+    pub fn sensors_of(&self, obs: &ObservationSpace) -> SensorModel {
+        self.sensors_on(obs.sensed_channels())
+    }
+
+    fn sensors_on(&self, channels: Vec<usize>) -> SensorModel {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(NOISE_STREAM);
         SensorModel {
-            bias: self.sensor_bias(dim),
+            bias: self.sensor_bias(channels.len()),
+            channels,
             noise_std: self.sensor_noise_std,
             rng,
         }
@@ -152,20 +165,27 @@ impl Perturbation {
 /// and without it.
 #[derive(Clone, Debug)]
 pub struct SensorModel {
+    /// Bias of each sensed channel, in the order of `channels`.
     bias: Vec<f64>,
+    /// The observation entries a sensor reads (increasing).
+    channels: Vec<usize>,
     noise_std: f64,
     rng: ChaCha8Rng,
 }
 
 impl SensorModel {
-    /// Adds the bias and one step of noise to `o` (at most as many channels as the model has).
+    /// Adds the bias and one step of noise to the sensed channels of `o` (those it has).
     pub fn corrupt(&mut self, o: &mut [f64]) {
-        for (v, b) in o.iter_mut().zip(&self.bias) {
-            *v += b;
+        for (&c, b) in self.channels.iter().zip(&self.bias) {
+            if let Some(v) = o.get_mut(c) {
+                *v += b;
+            }
         }
         if self.noise_std > 0.0 {
-            for v in o.iter_mut() {
-                *v += self.noise_std * self.rng.sample::<f64, _>(StandardNormal);
+            for &c in &self.channels {
+                if let Some(v) = o.get_mut(c) {
+                    *v += self.noise_std * self.rng.sample::<f64, _>(StandardNormal);
+                }
             }
         }
     }
@@ -236,6 +256,38 @@ mod tests {
         // Biases are prefix-stable: 6 channels are the first 6 of 30.
         let p = Perturbation::draw(&wide(), 7);
         assert_eq!(p.sensor_bias(6), p.sensor_bias(30)[..6].to_vec());
+    }
+
+    /// The command the gateway sent is known exactly: no bias or noise on the `command` block,
+    /// and the sensed channels get the robot's biases in the emulator's order (IMUs, encoders).
+    #[test]
+    fn sensor_bias_and_noise_skip_the_command_block() {
+        let c = RandomizationConfig {
+            sensor_bias: 0.2,
+            sensor_noise_std: 0.1,
+            ..Default::default()
+        };
+        let p = Perturbation::draw(&c, 5);
+        let space = ObservationSpace::parse("acc6+command+motors").unwrap();
+        let mut o = vec![0.0; space.dim()];
+        p.sensors_of(&space).corrupt(&mut o);
+        assert!(
+            o[6..30].iter().all(|&v| v == 0.0),
+            "command corrupted: {o:?}"
+        );
+        assert!(o[..6].iter().chain(&o[30..]).all(|&v| v != 0.0));
+        // Without noise the sensed channels carry exactly the emulator's 30 biases.
+        let p = Perturbation::draw(
+            &RandomizationConfig {
+                sensor_noise_std: 0.0,
+                ..c
+            },
+            5,
+        );
+        let mut o = vec![0.0; space.dim()];
+        p.sensors_of(&space).corrupt(&mut o);
+        let sensed: Vec<f64> = o[..6].iter().chain(&o[30..]).copied().collect();
+        assert_eq!(sensed, p.sensor_bias(30));
     }
 
     #[test]
