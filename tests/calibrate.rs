@@ -130,17 +130,15 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
     };
     let l0 = TrainConfig::default().sim.robot.nominal_rest_length_m();
     let truth = Perturbation::draw(&ranges, perturbation_seed(3)).rest_offsets_m(l0);
-    let size = Calibration {
-        rest_offset_m: [0.0; 24],
-    }
-    .asymmetry_error_m(&truth);
+    let size = Calibration::none().asymmetry_error_m(&truth);
     let error = estimate.asymmetry_error_m(&truth);
     println!(
         "offsets {:.1} mm RMS, estimated within {:.2} mm",
         1e3 * size,
         1e3 * error
     );
-    // Offsets of 18.3 mm RMS, estimated within 0.7 mm on 2026-12-16. The emulator settles on
+    // Offsets of 18.3 mm RMS, estimated within 0.8 mm on 2026-12-16 (with the six IMU biases, the
+    // default; 0.7 mm fitting the offsets alone). The emulator settles on
     // its own schedule (its draw's settle, then cycles) rather than the model's, and frames may
     // be late under load: allow 15 % of the offsets (2.7 mm).
     assert!(

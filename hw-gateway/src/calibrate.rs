@@ -102,18 +102,22 @@ pub fn add_face(
     Ok(rests)
 }
 
-/// Any pilot whose commands go through a calibration before the safety clamp.
+/// Any pilot whose sensor frames lose the calibration's IMU biases before it reads them, and
+/// whose commands go through the calibration's offsets before the safety clamp.
 pub struct CalibratedPilot {
     /// The inner pilot's name, `, calibrated`.
     name: String,
     inner: Box<dyn Pilot>,
     calibration: Calibration,
+    /// The corrected observation (reused across cycles).
+    obs: Vec<f64>,
 }
 
 impl CalibratedPilot {
     pub fn new(inner: Box<dyn Pilot>, calibration: Calibration) -> Self {
         Self {
             name: format!("{}, calibrated", inner.name()),
+            obs: Vec::with_capacity(inner.obs_space().dim()),
             inner,
             calibration,
         }
@@ -145,7 +149,23 @@ impl Pilot for CalibratedPilot {
         obs: &[f64],
         u: &mut [f64; ACTION_DIM],
     ) -> Decision {
-        let decision = self.inner.act(t, frame, obs, u);
+        let decision = if self.calibration.has_imu_bias() {
+            let mut corrected = *frame;
+            for (a, b) in corrected
+                .acc
+                .iter_mut()
+                .zip(&self.calibration.imu_bias_m_per_s2)
+            {
+                *a = (*a as f64 - b) as f32;
+            }
+            self.obs.clear();
+            self.obs.extend_from_slice(obs);
+            let space = self.inner.obs_space();
+            self.calibration.correct_readings(space, &mut self.obs);
+            self.inner.act(t, &corrected, &self.obs, u)
+        } else {
+            self.inner.act(t, frame, obs, u)
+        };
         self.calibration.correct(u);
         decision
     }
@@ -204,6 +224,7 @@ mod tests {
             Box::new(rest),
             Calibration {
                 rest_offset_m: offsets,
+                ..Calibration::none()
             },
         );
         assert_eq!(pilot.name(), "rest, calibrated");
@@ -214,6 +235,17 @@ mod tests {
         assert_eq!(
             frames.lock().unwrap().as_slice(),
             &[[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]]
+        );
+        // With IMU biases the inner pilot reads the frame without them.
+        let (rest, frames) = RestPilot::new(0.58).unwrap();
+        let mut calibration = Calibration::none();
+        calibration.imu_bias_m_per_s2 = [0.5, 0.0, -0.5, 1.0, 0.0, 0.25];
+        let mut pilot = CalibratedPilot::new(Box::new(rest), calibration);
+        let obs = vec![0.0; pilot.obs_space().dim()];
+        assert_eq!(pilot.act(0, &frame(), &obs, &mut u), Decision::Command);
+        assert_eq!(
+            frames.lock().unwrap().as_slice(),
+            &[[0.5, 2.0, 3.5, 3.0, 5.0, 5.75]]
         );
     }
 }

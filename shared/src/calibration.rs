@@ -14,9 +14,15 @@
 //! iterations a ← a + (JᵀJ + λI)⁻¹ Jᵀ (y − h(a)), each one re-simulating h(a) on the eight faces;
 //! a step that more than doubles the residual is halved (J at zero can be far from J at a).
 //!
+//! IMU biases. [`Calibrator::estimate_with_imu_bias`] fits the six accelerometers' additive
+//! biases b with the offsets: y = h(a) + E b + noise, E selecting each reading's IMU. A bias is
+//! the same on every face while an offset's tilt is not, so the 30 unknowns are identified; fitted
+//! alone, the offsets would explain the biases as tilt.
+//!
 //! Correction. The physical rest length is the encoder reading plus the offset, so a controller
 //! that wants rest length u commands u − offset ([`Calibrated`]); the rollout's window clamp
-//! comes after, so an offset beyond the window's edge is corrected only up to it.
+//! comes after, so an offset beyond the window's edge is corrected only up to it. A controller's
+//! IMU readings lose the estimated biases before it reads them.
 
 use crate::controller::Controller;
 use crate::geometry::CLOSED_FACES;
@@ -59,10 +65,13 @@ pub struct StaticReadings {
     pub faces: Vec<(usize, usize, [f64; RODS])>,
 }
 
-/// Estimated physical − encoder rest length of each cable (m).
+/// Estimated physical − encoder rest length of each cable (m), and the additive bias of each
+/// rod-axis IMU (m/s², rod order; zero when only the offsets were fitted).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Calibration {
     pub rest_offset_m: [f64; CABLES],
+    #[serde(default)]
+    pub imu_bias_m_per_s2: [f64; RODS],
 }
 
 impl Calibration {
@@ -78,18 +87,41 @@ impl Calibration {
         (sum / CABLES as f64).sqrt()
     }
 
+    /// No correction: what a robot that is its model needs.
+    pub fn none() -> Self {
+        Self {
+            rest_offset_m: [0.0; CABLES],
+            imu_bias_m_per_s2: [0.0; RODS],
+        }
+    }
+
     /// The commands that give the physical rest lengths `u` (m), in place.
     pub fn correct(&self, u: &mut [f64]) {
         for (v, o) in u.iter_mut().zip(&self.rest_offset_m) {
             *v -= o;
         }
     }
+
+    /// True when the IMU biases are to be subtracted from the readings.
+    pub fn has_imu_bias(&self) -> bool {
+        self.imu_bias_m_per_s2.iter().any(|&b| b != 0.0)
+    }
+
+    /// The readings of `space` in `o` without the IMU biases, in place.
+    pub fn correct_readings(&self, space: &ObservationSpace, o: &mut [f64]) {
+        if self.has_imu_bias() {
+            space.subtract_imu_bias(&self.imu_bias_m_per_s2, o);
+        }
+    }
 }
 
-/// A controller whose commands go through a [`Calibration`].
+/// A controller whose readings (of `space`) and commands go through a [`Calibration`].
 pub struct Calibrated<C> {
     pub inner: C,
     pub calibration: Calibration,
+    pub space: ObservationSpace,
+    /// The corrected readings (reused across steps).
+    pub corrected: Vec<f64>,
 }
 
 impl<C: Controller> Controller for Calibrated<C> {
@@ -100,14 +132,22 @@ impl<C: Controller> Controller for Calibrated<C> {
         self.inner.reset();
     }
     fn act(&mut self, t: usize, x: &[f64], o: &[f64], noise: &[f64], u: &mut [f64]) {
-        self.inner.act(t, x, o, noise, u);
+        if self.calibration.has_imu_bias() {
+            self.corrected.clear();
+            self.corrected.extend_from_slice(o);
+            self.calibration
+                .correct_readings(&self.space, &mut self.corrected);
+            self.inner.act(t, x, &self.corrected, noise, u);
+        } else {
+            self.inner.act(t, x, o, noise, u);
+        }
         self.calibration.correct(u);
     }
 }
 
 /// `robot` made from the settled nominal robot `start`, settled with every motor at
-/// `command_m`, then read for [`HOLD_STEPS`] control steps (with `noise_std` white noise per
-/// step, from `rng`).
+/// `command_m`, then read for [`HOLD_STEPS`] control steps (with its IMU biases and `noise_std`
+/// white noise per step, from `rng`).
 fn read_at_rest(
     start: &Simulator,
     robot: &Perturbation,
@@ -122,13 +162,14 @@ fn read_at_rest(
     // one must share one schedule, or the Jacobian measures the settling instead of the offsets.
     sim.settle(SETTLE_S);
     let u = [command_m; CABLES];
+    let bias = robot.sensor_bias(RODS);
     let mut sum = [0.0; RODS];
     let mut o = [0.0; RODS];
     for _ in 0..HOLD_STEPS {
         sim.step_control(&u);
         acc6.observe(&sim, &mut o);
-        for (s, v) in sum.iter_mut().zip(&o) {
-            *s += v + noise_std * rng.sample::<f64, _>(StandardNormal);
+        for ((s, v), b) in sum.iter_mut().zip(&o).zip(&bias) {
+            *s += v + b + noise_std * rng.sample::<f64, _>(StandardNormal);
         }
     }
     Ok((sim.ground_face(), sum.map(|s| s / HOLD_STEPS as f64)))
@@ -271,13 +312,33 @@ impl Calibrator {
         let a = calibration.rest_offset_m.map(|o| o / self.nominal_rest_m);
         let h = model(&self.starts, &a, self.command_m)?;
         let y: Vec<f64> = readings.faces.iter().flat_map(|f| f.2).collect();
-        let sum: f64 = rows.iter().map(|&r| (y[r] - h[r]).powi(2)).sum();
+        let bias = &calibration.imu_bias_m_per_s2;
+        let sum: f64 = rows
+            .iter()
+            .map(|&r| (y[r] - h[r] - bias[r % RODS]).powi(2))
+            .sum();
         Ok(((sum / rows.len().max(1) as f64).sqrt(), rows.len()))
     }
 
-    /// The offsets that explain `readings`. Faces on which the robot did not rest where the
-    /// nominal robot does (it tipped while settling) are left out of the fit.
+    /// The offsets that explain `readings` (the IMUs taken as unbiased). Faces on which the robot
+    /// did not rest where the nominal robot does (it tipped while settling) are left out of the
+    /// fit.
     pub fn estimate(&self, readings: &StaticReadings) -> Result<Calibration, ParamError> {
+        self.fit(readings, false)
+    }
+
+    /// The offsets and the six IMU biases that explain `readings` together. A bias is the same
+    /// on every face while an offset's tilt is not, so 30 unknowns from 48 readings are
+    /// identified; with the offsets alone, an IMU bias of 0.1 m/s² is read as offsets about as
+    /// large as a 5 % robot's (docs/model.md).
+    pub fn estimate_with_imu_bias(
+        &self,
+        readings: &StaticReadings,
+    ) -> Result<Calibration, ParamError> {
+        self.fit(readings, true)
+    }
+
+    fn fit(&self, readings: &StaticReadings, imu_bias: bool) -> Result<Calibration, ParamError> {
         if readings.command_m != self.command_m || readings.faces.len() != CLOSED_FACES.len() {
             return Err(ParamError::new(
                 "calibration readings",
@@ -291,25 +352,40 @@ impl Calibrator {
         }
         let rows = self.fitted_rows(readings);
         let y: Vec<f64> = readings.faces.iter().flat_map(|f| f.2).collect();
-        let j = Mat::from_fn(rows.len(), CABLES, |r, c| self.jacobian[(rows[r], c)]);
+        // Unknowns: the 24 offsets (unit fractions), then with `imu_bias` the six biases (m/s²),
+        // whose columns select their IMU's reading on every face.
+        let unknowns = CABLES + if imu_bias { RODS } else { 0 };
+        let j = Mat::from_fn(rows.len(), unknowns, |r, c| {
+            if c < CABLES {
+                self.jacobian[(rows[r], c)]
+            } else {
+                (rows[r] % RODS == c - CABLES) as u8 as f64
+            }
+        });
         let mut normal = j.transpose() * &j;
         // The common offset is pinned at zero: ≈ 1 m/s² per unit fraction, it would drift with
         // every chord step, and as a symmetric change it does not turn the robot.
-        for k in 0..CABLES {
+        for k in 0..unknowns {
             normal[(k, k)] += DAMPING;
+        }
+        for k in 0..CABLES {
             for l in 0..CABLES {
                 normal[(k, l)] += COMMON_PENALTY / CABLES as f64;
             }
         }
         let lu = normal.partial_piv_lu();
-        let residual_at = |a: &[f64; CABLES]| -> Result<(Mat<f64>, f64), ParamError> {
-            let h = model(&self.starts, a, self.command_m)?;
-            let r = Mat::from_fn(rows.len(), 1, |r, _| y[rows[r]] - h[rows[r]]);
+        let residual_at = |x: &[f64]| -> Result<(Mat<f64>, f64), ParamError> {
+            let a: [f64; CABLES] = std::array::from_fn(|k| x[k]);
+            let h = model(&self.starts, &a, self.command_m)?;
+            let bias = |row: usize| x.get(CABLES + row % RODS).copied().unwrap_or(0.0);
+            let r = Mat::from_fn(rows.len(), 1, |r, _| {
+                y[rows[r]] - h[rows[r]] - bias(rows[r])
+            });
             let norm = r.norm_l2();
             Ok((r, norm))
         };
-        let mut a = [0.0; CABLES];
-        let (mut residual, mut norm) = residual_at(&a)?;
+        let mut x = vec![0.0; unknowns];
+        let (mut residual, mut norm) = residual_at(&x)?;
         'chord: for _ in 0..ITERATIONS {
             let step = lu.solve(j.transpose() * &residual);
             // J is taken at a = 0: far from it (offsets of several per cent on cables the
@@ -317,10 +393,10 @@ impl Calibrator {
             // diverge. A step that more than doubles the residual is halved until it does not.
             let mut scale = 1.0;
             for _ in 0..=HALVINGS {
-                let trial: [f64; CABLES] = std::array::from_fn(|k| a[k] + scale * step[(k, 0)]);
+                let trial: Vec<f64> = (0..unknowns).map(|k| x[k] + scale * step[(k, 0)]).collect();
                 let (r, n) = residual_at(&trial)?;
                 if n <= GROWTH_LIMIT * norm {
-                    (a, residual, norm) = (trial, r, n);
+                    (x, residual, norm) = (trial, r, n);
                     continue 'chord;
                 }
                 scale *= 0.5;
@@ -328,85 +404,11 @@ impl Calibrator {
             break;
         }
         Ok(Calibration {
-            rest_offset_m: a.map(|f| f * self.nominal_rest_m),
+            rest_offset_m: std::array::from_fn(|k| x[k] * self.nominal_rest_m),
+            imu_bias_m_per_s2: std::array::from_fn(|r| x.get(CABLES + r).copied().unwrap_or(0.0)),
         })
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::config::TrainConfig;
-    use crate::randomization::RandomizationConfig;
-
-    /// A robot with 5 % cable offsets, read with 0.05 m/s² of noise: its offsets come back to
-    /// well under a fifth of their size, and a reading set without every face is refused.
-    #[test]
-    fn the_offsets_of_an_asymmetric_robot_are_recovered_from_its_readings() {
-        let config = TrainConfig::default().sim;
-        let command = config.robot.nominal_rest_length_m();
-        let calibrator = Calibrator::new(&config, command).unwrap();
-        let sv = calibrator.singular_values();
-        assert_eq!(sv.len(), CABLES);
-        assert!(
-            sv[CABLES - 1] > 0.5 && sv[CABLES - 2] > 5.0,
-            "J has full rank: {sv:?}"
-        );
-        let ranges = RandomizationConfig {
-            asymmetry: 0.05,
-            ..Default::default()
-        };
-        // The asymmetric part of the estimate's error (the common part is pinned, see
-        // `estimate`), against the asymmetric part of the offsets.
-        let assert_recovered = |robot: &Perturbation, readings: &StaticReadings| {
-            let truth = robot.rest_offsets_m(command);
-            let error = calibrator
-                .estimate(readings)
-                .unwrap()
-                .asymmetry_error_m(&truth);
-            let size = Calibration {
-                rest_offset_m: [0.0; CABLES],
-            }
-            .asymmetry_error_m(&truth);
-            assert!(
-                error < 0.2 * size,
-                "error {error} m for offsets of {size} m"
-            );
-        };
-        let robot = Perturbation::draw(&ranges, 7);
-        let readings = measure(&config, &robot, command, 0.05, 1).unwrap();
-        assert_eq!(
-            readings,
-            measure(&config, &robot, command, 0.05, 1).unwrap()
-        );
-        assert_recovered(&robot, &readings);
-        let mut short = readings.clone();
-        short.faces.pop();
-        assert!(calibrator.estimate(&short).is_err());
-        // A robot on which the chord step from a = 0 overshoots (its residual triples): the
-        // halved steps still find its offsets (34 cm RMS off without them).
-        let three = RandomizationConfig {
-            asymmetry: 0.05,
-            motor_spread: 0.2,
-            latency_ms: [100.0, 100.0],
-            ..Default::default()
-        };
-        let robot = Perturbation::draw(&three, crate::seed::rollout_seed(1, 10, 1, 0));
-        let noise_seed = crate::seed::rollout_seed(1, 10, 1, 1);
-        let readings = calibrator.measure(&robot, 0.05, noise_seed).unwrap();
-        assert_recovered(&robot, &readings);
-        // The estimate explains the readings to about their noise (0.05 m/s² per step, averaged
-        // over HOLD_STEPS); no correction leaves the asymmetry's tilt in them.
-        let estimate = calibrator.estimate(&readings).unwrap();
-        let (fitted, n) = calibrator.residual_rms(&readings, &estimate).unwrap();
-        let none = Calibration {
-            rest_offset_m: [0.0; CABLES],
-        };
-        let (uncorrected, _) = calibrator.residual_rms(&readings, &none).unwrap();
-        assert_eq!(n, CLOSED_FACES.len() * RODS);
-        assert!(
-            fitted < 0.03 && uncorrected > 10.0 * fitted,
-            "{fitted} vs {uncorrected}"
-        );
-    }
-}
+mod tests;

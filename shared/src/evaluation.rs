@@ -84,6 +84,8 @@ pub fn policy_on_robot(
         Some(c) => Box::new(Calibrated {
             inner: acting,
             calibration: c.clone(),
+            space: obs.clone(),
+            corrected: Vec::with_capacity(obs.dim()),
         }),
         None => Box::new(acting),
     };

@@ -161,6 +161,34 @@ impl ObservationSpace {
         self.dim
     }
 
+    /// Subtracts each rod-axis IMU's bias (m/s², rod order) from the entries of `o` that read it:
+    /// the `acc6`, `acc3` and `acc6-prev` blocks and the axis entries of `acc12`.
+    pub fn subtract_imu_bias(&self, bias: &[f64; RODS], o: &mut [f64]) {
+        assert_eq!(o.len(), self.dim, "observation buffer of {}", self.name);
+        let mut i = 0;
+        for &block in &self.blocks {
+            match block {
+                ObsBlock::Acc6 { .. } | ObsBlock::Acc6Previous => {
+                    for (v, b) in o[i..i + RODS].iter_mut().zip(bias) {
+                        *v -= b;
+                    }
+                }
+                ObsBlock::Acc3 { .. } => {
+                    for (k, r) in ACC3_RODS.into_iter().enumerate() {
+                        o[i + k] -= bias[r];
+                    }
+                }
+                ObsBlock::Acc12 { .. } => {
+                    for (r, b) in bias.iter().enumerate() {
+                        o[i + 2 * r] -= b;
+                    }
+                }
+                _ => {}
+            }
+            i += block.dim();
+        }
+    }
+
     pub fn blocks(&self) -> &[ObsBlock] {
         &self.blocks
     }

@@ -21,15 +21,22 @@ pub struct CalibrateArgs {
     /// the offsets are estimated on.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Fit the 24 cable offsets alone, the IMUs taken as unbiased (what `study robustness
+    /// --calibrate` fits); by default the six IMU biases are fitted with them.
+    #[arg(long)]
+    offsets_only: bool,
 }
 
 pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let sim = super::sim_config(a.config.as_deref(), None, None)?;
     let readings: StaticReadings = read_json(&a.readings)?;
     let calibrator = Calibrator::new(&sim, readings.command_m)?;
-    let calibration = calibrator
-        .estimate(&readings)
-        .with_context(|| a.readings.display().to_string())?;
+    let calibration = if a.offsets_only {
+        calibrator.estimate(&readings)
+    } else {
+        calibrator.estimate_with_imu_bias(&readings)
+    }
+    .with_context(|| a.readings.display().to_string())?;
     let (residual, fitted) = calibrator.residual_rms(&readings, &calibration)?;
     let json = serde_json::to_string_pretty(&calibration)?;
     write_atomic(&a.out, json.as_bytes())
@@ -37,11 +44,18 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let offsets = &calibration.rest_offset_m;
     let rms = (offsets.iter().map(|o| o * o).sum::<f64>() / offsets.len() as f64).sqrt();
     let max = offsets.iter().fold(0.0_f64, |m, o| m.max(o.abs()));
+    let bias: Vec<String> = calibration
+        .imu_bias_m_per_s2
+        .iter()
+        .map(|b| format!("{b:+.3}"))
+        .collect();
     println!(
-        "cable offsets {:.1} mm RMS, {:.1} mm at most, written to {}; the {fitted} readings \
-         fitted to {residual:.3} m/s² RMS (about their noise if the robot is the model)",
+        "cable offsets {:.1} mm RMS, {:.1} mm at most, IMU biases [{}] m/s², written to {}; the \
+         {fitted} readings fitted to {residual:.3} m/s² RMS (about their noise if the robot is \
+         the model)",
         1e3 * rms,
         1e3 * max,
+        bias.join(", "),
         a.out.display()
     );
     Ok(())
