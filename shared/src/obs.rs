@@ -57,6 +57,14 @@ pub enum ObsBlock {
     Compass,
 }
 
+/// What reads an observation channel, for the sensor model's bias and noise: the motor
+/// encoders (m), or any other sensor (the IMUs, in m/s²; the simulation-only blocks in theirs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sensed {
+    Encoder,
+    Other,
+}
+
 const ACC3_RODS: [usize; 3] = [0, 2, 4];
 
 impl ObsBlock {
@@ -143,14 +151,19 @@ impl ObservationSpace {
         &self.name
     }
 
-    /// The entries a sensor reads, in order: every block but `command`, which the gateway knows
-    /// exactly (sensor bias and noise apply to these only).
-    pub fn sensed_channels(&self) -> Vec<usize> {
+    /// The entries a sensor reads, in order, and which sensor: every block but `command`, which
+    /// the gateway knows exactly (sensor bias and noise apply to these only).
+    pub fn sensed_channels(&self) -> Vec<(usize, Sensed)> {
         let mut channels = Vec::with_capacity(self.dim);
         let mut i = 0;
         for &b in &self.blocks {
-            if b != ObsBlock::Command {
-                channels.extend(i..i + b.dim());
+            let kind = match b {
+                ObsBlock::Command => None,
+                ObsBlock::Motors => Some(Sensed::Encoder),
+                _ => Some(Sensed::Other),
+            };
+            if let Some(kind) = kind {
+                channels.extend((i..i + b.dim()).map(|c| (c, kind)));
             }
             i += b.dim();
         }

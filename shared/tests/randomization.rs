@@ -149,6 +149,8 @@ fn sensor_bias_and_noise_touch_the_observations_only() {
     let r = RandomizationConfig {
         sensor_bias: 0.5,
         sensor_noise_std: 0.2,
+        encoder_bias_m: 0.003,
+        encoder_noise_std_m: 0.001,
         ..Default::default()
     };
     let (t, p) = sample(&start, &r, 5);
@@ -157,7 +159,12 @@ fn sensor_bias_and_noise_touch_the_observations_only() {
     assert_eq!(t.x, n.x);
     assert_eq!(t.u, n.u);
     let dim = t.o.len() / STEPS;
-    let bias = p.sensor_bias(dim);
+    // The six IMUs (m/s²), then the 24 encoders (m), each with its own bounds.
+    let bias = p
+        .sensors_of(&ObservationSpace::parse("acc6+motors").unwrap())
+        .bias()
+        .to_vec();
+    assert_eq!(bias.len(), dim);
     let mean: Vec<f64> = (0..dim)
         .map(|j| {
             (0..STEPS)
@@ -166,11 +173,19 @@ fn sensor_bias_and_noise_touch_the_observations_only() {
                 / STEPS as f64
         })
         .collect();
-    for (m, b) in mean.iter().zip(&bias) {
-        // 30 samples of σ = 0.2: the mean is within 4 standard errors (0.15) of the bias.
-        assert!((m - b).abs() < 0.15, "mean offset {m} for bias {b}");
+    for (j, (m, b)) in mean.iter().zip(&bias).enumerate() {
+        // STEPS samples of σ: the mean is within 4 standard errors of the bias.
+        let sigma = if j < 6 { 0.2 } else { 0.001 };
+        let tolerance = 4.0 * sigma / (STEPS as f64).sqrt();
+        assert!(
+            (m - b).abs() < tolerance,
+            "channel {j}: mean offset {m} for bias {b}"
+        );
     }
-    assert!(bias.iter().any(|b| b.abs() > 0.2));
+    assert!(bias[..6].iter().any(|b| b.abs() > 0.2));
+    assert!(
+        bias[6..].iter().all(|b| b.abs() <= 0.003) && bias[6..].iter().any(|b| b.abs() > 0.001)
+    );
 }
 
 #[test]

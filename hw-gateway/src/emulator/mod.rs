@@ -117,7 +117,7 @@ impl Emulator {
         config.faults.validate().map_err(anyhow::Error::msg)?;
         let nominal_m = config.sim.robot.nominal_rest_length_m();
         let (sim, perturbation) = robot::build(&config)?;
-        let sensors = perturbation.sensors(robot::SENSOR_CHANNELS);
+        let sensors = perturbation.sensors_of(&robot::frame_space());
         let socket = UdpSocket::bind(config.listen)
             .with_context(|| format!("binding the emulated robot to {}", config.listen))?;
         let start_com = sim.com();

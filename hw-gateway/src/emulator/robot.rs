@@ -9,6 +9,7 @@ use super::EmulatorConfig;
 use anyhow::{Context, Result};
 use serde::Deserialize;
 use std::path::Path;
+use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig, SensorModel};
 use tt4_shared::seed::perturbation_seed;
@@ -18,6 +19,12 @@ use tt4_shared::state::{ACTION_DIM, RODS};
 /// Sensor channels of a frame, in the order the bias is drawn: the six IMUs, then the 24
 /// encoders, which is the observation of an `acc6` (first 6) or `acc6+motors` policy.
 pub const SENSOR_CHANNELS: usize = RODS + ACTION_DIM;
+
+/// A frame's readings as an observation space (`acc6+motors`): what its sensor model draws for,
+/// the IMUs with `sensor_*`, the encoders with `encoder_*`.
+pub fn frame_space() -> ObservationSpace {
+    ObservationSpace::parse("acc6+motors").expect("acc6+motors is a known space")
+}
 
 /// The emulated robot's file, laid out as the training config's tables: `[sim.robot]`,
 /// `[sim.sim]`, `[sim.sim.terrain]` and `[randomization]` (alias `[perturbation]`).

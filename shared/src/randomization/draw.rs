@@ -3,12 +3,14 @@
 //!
 //! Streams: the seed keys a ChaCha8 generator; stream 0 draws the robot, stream 1 the sensor
 //! biases, stream 2 the per-step sensor noise. Every uniform is drawn whether its range is zero
-//! or not, in a fixed order, so switching one range on never changes the draws of another, and a
-//! bias vector for d channels is the first d of a longer one (the emulator's 30 channels, IMUs
-//! then encoders, are exactly what an `acc6` or `acc6+motors` policy sees).
+//! or not, in a fixed order, so switching one range on never changes the draws of another, and
+//! the biases of d sensed channels are the first d of a longer draw (the emulator's 30 channels,
+//! IMUs then encoders, are exactly what an `acc6` or `acc6+motors` policy sees). Each sensed
+//! channel's bias is its uniform draw times its kind's bound: `encoder_bias_m` for the encoders
+//! (the `motors` block), `sensor_bias` for every other sensor.
 
 use super::RandomizationConfig;
-use crate::obs::ObservationSpace;
+use crate::obs::{ObservationSpace, Sensed};
 use crate::sim::Simulator;
 use crate::state::{CABLES, RODS};
 use rand::{Rng, SeedableRng};
@@ -43,6 +45,9 @@ pub struct Perturbation {
     /// [`Perturbation::sensor_bias`].
     pub sensor_noise_std: f64,
     pub sensor_bias_bound: f64,
+    /// Encoder noise std and bias bound (m).
+    pub encoder_noise_std_m: f64,
+    pub encoder_bias_bound_m: f64,
     /// Settling time after a change of statics (s).
     pub settle_s: f64,
 }
@@ -84,6 +89,8 @@ impl Perturbation {
             latency_ms,
             sensor_noise_std: config.sensor_noise_std,
             sensor_bias_bound: config.sensor_bias,
+            encoder_noise_std_m: config.encoder_noise_std_m,
+            encoder_bias_bound_m: config.encoder_bias_m,
             settle_s: config.settle_s,
         }
     }
@@ -127,34 +134,49 @@ impl Perturbation {
         sim
     }
 
-    /// The constant bias of each of `dim` observation channels.
+    /// The biases of `dim` channels of the robot's sensors other than its encoders (the IMUs:
+    /// the first `dim` of [`Perturbation::sensors_of`]'s for an `acc6…` space).
     pub fn sensor_bias(&self, dim: usize) -> Vec<f64> {
+        self.biases(&vec![Sensed::Other; dim])
+    }
+
+    /// Each channel's bias: its uniform draw, in channel order, times its kind's bound.
+    fn biases(&self, kinds: &[Sensed]) -> Vec<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(BIAS_STREAM);
-        (0..dim)
-            .map(|_| symmetric(&mut rng, self.sensor_bias_bound))
+        kinds
+            .iter()
+            .map(|kind| symmetric(&mut rng, self.bias_bound(*kind)))
             .collect()
     }
 
-    /// The sensor model of `dim` channels, every one read by a sensor (the emulated robot's).
-    pub fn sensors(&self, dim: usize) -> SensorModel {
-        self.sensors_on((0..dim).collect())
+    fn bias_bound(&self, kind: Sensed) -> f64 {
+        match kind {
+            Sensed::Encoder => self.encoder_bias_bound_m,
+            Sensed::Other => self.sensor_bias_bound,
+        }
     }
 
-    /// The sensor model of one rollout observing `obs`: bias and noise on the channels a sensor
-    /// reads ([`ObservationSpace::sensed_channels`]), drawn for them in order, so that
-    /// `acc6+command` sees the bias of the robot's six IMUs and its command is exact.
+    fn noise_std(&self, kind: Sensed) -> f64 {
+        match kind {
+            Sensed::Encoder => self.encoder_noise_std_m,
+            Sensed::Other => self.sensor_noise_std,
+        }
+    }
+
+    /// The sensor model of one rollout observing `obs` (or of the emulated robot's frame,
+    /// `acc6+motors`): bias and noise on the channels a sensor reads
+    /// ([`ObservationSpace::sensed_channels`]), drawn for them in order, so that `acc6+command`
+    /// sees the bias of the robot's six IMUs and its command is exact.
     pub fn sensors_of(&self, obs: &ObservationSpace) -> SensorModel {
-        self.sensors_on(obs.sensed_channels())
-    }
-
-    fn sensors_on(&self, channels: Vec<usize>) -> SensorModel {
+        let sensed = obs.sensed_channels();
+        let kinds: Vec<Sensed> = sensed.iter().map(|c| c.1).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(NOISE_STREAM);
         SensorModel {
-            bias: self.sensor_bias(channels.len()),
-            channels,
-            noise_std: self.sensor_noise_std,
+            bias: self.biases(&kinds),
+            noise_std: kinds.iter().map(|&k| self.noise_std(k)).collect(),
+            channels: sensed.iter().map(|c| c.0).collect(),
             rng,
         }
     }
@@ -165,11 +187,11 @@ impl Perturbation {
 /// and without it.
 #[derive(Clone, Debug)]
 pub struct SensorModel {
-    /// Bias of each sensed channel, in the order of `channels`.
+    /// Bias and noise std of each sensed channel, in the order of `channels`.
     bias: Vec<f64>,
+    noise_std: Vec<f64>,
     /// The observation entries a sensor reads (increasing).
     channels: Vec<usize>,
-    noise_std: f64,
     rng: ChaCha8Rng,
 }
 
@@ -181,11 +203,9 @@ impl SensorModel {
                 *v += b;
             }
         }
-        if self.noise_std > 0.0 {
-            for &c in &self.channels {
-                if let Some(v) = o.get_mut(c) {
-                    *v += self.noise_std * self.rng.sample::<f64, _>(StandardNormal);
-                }
+        for (&c, &std) in self.channels.iter().zip(&self.noise_std) {
+            if let Some(v) = o.get_mut(c).filter(|_| std > 0.0) {
+                *v += std * self.rng.sample::<f64, _>(StandardNormal);
             }
         }
     }
@@ -209,6 +229,8 @@ mod tests {
             damping: 0.5,
             sensor_noise_std: 0.1,
             sensor_bias: 0.2,
+            encoder_noise_std_m: 0.001,
+            encoder_bias_m: 0.002,
             latency_ms: [20.0, 80.0],
             settle_s: 1.0,
         }
@@ -258,13 +280,15 @@ mod tests {
         assert_eq!(p.sensor_bias(6), p.sensor_bias(30)[..6].to_vec());
     }
 
-    /// The command the gateway sent is known exactly: no bias or noise on the `command` block,
-    /// and the sensed channels get the robot's biases in the emulator's order (IMUs, encoders).
+    /// The command the gateway sent is known exactly: no bias or noise on the `command` block.
+    /// The sensed channels draw in order, so they are the emulator's frame channels (IMUs, then
+    /// encoders), the IMUs bounded by `sensor_bias` and the encoders by `encoder_bias_m`.
     #[test]
-    fn sensor_bias_and_noise_skip_the_command_block() {
+    fn sensor_bias_and_noise_skip_the_command_block_and_bound_encoders_apart() {
         let c = RandomizationConfig {
             sensor_bias: 0.2,
             sensor_noise_std: 0.1,
+            encoder_bias_m: 0.002,
             ..Default::default()
         };
         let p = Perturbation::draw(&c, 5);
@@ -276,18 +300,12 @@ mod tests {
             "command corrupted: {o:?}"
         );
         assert!(o[..6].iter().chain(&o[30..]).all(|&v| v != 0.0));
-        // Without noise the sensed channels carry exactly the emulator's 30 biases.
-        let p = Perturbation::draw(
-            &RandomizationConfig {
-                sensor_noise_std: 0.0,
-                ..c
-            },
-            5,
-        );
-        let mut o = vec![0.0; space.dim()];
-        p.sensors_of(&space).corrupt(&mut o);
-        let sensed: Vec<f64> = o[..6].iter().chain(&o[30..]).copied().collect();
-        assert_eq!(sensed, p.sensor_bias(30));
+        // No noise on the encoders: each reads its bias, within ± 2 mm.
+        assert!(o[30..].iter().all(|&v| v.abs() <= 0.002), "{:?}", &o[30..]);
+        assert!(o[..6].iter().any(|&v| v.abs() > 0.01));
+        let frame = ObservationSpace::parse("acc6+motors").unwrap();
+        assert_eq!(p.sensors_of(&space).bias(), p.sensors_of(&frame).bias());
+        assert_eq!(p.sensors_of(&frame).bias()[..6], p.sensor_bias(6)[..]);
     }
 
     #[test]
@@ -304,13 +322,14 @@ mod tests {
         assert!(!p.changes_statics());
         assert!(p.sensor_bias(12).iter().all(|&b| b == 0.0));
         let mut o = [1.5; 12];
-        p.sensors(12).corrupt(&mut o);
+        let acc12 = ObservationSpace::parse("acc12").unwrap();
+        p.sensors_of(&acc12).corrupt(&mut o);
         assert_eq!(o, [1.5; 12]);
     }
 
     #[test]
     fn bad_ranges_are_rejected_naming_the_field() {
-        let cases: [(RandomizationConfig, &str); 7] = [
+        let cases: [(RandomizationConfig, &str); 8] = [
             (
                 RandomizationConfig {
                     motor_spread: -0.1,
@@ -352,6 +371,13 @@ mod tests {
                     ..Default::default()
                 },
                 "randomization.sensor_noise_std = -1",
+            ),
+            (
+                RandomizationConfig {
+                    encoder_bias_m: -0.001,
+                    ..Default::default()
+                },
+                "randomization.encoder_bias_m = -0.001",
             ),
             (
                 RandomizationConfig {

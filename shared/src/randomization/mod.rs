@@ -16,8 +16,10 @@
 //! | `friction` [lo, hi] | μ ~ U[lo, hi] | every collider's friction (rod–ground μ) |
 //! | `stiffness` K | U[1 − K, 1 + K] · k, all cables | cable law |
 //! | `damping` C | U[1 − C, 1 + C] · c, all cables | cable law |
-//! | `sensor_bias` B | b_j ~ U[−B, B] per observation channel | added to every observation |
-//! | `sensor_noise_std` σ | (fixed) | N(0, σ²) added per channel and step, own stream |
+//! | `sensor_bias` B | b_j ~ U[−B, B] per sensed channel but the encoders | added to the reading |
+//! | `sensor_noise_std` σ | (fixed) | N(0, σ²) added per such channel and step, own stream |
+//! | `encoder_bias_m` B_e | b_j ~ U[−B_e, B_e] per encoder (`motors` channel) | added to the reading |
+//! | `encoder_noise_std_m` σ_e | (fixed) | N(0, σ_e²) per encoder and step, own stream |
 //! | `latency_ms` [lo, hi] | d ~ U[lo, hi] | command from o_t applied d later, in physics steps |
 //!
 //! Submodule `draw`: [`Perturbation`], its draw and application, and [`SensorModel`].
@@ -56,10 +58,15 @@ pub struct RandomizationConfig {
     pub stiffness: f64,
     /// ± fraction of the cable damping c (one factor for all cables), in [0, 1].
     pub damping: f64,
-    /// Std of Gaussian noise added to every observation channel at every step (observation units).
+    /// Std of Gaussian noise added at every step to every sensed channel but the encoders
+    /// (observation units: m/s² for the IMUs).
     pub sensor_noise_std: f64,
-    /// Each observation channel is offset by a constant bias drawn in ± this (observation units).
+    /// Each of those channels is offset by a constant bias drawn in ± this (observation units).
     pub sensor_bias: f64,
+    /// Std of Gaussian noise added to every encoder reading (`motors` channel) at every step (m).
+    pub encoder_noise_std_m: f64,
+    /// Each encoder reading is offset by a constant bias drawn in ± this (m).
+    pub encoder_bias_m: f64,
     /// Range [min, max] of the control delay (ms): the command computed from the observation at
     /// control step t is applied this much later, at physics-step resolution.
     pub latency_ms: [f64; 2],
@@ -79,6 +86,8 @@ impl Default for RandomizationConfig {
             damping: 0.0,
             sensor_noise_std: 0.0,
             sensor_bias: 0.0,
+            encoder_noise_std_m: 0.0,
+            encoder_bias_m: 0.0,
             latency_ms: [0.0, 0.0],
             // A 5 % asymmetry moves rest lengths by up to 3 cm. After 1 s the largest node speed
             // is ≤ 0.1 m/s at 2 % (≤ 0.17 at 5 %), after 2 s ≤ 0.04 (≤ 0.07), against 0.02–0.04
@@ -130,6 +139,8 @@ impl RandomizationConfig {
             && self.damping == 0.0
             && self.sensor_noise_std == 0.0
             && self.sensor_bias == 0.0
+            && self.encoder_noise_std_m == 0.0
+            && self.encoder_bias_m == 0.0
             && self.latency_ms == [0.0, 0.0]
     }
 
@@ -145,6 +156,8 @@ impl RandomizationConfig {
             && self.damping == 0.0
             && self.sensor_noise_std == 0.0
             && self.sensor_bias == 0.0
+            && self.encoder_noise_std_m == 0.0
+            && self.encoder_bias_m == 0.0
             && fixed(self.latency_ms)
     }
 
@@ -171,6 +184,18 @@ impl RandomizationConfig {
             f64::MAX,
         )?;
         within("randomization.sensor_bias", self.sensor_bias, 0.0, f64::MAX)?;
+        within(
+            "randomization.encoder_noise_std_m",
+            self.encoder_noise_std_m,
+            0.0,
+            f64::MAX,
+        )?;
+        within(
+            "randomization.encoder_bias_m",
+            self.encoder_bias_m,
+            0.0,
+            f64::MAX,
+        )?;
         range(
             "randomization.latency_ms",
             self.latency_ms,
