@@ -1,6 +1,6 @@
 //! The cable calibration on an emulated robot, as real processes on loopback: `gateway
 //! --controller rest` reads the robot at rest on each closed face, `calibrate` estimates its cable
-//! offsets, and `gateway --calibration` drives it with the corrected commands.
+//! offsets and IMU biases, and `gateway --calibration` drives it with the corrected commands.
 
 use std::path::Path;
 use std::process::Command;
@@ -16,8 +16,9 @@ mod common;
 
 use common::{EXE, assert_ok, gateway_on_emulator};
 
-/// `emulate-robot` with 5 % cable offsets (seed 3) on `base`, ten times faster than real time,
-/// beside one `gateway` run with `gateway_args`: the gateway's output.
+/// `emulate-robot` with 5 % cable offsets and IMU biases of up to ±0.3 m/s² (seed 3) on `base`,
+/// ten times faster than real time, beside one `gateway` run with `gateway_args`: the gateway's
+/// output.
 fn on_emulated_robot(dir: &Path, base: usize, gateway_args: &[&str]) -> std::process::Output {
     on_emulated_robot_for(dir, base, 5.0, gateway_args).0
 }
@@ -30,8 +31,8 @@ fn on_emulated_robot_for(
     seconds: f64,
     gateway_args: &[&str],
 ) -> (std::process::Output, serde_json::Value) {
-    let config = dir.join("hw.toml");
-    let config = config.to_str().unwrap();
+    let (config, robot) = (dir.join("hw.toml"), dir.join("robot.toml"));
+    let (config, robot) = (config.to_str().unwrap(), robot.to_str().unwrap());
     let (base, seconds) = (base.to_string(), seconds.to_string());
     let emulator = [
         "--asymmetry",
@@ -46,7 +47,7 @@ fn on_emulated_robot_for(
         &seconds,
         "--json",
         "--config",
-        config,
+        robot,
     ];
     let gateway = [&["--period-ms", "10", "--config", config], gateway_args].concat();
     let (out, robot) = gateway_on_emulator(&emulator, &gateway);
@@ -58,11 +59,10 @@ fn on_emulated_robot_for(
 fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
-    std::fs::write(
-        dir.join("hw.toml"),
-        "[sim.robot]\nrest_length_min_m = 0.50\nrest_length_max_m = 0.66\n",
-    )
-    .unwrap();
+    let window = "[sim.robot]\nrest_length_min_m = 0.50\nrest_length_max_m = 0.66\n";
+    std::fs::write(dir.join("hw.toml"), window).unwrap();
+    let imu_bias = "\n[randomization]\nsensor_bias = 0.3\n";
+    std::fs::write(dir.join("robot.toml"), format!("{window}{imu_bias}")).unwrap();
     let readings = dir.join("readings.json");
     let readings_arg = readings.to_str().unwrap();
     for face in CLOSED_FACES {
@@ -126,10 +126,15 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
     // The emulator's robot, drawn as it draws it.
     let ranges = RandomizationConfig {
         asymmetry: 0.05,
+        sensor_bias: 0.3,
         ..Default::default()
     };
     let l0 = TrainConfig::default().sim.robot.nominal_rest_length_m();
-    let truth = Perturbation::draw(&ranges, perturbation_seed(3)).rest_offsets_m(l0);
+    let robot = Perturbation::draw(&ranges, perturbation_seed(3));
+    let truth = robot.rest_offsets_m(l0);
+    for (e, t) in estimate.imu_bias_m_per_s2.iter().zip(robot.sensor_bias(6)) {
+        assert!((e - t).abs() < 0.05, "IMU bias {e} m/s² estimated for {t}");
+    }
     let size = Calibration::none().asymmetry_error_m(&truth);
     let error = estimate.asymmetry_error_m(&truth);
     println!(
@@ -137,13 +142,37 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         1e3 * size,
         1e3 * error
     );
-    // Offsets of 18.3 mm RMS, estimated within 0.8 mm on 2026-12-16 (with the six IMU biases, the
-    // default; 0.7 mm fitting the offsets alone). The emulator settles on
-    // its own schedule (its draw's settle, then cycles) rather than the model's, and frames may
-    // be late under load: allow 15 % of the offsets (2.7 mm).
+    // Offsets of 18.3 mm RMS, estimated within 0.8 mm on 2026-12-16 with the six IMU biases
+    // (the default). The emulator settles on its own schedule (its draw's settle, then cycles)
+    // rather than the model's, and frames may be late under load: allow 15 % of the offsets
+    // (2.7 mm).
     assert!(
         error < 0.15 * size,
         "error {error} m for offsets of {size} m"
+    );
+    // Fitted alone, the offsets take the biases for tilt (6.4 mm off on 2026-12-16).
+    let alone = dir.join("offsets-only.json");
+    let out = Command::new(EXE)
+        .args([
+            "calibrate",
+            "--offsets-only",
+            "--readings",
+            readings_arg,
+            "--out",
+        ])
+        .arg(&alone)
+        .arg("--config")
+        .arg(dir.join("hw.toml"))
+        .output()
+        .unwrap();
+    assert_ok(&out, "calibrate --offsets-only");
+    let alone: Calibration =
+        serde_json::from_str(&std::fs::read_to_string(&alone).unwrap()).unwrap();
+    let alone = alone.asymmetry_error_m(&truth);
+    println!("offsets alone: within {:.2} mm", 1e3 * alone);
+    assert!(
+        alone > 2.0 * error,
+        "{alone} m alone against {error} m with the biases"
     );
 
     let policy =
