@@ -102,18 +102,26 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
     assert!(String::from_utf8_lossy(&wrong.stderr).contains("rests on face 0"));
     assert_eq!(std::fs::read(&readings).unwrap(), before);
 
+    // `calibrate` on the readings with `extra` flags, into `out`: its stdout and the file read.
+    let calibrate = |extra: &[&str], out: &Path| -> (String, Calibration) {
+        let run = Command::new(EXE)
+            .arg("calibrate")
+            .args(extra)
+            .args(["--readings", readings_arg, "--out"])
+            .arg(out)
+            .arg("--config")
+            .arg(dir.join("hw.toml"))
+            .output()
+            .unwrap();
+        assert_ok(&run, "calibrate");
+        let file = std::fs::read_to_string(out).unwrap();
+        let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+        (stdout, serde_json::from_str(&file).unwrap())
+    };
     let cal = dir.join("calibration.json");
-    let out = Command::new(EXE)
-        .args(["calibrate", "--readings", readings_arg, "--out"])
-        .arg(&cal)
-        .arg("--config")
-        .arg(dir.join("hw.toml"))
-        .output()
-        .unwrap();
-    assert_ok(&out, "calibrate");
+    let (stdout, estimate) = calibrate(&[], &cal);
     // The emulated robot is the model with offsets: they explain its readings to about their
     // noise (the emulator adds none; the link carries f32).
-    let stdout = String::from_utf8_lossy(&out.stdout);
     let residual: f64 = stdout
         .split("fitted to ")
         .nth(1)
@@ -121,8 +129,6 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no residual in {stdout:?}"));
     assert!(residual < 0.05, "{stdout}");
-    let estimate: Calibration =
-        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     // The emulator's robot, drawn as it draws it.
     let ranges = RandomizationConfig {
         asymmetry: 0.05,
@@ -151,23 +157,7 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         "error {error} m for offsets of {size} m"
     );
     // Fitted alone, the offsets take the biases for tilt (6.4 mm off on 2026-12-16).
-    let alone = dir.join("offsets-only.json");
-    let out = Command::new(EXE)
-        .args([
-            "calibrate",
-            "--offsets-only",
-            "--readings",
-            readings_arg,
-            "--out",
-        ])
-        .arg(&alone)
-        .arg("--config")
-        .arg(dir.join("hw.toml"))
-        .output()
-        .unwrap();
-    assert_ok(&out, "calibrate --offsets-only");
-    let alone: Calibration =
-        serde_json::from_str(&std::fs::read_to_string(&alone).unwrap()).unwrap();
+    let (_, alone) = calibrate(&["--offsets-only"], &dir.join("offsets-only.json"));
     let alone = alone.asymmetry_error_m(&truth);
     println!("offsets alone: within {:.2} mm", 1e3 * alone);
     assert!(
