@@ -42,18 +42,6 @@ pub fn training_costs(run_dir: &RunDir) -> Result<Vec<(usize, f64)>> {
         .collect())
 }
 
-/// The robot the baselines run on: the training robot with at least the nominal TT-4 model's
-/// rest-length window (0.01–0.70 m). The hand gait rolls by contracting one cable to the window's
-/// lower end; with the hardware's 0.50 m it does not tip the robot at all (0.06 m in 60 s), so a
-/// ratio against it there would say nothing.
-pub(crate) fn baseline_sim(sim: &SimConfig) -> SimConfig {
-    let nominal = tt4_shared::params::RobotParams::tt4_nominal();
-    let mut s = sim.clone();
-    s.robot.rest_length_min_m = s.robot.rest_length_min_m.min(nominal.rest_length_min_m);
-    s.robot.rest_length_max_m = s.robot.rest_length_max_m.max(nominal.rest_length_max_m);
-    s
-}
-
 /// Evaluates the run's policy and the baselines and writes every result file. Returns a summary.
 pub fn evaluate_and_write(
     run_dir: &RunDir,
@@ -68,7 +56,7 @@ pub fn evaluate_and_write(
         seconds,
         config.seed,
     )?;
-    let baselines = baseline_sim(sim);
+    let baselines = sim.for_baselines();
     let hand = eval::evaluate(&ControllerSpec::Hand, &baselines, seconds, config.seed)?;
     let lqr = eval::evaluate(&ControllerSpec::Lqr, &baselines, seconds, config.seed)?;
     let results = Results {

@@ -8,19 +8,14 @@ use tt4_shared::controller::hand::HandEngineered;
 use tt4_shared::evaluation::heading_cost;
 use tt4_shared::geometry::BELT;
 use tt4_shared::obs::ObservationSpace;
-use tt4_shared::params::{RobotParams, SimConfig};
+use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
 use tt4_shared::rollout::{self, RolloutOptions};
 use tt4_shared::seed::rollout_rng;
 use tt4_shared::sim::Simulator;
 
 fn main() {
-    let mut config = SimConfig::default();
-    let nominal = RobotParams::tt4_nominal();
-    config.robot.rest_length_min_m = nominal.rest_length_min_m;
-    config.robot.rest_length_max_m = nominal
-        .rest_length_max_m
-        .max(config.robot.rest_length_max_m);
+    let config = SimConfig::default().for_baselines();
     let steps = (60.0 / config.sim.control_period_s).round() as usize;
     let obs = ObservationSpace::parse("acc6").expect("acc6 is a known space");
     println!("delay (ms) | distance (m) | faces rolled");

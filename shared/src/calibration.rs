@@ -121,7 +121,18 @@ pub struct Calibrated<C> {
     pub calibration: Calibration,
     pub space: ObservationSpace,
     /// The corrected readings (reused across steps).
-    pub corrected: Vec<f64>,
+    corrected: Vec<f64>,
+}
+
+impl<C> Calibrated<C> {
+    pub fn new(inner: C, calibration: Calibration, space: ObservationSpace) -> Self {
+        Self {
+            corrected: Vec::with_capacity(space.dim()),
+            inner,
+            calibration,
+            space,
+        }
+    }
 }
 
 impl<C: Controller> Controller for Calibrated<C> {

@@ -81,12 +81,7 @@ pub fn policy_on_robot(
     let mut sim = perturbation.build(&Simulator::settled_on(config, base)?);
     let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
     let mut controller: Box<dyn Controller> = match &deployment.calibration {
-        Some(c) => Box::new(Calibrated {
-            inner: acting,
-            calibration: c.clone(),
-            space: obs.clone(),
-            corrected: Vec::with_capacity(obs.dim()),
-        }),
+        Some(c) => Box::new(Calibrated::new(acting, c.clone(), obs.clone())),
         None => Box::new(acting),
     };
     let steps = (seconds / config.sim.control_period_s).round() as usize;

@@ -230,6 +230,18 @@ pub(crate) fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
 }
 
 impl SimConfig {
+    /// The robot the baselines run on: this one with at least the nominal TT-4 model's
+    /// rest-length window (0.01–0.70 m). The hand gait rolls by contracting one cable to the
+    /// window's lower end; with the hardware's 0.50 m it does not tip the robot at all (0.06 m in
+    /// 60 s), so a ratio against it there would say nothing.
+    pub fn for_baselines(&self) -> SimConfig {
+        let nominal = RobotParams::tt4_nominal();
+        let mut s = self.clone();
+        s.robot.rest_length_min_m = s.robot.rest_length_min_m.min(nominal.rest_length_min_m);
+        s.robot.rest_length_max_m = s.robot.rest_length_max_m.max(nominal.rest_length_max_m);
+        s
+    }
+
     /// Checks every parameter: the range of each ([`bounds`]), then those that depend on
     /// another; the first impossible one is reported.
     pub fn validate(&self) -> Result<(), ParamError> {

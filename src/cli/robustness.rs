@@ -311,7 +311,7 @@ pub(crate) fn study_on(
         calibration_noise: a.calibrate.then_some(a.calibration_noise),
         hand_gait_m: crate::eval::evaluate(
             &crate::eval::ControllerSpec::Hand,
-            &crate::results::baseline_sim(sim),
+            &sim.for_baselines(),
             a.seconds,
             a.seed,
         )?

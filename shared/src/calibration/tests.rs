@@ -139,12 +139,7 @@ fn a_calibrated_controller_reads_unbiased_imus() {
     let mut calibration = Calibration::none();
     calibration.imu_bias_m_per_s2 = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
     calibration.rest_offset_m[2] = 0.01;
-    let mut c = Calibrated {
-        inner: Echo(Vec::new()),
-        calibration,
-        corrected: Vec::new(),
-        space,
-    };
+    let mut c = Calibrated::new(Echo(Vec::new()), calibration, space);
     let o = [1.0; 30];
     let mut u = [0.0; CABLES];
     c.act(0, &[], &o, &[], &mut u);
