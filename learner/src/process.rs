@@ -104,7 +104,7 @@ pub fn run(
             );
         }
     }
-    let mut last_roster = members.roster();
+    let mut last_roster = members.deal();
     let started = Instant::now();
     let mut env_steps = log.env_steps_offset;
     // Sequence numbers must grow across resumes too: start from the wall clock.
@@ -158,8 +158,8 @@ pub fn run(
                 slots[m].resize_with(req.samples.end, || Slot::Empty);
             }
             members.update()?;
-            let mut roster = members.roster();
-            let left = last_roster.without(roster);
+            let left = members.lost_since(last_roster);
+            let mut roster = members.deal();
             if !left.is_empty() {
                 warn!(
                     iteration = k,
@@ -235,7 +235,7 @@ pub fn run(
                     let mut short: Vec<usize> = owed.iter().map(|&(m, _)| m).collect();
                     short.sort_unstable();
                     short.dedup();
-                    roster = members.roster();
+                    roster = members.deal();
                     reassigned += owed.len();
                     warn!(
                         iteration = k,

@@ -17,6 +17,9 @@ use tt4_shared::ipc::{
 pub struct Members {
     local: Roster,
     latest: Membership,
+    /// Remote workers that some membership since the last [`Members::deal`] went without:
+    /// a host lost and back with the same ids before the learner looked still counts as lost.
+    departed: Roster,
     subscriber: MembershipSubscriber,
 }
 
@@ -26,26 +29,38 @@ impl Members {
         Ok(Self {
             local,
             latest: Membership::default(),
+            departed: Roster::default(),
             subscriber: MembershipSubscriber::new(node, domain)?,
         })
     }
 
-    /// Takes in membership changes announced since the last call.
+    /// Takes in every membership change announced since the last call.
     pub fn update(&mut self) -> Result<(), IpcError> {
-        if let Some(m) = self.subscriber.receive_latest()? {
+        while let Some(m) = self.subscriber.receive()? {
+            self.departed = self
+                .departed
+                .union(Roster(self.latest.remote).without(Roster(m.remote)));
             self.latest = m;
         }
         Ok(())
     }
 
-    /// The workers a round starts on now.
+    /// The workers connected now.
     pub fn roster(&self) -> Roster {
         self.local.union(Roster(self.latest.remote))
     }
 
-    /// Members of `roster` that have left since it was dealt.
+    /// The roster a round (or a round's reassignment) is dealt over: the workers connected now.
+    /// Departures before it are forgotten: [`Members::lost_since`] counts those after it.
+    pub fn deal(&mut self) -> Roster {
+        self.departed = Roster::default();
+        self.roster()
+    }
+
+    /// Members of `roster` that have left since the last [`Members::deal`], or are gone now.
     pub fn lost_since(&self, roster: Roster) -> Roster {
-        roster.without(self.roster())
+        let gone = roster.without(self.roster());
+        gone.union(Roster(roster.0 & self.departed.0))
     }
 
     /// Joined hosts lost since the bridge started.
@@ -57,5 +72,58 @@ impl Members {
 impl Wakeable for Members {
     fn listener(&self) -> &iceoryx2::port::listener::Listener<IpcService> {
         self.subscriber.listener()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tt4_shared::ipc::MembershipPublisher;
+
+    #[test]
+    fn a_host_lost_and_back_on_the_same_ids_before_the_learner_looks_counts_as_lost() {
+        let domain = RunDomain::isolated("members");
+        {
+            let node = domain.create_node("learner").unwrap();
+            let bridge = MembershipPublisher::new(&node, &domain).unwrap();
+            let mut members = Members::new(&node, &domain, Roster::range(0, 1)).unwrap();
+            let remote = Roster::range(1, 2).0;
+            let joined = Membership {
+                seq: 1,
+                remote,
+                hosts_joined: 1,
+                ..Membership::default()
+            };
+            bridge.send(&joined).unwrap();
+            members.update().unwrap();
+            let dealt = members.deal();
+            assert_eq!(dealt, Roster::range(0, 3));
+            assert!(members.lost_since(dealt).is_empty());
+            // Lost, then back with the same ids, both announced before the next update.
+            let lost = Membership {
+                seq: 2,
+                remote: 0,
+                hosts_lost: 1,
+                ..joined
+            };
+            let back = Membership {
+                seq: 3,
+                remote,
+                hosts_joined: 2,
+                ..lost
+            };
+            bridge.send(&lost).unwrap();
+            bridge.send(&back).unwrap();
+            members.update().unwrap();
+            assert_eq!(members.roster(), dealt);
+            assert_eq!(members.lost_since(dealt), Roster::range(1, 2));
+            assert_eq!(members.hosts_lost(), 1);
+            // Dealt again, the departure is handled: nothing is lost since.
+            let again = members.deal();
+            assert_eq!(again, dealt);
+            assert!(members.lost_since(again).is_empty());
+        }
+        // SAFETY: the domain is private to this test and its node is gone.
+        unsafe { domain.remove_node_counter() };
     }
 }

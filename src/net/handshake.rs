@@ -121,9 +121,14 @@ pub fn check(request: &JoinRequest, run: &RunManifest) -> Result<(), String> {
     Ok(())
 }
 
-/// The lowest `count` consecutive free worker ids (below 64) outside `taken`.
-pub fn free_ids(taken: Roster, count: usize) -> Option<usize> {
-    (0..=MAX_WORKERS.checked_sub(count)?)
+/// The first `count` consecutive free worker ids (below 64) outside `taken`, searched from
+/// `from` on and then from 0: dealing ids round the range keeps a lost host's ids out of use
+/// until the others have had their turn, so a host that comes back at once gets new ids and
+/// the learner sees its old workers as gone, whenever it next looks.
+pub fn free_ids(taken: Roster, count: usize, from: usize) -> Option<usize> {
+    let last = MAX_WORKERS.checked_sub(count)?;
+    (from.min(last + 1)..=last)
+        .chain(0..from.min(last + 1))
         .find(|&first| Roster::range(first, count).0 & taken.0 == 0)
 }
 
@@ -180,10 +185,16 @@ mod tests {
     }
 
     #[test]
-    fn worker_ids_are_dealt_from_the_lowest_free_range() {
-        assert_eq!(free_ids(Roster::range(0, 1), 2), Some(1));
-        assert_eq!(free_ids(Roster(0b1011), 2), Some(4));
-        assert_eq!(free_ids(Roster::range(0, 63), 2), None);
-        assert_eq!(free_ids(Roster::range(0, 62), 2), Some(62));
+    fn worker_ids_are_dealt_round_the_range() {
+        assert_eq!(free_ids(Roster::range(0, 1), 2, 0), Some(1));
+        assert_eq!(free_ids(Roster(0b1011), 2, 0), Some(4));
+        assert_eq!(free_ids(Roster::range(0, 63), 2, 0), None);
+        assert_eq!(free_ids(Roster::range(0, 62), 2, 0), Some(62));
+        // Round the range: ids 1-2 were just freed, the next host gets 3-4 ...
+        assert_eq!(free_ids(Roster::range(0, 1), 2, 3), Some(3));
+        // ... and the search wraps to the freed ids once the top is taken.
+        let top = Roster::range(0, 1).union(Roster::range(3, 61));
+        assert_eq!(free_ids(top, 2, 62), Some(1));
+        assert_eq!(free_ids(Roster::range(0, 1), 2, 64), Some(1));
     }
 }

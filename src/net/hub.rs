@@ -245,6 +245,7 @@ fn admit(
     let hash = handshake::config_hash(&run.config);
     let mut hosts: BTreeMap<u32, Host> = BTreeMap::new();
     let mut next_id = 1u32;
+    let mut next_worker_id = 0usize;
     let mut membership = Membership::default();
     members.send(&membership)?;
     while !stop.load(Ordering::SeqCst) && !supervisor_gone() {
@@ -258,8 +259,9 @@ fn admit(
                 .fold(run.local_workers(), |t, h| t.union(h.workers));
             let reply = match request.and_then(|r| {
                 handshake::check(&r, run)?;
-                let first = handshake::free_ids(taken, r.workers)
+                let first = handshake::free_ids(taken, r.workers, next_worker_id)
                     .ok_or_else(|| format!("no {} free worker ids left (of 64)", r.workers))?;
+                next_worker_id = first + r.workers;
                 Ok((r, first))
             }) {
                 Ok((r, first)) => {

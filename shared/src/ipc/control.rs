@@ -445,13 +445,10 @@ impl MembershipSubscriber {
         receiver(node, domain, MEMBERSHIP, true).map(Self)
     }
 
-    /// The newest membership received since the last call, if any.
-    pub fn receive_latest(&self) -> Result<Option<Membership>, IpcError> {
-        let mut latest = None;
-        while let Some(m) = self.0.receive()? {
-            latest = Some(m);
-        }
-        Ok(latest)
+    /// The oldest membership not yet received, if any: every change in order (the learner
+    /// must see a host lost even when the next change brings its workers back).
+    pub fn receive(&self) -> Result<Option<Membership>, IpcError> {
+        self.0.receive()
     }
 }
 
