@@ -28,7 +28,7 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     let json = std::fs::read_to_string(out_dir.join("study-robustness.json")).unwrap();
     let report: serde_json::Value = serde_json::from_str(&json).unwrap();
     let cells = report["cells"].as_array().unwrap();
-    assert_eq!(cells.len(), 13, "{json}");
+    assert_eq!(cells.len(), 14, "{json}");
     let nominal = &cells[0];
     assert_eq!(nominal["name"], "nominal");
     assert_eq!(nominal["mean_share"], 1.0);
@@ -64,7 +64,7 @@ fn the_robustness_study_writes_every_cell_and_resumes() {
     // The nominal robot is its own reference: never below 70 % of itself.
     assert!(md.contains("| 100 % | 0 of 1 |"), "{md}");
     let counted = md.lines().filter(|l| l.ends_with(" of 2 |")).count();
-    assert_eq!(counted, 8, "{md}");
+    assert_eq!(counted, 9, "{md}");
     // Resumed: every cell kept as it was (their wall times too).
     let again = study(&policy, &out_dir, &["--resume"]);
     assert!(again.status.success());
@@ -208,4 +208,50 @@ fn calibrated_robots_record_their_calibration_error() {
     );
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--calibration-noise = -1"));
+}
+
+/// `--calibrate-imu-bias` on robots with biased IMUs: the joint fit recovers the biases and
+/// keeps the offsets (none: the cell's robots are symmetric) near zero, where the offsets
+/// fitted alone explain the biases as tilt; neither study is resumed from the other.
+#[test]
+fn the_imu_biases_are_fitted_with_the_offsets_on_request() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("imu");
+    let run = |extra: &[&str]| deployable_study(&dir, "imu03", extra);
+    let alone = run(&["--calibrate"]);
+    let joint = run(&["--calibrate", "--calibrate-imu-bias", "--resume"]);
+    assert_eq!(alone["imu_bias_fitted"], false);
+    assert_eq!(joint["imu_bias_fitted"], true);
+    let (a, j) = (&alone["cells"][1], &joint["cells"][1]);
+    assert_eq!(j["name"], "IMU bias ±0.3 m/s²");
+    assert!(a.get("imu_bias_error_m_per_s2").is_none(), "{a}");
+    let floats = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let bias_errors = floats(&j["imu_bias_error_m_per_s2"]);
+    assert_eq!(bias_errors.len(), 2);
+    assert!(bias_errors.iter().all(|&e| e < 0.05), "{bias_errors:?}");
+    for (alone_m, joint_m) in floats(&a["calibration_error_m"])
+        .into_iter()
+        .zip(floats(&j["calibration_error_m"]))
+    {
+        assert!(
+            joint_m < 0.5 * alone_m,
+            "offset error {joint_m} m fitted with the biases, {alone_m} m alone"
+        );
+    }
+    assert_ne!(j["per_base_m"], a["per_base_m"]);
+    let md = std::fs::read_to_string(dir.join("study-robustness.md")).unwrap();
+    assert!(md.contains("The six IMU biases are fitted"), "{md}");
+    let unrequested = study(
+        &deployable(),
+        &tmp.path().join("bad"),
+        &["--calibrate-imu-bias"],
+    );
+    assert!(!unrequested.status.success());
+    assert!(String::from_utf8_lossy(&unrequested.stderr).contains("--calibrate"));
 }

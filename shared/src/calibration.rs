@@ -95,6 +95,17 @@ impl Calibration {
         }
     }
 
+    /// RMS over the six IMUs (m/s²) of this estimate's error on the biases `truth_m_per_s2`.
+    pub fn imu_bias_error_m_per_s2(&self, truth_m_per_s2: &[f64]) -> f64 {
+        let sum: f64 = self
+            .imu_bias_m_per_s2
+            .iter()
+            .zip(truth_m_per_s2)
+            .map(|(e, t)| (e - t) * (e - t))
+            .sum();
+        (sum / RODS as f64).sqrt()
+    }
+
     /// The commands that give the physical rest lengths `u` (m), in place.
     pub fn correct(&self, u: &mut [f64]) {
         for (v, o) in u.iter_mut().zip(&self.rest_offset_m) {

@@ -24,6 +24,7 @@ use tt4_shared::randomization::{Perturbation, RandomizationConfig};
 use tt4_shared::rollout::RolloutSummary;
 use tt4_shared::run::{RunDir, write_atomic};
 use tt4_shared::seed::rollout_seed;
+use tt4_shared::state::RODS;
 
 #[derive(Args)]
 pub struct RobustnessArgs {
@@ -57,6 +58,11 @@ pub struct RobustnessArgs {
     /// noise the MDGPS SUPERball simulator injected, young-geng/gps_superball_public).
     #[arg(long, default_value_t = 0.05, requires = "calibrate")]
     pub(crate) calibration_noise: f64,
+    /// --calibrate: fit the six IMUs' biases with the offsets and subtract them from the
+    /// readings the policy sees, as `tt4-cluster calibrate` does on the robot (without it the
+    /// offsets are fitted alone, as `calibrate --offsets-only`).
+    #[arg(long, requires = "calibrate")]
+    pub(crate) calibrate_imu_bias: bool,
     /// Output directory: study-robustness.{json,md,png}.
     #[arg(long, default_value = "study")]
     pub(crate) out: PathBuf,
@@ -65,7 +71,7 @@ pub struct RobustnessArgs {
     pub(crate) resume: bool,
     /// Only these cells, by key (`nominal` is always run: the shares are of it). Keys: nominal,
     /// lat50, lat100, lat200, spread10, spread20, asym2, asym5, mass10, mu05, three, worst,
-    /// asym05;
+    /// asym05, imu03;
     /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
     #[arg(long, value_delimiter = ',')]
     pub(crate) cells: Vec<String>,
@@ -162,6 +168,17 @@ fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
         // Last, because a cell's draws are seeded by its place in the grid: the cells above
         // keep their robots.
         ("asym05", "asymmetry 0.5 %", asymmetry(0.005)),
+        // Accelerometer zero offsets: ±0.3 m/s² (≈ 30 mg) is within the initial tolerance of
+        // common MEMS parts (MPU-6050 product specification: ±50 mg on X and Y). They tilt
+        // every reading the policy and the calibration see.
+        (
+            "imu03",
+            "IMU bias ±0.3 m/s²",
+            RandomizationConfig {
+                sensor_bias: 0.3,
+                ..off()
+            },
+        ),
     ]
 }
 
@@ -184,6 +201,9 @@ pub struct Cell {
     /// `Calibration::asymmetry_error_m`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub calibration_error_m: Vec<f64>,
+    /// `--calibrate-imu-bias`, per draw: RMS error of the six estimated IMU biases (m/s²).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub imu_bias_error_m_per_s2: Vec<f64>,
     pub mean_m: f64,
     pub worst_m: f64,
     /// mean_m and worst_m over the nominal cell's mean.
@@ -206,6 +226,9 @@ pub struct RobustnessReport {
     /// `--calibrate`: the readings' noise (m/s²); None: the robots are not calibrated.
     #[serde(default)]
     pub calibration_noise: Option<f64>,
+    /// `--calibrate-imu-bias`: the calibration fitted the IMUs' biases with the offsets.
+    #[serde(default)]
+    pub imu_bias_fitted: bool,
     /// The hand-engineered gait's distance (m, mean over the bases) in `seconds`, on the same
     /// robot with the nominal rest-length window where it can roll (as `up`'s results): the bar
     /// asks the policy's nominal distance to be ≥ 2.5× this.
@@ -309,6 +332,7 @@ pub(crate) fn study_on(
         seed: a.seed,
         action_noise: a.action_noise,
         calibration_noise: a.calibrate.then_some(a.calibration_noise),
+        imu_bias_fitted: a.calibrate_imu_bias,
         hand_gait_m: crate::eval::evaluate(
             &crate::eval::ControllerSpec::Hand,
             &sim.for_baselines(),
@@ -326,8 +350,12 @@ pub(crate) fn study_on(
         .filter(|r| {
             (&r.policy_sha256, r.draws, r.seconds, r.seed)
                 == (&report.policy_sha256, a.draws, a.seconds, a.seed)
-                && (r.action_noise, r.calibration_noise)
-                    == (report.action_noise, report.calibration_noise)
+                && (r.action_noise, r.calibration_noise, r.imu_bias_fitted)
+                    == (
+                        report.action_noise,
+                        report.calibration_noise,
+                        report.imu_bias_fitted,
+                    )
         });
     let subject = Subject {
         policy: &policy,
@@ -403,7 +431,11 @@ fn run_cell(
                 .map(|c| {
                     let noise_seed = rollout_seed(a.seed, index, k as u64, 1);
                     let readings = c.measure(robot, a.calibration_noise, noise_seed)?;
-                    c.estimate(&readings)
+                    if a.calibrate_imu_bias {
+                        c.estimate_with_imu_bias(&readings)
+                    } else {
+                        c.estimate(&readings)
+                    }
                 })
                 .transpose()
         })
@@ -419,6 +451,15 @@ fn run_cell(
             )
         })
         .collect();
+    let imu_bias_error_m_per_s2 = if a.calibrate_imu_bias {
+        calibrations
+            .iter()
+            .zip(&robots)
+            .filter_map(|(c, r)| Some(c.as_ref()?.imu_bias_error_m_per_s2(&r.sensor_bias(RODS))))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let deployments: Vec<Deployment> = calibrations
         .into_iter()
         .map(|calibration| Deployment {
@@ -465,6 +506,7 @@ fn run_cell(
         worst_share: share(worst_m),
         per_draw_m,
         calibration_error_m,
+        imu_bias_error_m_per_s2,
         mean_m,
         worst_m,
         wall_s: t0.elapsed().as_secs_f64(),
@@ -480,7 +522,11 @@ fn per_draw<T>(summaries: &[RolloutSummary], f: impl Fn(&RolloutSummary) -> T) -
 }
 
 /// How the policy acted, in words.
-pub(crate) fn acting(action_noise: f64, calibration_noise: Option<f64>) -> String {
+pub(crate) fn acting(
+    action_noise: f64,
+    calibration_noise: Option<f64>,
+    imu_bias_fitted: bool,
+) -> String {
     let mut words = if action_noise > 0.0 {
         format!("The policy samples its actions: white noise of {action_noise} σ per step.")
     } else {
@@ -491,6 +537,12 @@ pub(crate) fn acting(action_noise: f64, calibration_noise: Option<f64>) -> Strin
             " Every robot is calibrated first (cable offsets from its readings at rest on the \
              eight closed faces, {noise} m/s² of noise) and the commands corrected by them."
         ));
+        if imu_bias_fitted {
+            words.push_str(
+                " The six IMU biases are fitted with the offsets and subtracted from the \
+                 readings the policy sees.",
+            );
+        }
     }
     words
 }
@@ -506,7 +558,7 @@ fn table(r: &RobustnessReport) -> String {
         r.draws,
         r.seed,
         r.seconds,
-        acting(r.action_noise, r.calibration_noise)
+        acting(r.action_noise, r.calibration_noise, r.imu_bias_fitted)
     );
     let nominal_m = r.nominal_m();
     for c in &r.cells {
@@ -591,7 +643,7 @@ mod tests {
         let keys: Vec<&str> = super::grid().iter().map(|c| c.0).collect();
         let recorded = [
             "nominal", "lat50", "lat100", "lat200", "spread10", "spread20", "asym2", "asym5",
-            "mass10", "mu05", "three", "worst", "asym05",
+            "mass10", "mu05", "three", "worst", "asym05", "imu03",
         ];
         assert_eq!(&keys[..recorded.len()], &recorded[..]);
     }

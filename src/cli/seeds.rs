@@ -43,6 +43,9 @@ pub struct SeedsArgs {
     /// --calibrate: the readings' accelerometer noise (m/s² per control step).
     #[arg(long, default_value_t = 0.05, requires = "calibrate")]
     calibration_noise: f64,
+    /// --calibrate: fit the IMUs' biases too, as `study robustness --calibrate-imu-bias`.
+    #[arg(long, requires = "calibrate")]
+    calibrate_imu_bias: bool,
     /// Robustness cells by key, as `study robustness --cells` (default: the bar's).
     #[arg(long, value_delimiter = ',', default_value = "bar")]
     cells: Vec<String>,
@@ -92,6 +95,7 @@ pub fn study(a: SeedsArgs) -> Result<()> {
             action_noise: a.action_noise,
             calibrate: a.calibrate,
             calibration_noise: a.calibration_noise,
+            calibrate_imu_bias: a.calibrate_imu_bias,
             out: dir,
             resume: a.resume,
             cells: a.cells.clone(),
@@ -158,7 +162,11 @@ fn table(a: &SeedsArgs, rows: &[SeedRow]) -> String {
         a.seeds - 1,
         a.draws,
         a.seconds,
-        robustness::acting(a.action_noise, a.calibrate.then_some(a.calibration_noise))
+        robustness::acting(
+            a.action_noise,
+            a.calibrate.then_some(a.calibration_noise),
+            a.calibrate_imu_bias
+        )
     );
     for n in &names {
         md.push_str(&format!(" {n} |"));
