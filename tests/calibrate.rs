@@ -129,6 +129,43 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no residual in {stdout:?}"));
     assert!(residual < 0.05, "{stdout}");
+    // The gateway recorded each face's frame spread: the readings know their noise.
+    assert!(stdout.contains("their noise 0.0"), "{stdout}");
+    // Two faces' readings swapped: the fit explains nothing, and nothing is written unless
+    // asked for.
+    let mut swapped: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&readings).unwrap()).unwrap();
+    let faces = swapped["faces"].as_array_mut().unwrap();
+    let third = faces[3][2].clone();
+    faces[3][2] = faces[4][2].clone();
+    faces[4][2] = third;
+    let swapped_path = dir.join("swapped.json");
+    std::fs::write(&swapped_path, swapped.to_string()).unwrap();
+    let misfit = |extra: &[&str]| {
+        Command::new(EXE)
+            .arg("calibrate")
+            .args(extra)
+            .arg("--readings")
+            .arg(&swapped_path)
+            .arg("--out")
+            .arg(dir.join("misfit.json"))
+            .arg("--config")
+            .arg(dir.join("hw.toml"))
+            .output()
+            .unwrap()
+    };
+    let refused = misfit(&[]);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("swapped.json") && stderr.contains("explains nothing"),
+        "{stderr}"
+    );
+    assert!(!dir.join("misfit.json").exists());
+    let forced = misfit(&["--accept-residual"]);
+    assert_ok(&forced, "calibrate --accept-residual");
+    assert!(String::from_utf8_lossy(&forced.stderr).contains("warning:"));
+    assert!(dir.join("misfit.json").exists());
     // The emulator's robot, drawn as it draws it.
     let ranges = RandomizationConfig {
         asymmetry: 0.05,

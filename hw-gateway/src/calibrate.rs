@@ -14,7 +14,7 @@ use crate::protocol::SensorFrame;
 use crate::sensing::FaceSignatures;
 use anyhow::{Result, bail};
 use std::sync::{Arc, Mutex};
-use tt4_shared::calibration::{self, Calibration, StaticReadings};
+use tt4_shared::calibration::{self, Calibration, FrameAverage, StaticReadings};
 use tt4_shared::geometry::CLOSED_FACES;
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
@@ -70,7 +70,8 @@ impl Pilot for RestPilot {
 }
 
 /// `readings` with the face `face` read from `frames` (their last [`calibration::HOLD_STEPS`]
-/// averaged), replacing an earlier reading of that face; faces kept in [`CLOSED_FACES`] order.
+/// averaged, their spread kept as the readings' noise), replacing an earlier reading of that
+/// face; the face the robot rests on, by its gravity signature.
 pub fn add_face(
     readings: &mut StaticReadings,
     sim: &SimConfig,
@@ -87,18 +88,9 @@ pub fn add_face(
             frames.len()
         );
     }
-    let mut reading = [0.0; RODS];
-    for f in &frames[frames.len() - n..] {
-        for (r, v) in reading.iter_mut().zip(f) {
-            *r += v / n as f64;
-        }
-    }
-    let rests = FaceSignatures::new(sim).classify(&reading).face;
-    readings.faces.retain(|f| f.0 != face);
-    readings.faces.push((face, rests, reading));
-    readings
-        .faces
-        .sort_by_key(|f| CLOSED_FACES.iter().position(|&c| c == f.0));
+    let average = FrameAverage::of(&frames[frames.len() - n..]);
+    let rests = FaceSignatures::new(sim).classify(&average.mean).face;
+    readings.put(face, rests, &average);
     Ok(rests)
 }
 
@@ -198,10 +190,7 @@ mod tests {
         let at_rest = FaceSignatures::new(&sim).at_rest(5);
         let mut frames = vec![[0.0; RODS]; 5];
         frames.extend(std::iter::repeat_n(at_rest, calibration::HOLD_STEPS));
-        let mut readings = StaticReadings {
-            command_m: 0.58,
-            faces: Vec::new(),
-        };
+        let mut readings = StaticReadings::new(0.58);
         assert_eq!(add_face(&mut readings, &sim, 5, &frames).unwrap(), 5);
         assert_eq!(add_face(&mut readings, &sim, 0, &frames).unwrap(), 5);
         assert_eq!(add_face(&mut readings, &sim, 5, &frames).unwrap(), 5);
@@ -210,6 +199,21 @@ mod tests {
         for (r, w) in readings.faces[1].2.iter().zip(&at_rest) {
             assert!((r - w).abs() < 1e-12);
         }
+        // Still frames: no spread. A face read with ±0.1 m/s² about its mean has 0.1 of it,
+        // and the readings' noise is that over √HOLD_STEPS, RMS over the faces' IMUs.
+        let faces: Vec<usize> = readings.frame_std_m_per_s2.iter().map(|f| f.0).collect();
+        assert_eq!(faces, [0, 5]);
+        assert!(readings.reading_noise_m_per_s2().unwrap() < 1e-12);
+        let shaken: Vec<[f64; RODS]> = (0..calibration::HOLD_STEPS)
+            .map(|k| at_rest.map(|a| a + if k % 2 == 0 { 0.1 } else { -0.1 }))
+            .collect();
+        add_face(&mut readings, &sim, 5, &shaken).unwrap();
+        for s in readings.frame_std_m_per_s2[1].1 {
+            assert!((s - 0.1).abs() < 1e-9, "{s}");
+        }
+        let noise = readings.reading_noise_m_per_s2().unwrap();
+        let expected = (0.01 / 2.0 / calibration::HOLD_STEPS as f64).sqrt();
+        assert!((noise - expected).abs() < 1e-9, "{noise} vs {expected}");
         assert!(add_face(&mut readings, &sim, 1, &frames).is_err());
         assert!(add_face(&mut readings, &sim, 5, &frames[..3]).is_err());
     }

@@ -39,6 +39,9 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+mod readings;
+pub use readings::{FitCheck, FrameAverage, StaticReadings};
+
 /// Time the robot settles on a face with its motors held before it is read (s).
 pub const SETTLE_S: f64 = 2.0;
 /// Control steps of the held command over which the readings are averaged.
@@ -55,15 +58,6 @@ const STEP: f64 = 0.005;
 const GROWTH_LIMIT: f64 = 2.0;
 /// Halvings of a rejected chord step before the iteration stops where it is.
 const HALVINGS: usize = 6;
-
-/// The robot at rest on each closed face, every motor held at `command_m`: the face it settled
-/// on and its averaged `acc6` reading (m/s²).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct StaticReadings {
-    pub command_m: f64,
-    /// (face it was put on, face it rests on, reading), one per closed face.
-    pub faces: Vec<(usize, usize, [f64; RODS])>,
-}
 
 /// Estimated physical − encoder rest length of each cable (m), and the additive bias of each
 /// rod-axis IMU (m/s², rod order; zero when only the offsets were fitted).
@@ -176,7 +170,7 @@ fn read_at_rest(
     command_m: f64,
     noise_std: f64,
     rng: &mut ChaCha8Rng,
-) -> Result<(usize, [f64; RODS]), ParamError> {
+) -> Result<(usize, Vec<[f64; RODS]>), ParamError> {
     let acc6 = ObservationSpace::parse("acc6")?;
     let mut sim = start.clone();
     robot.apply(&mut sim);
@@ -185,16 +179,16 @@ fn read_at_rest(
     sim.settle(SETTLE_S);
     let u = [command_m; CABLES];
     let bias = robot.sensor_bias(RODS);
-    let mut sum = [0.0; RODS];
+    let mut frames = vec![[0.0; RODS]; HOLD_STEPS];
     let mut o = [0.0; RODS];
-    for _ in 0..HOLD_STEPS {
+    for frame in &mut frames {
         sim.step_control(&u);
         acc6.observe(&sim, &mut o);
-        for ((s, v), b) in sum.iter_mut().zip(&o).zip(&bias) {
-            *s += v + b + noise_std * rng.sample::<f64, _>(StandardNormal);
+        for ((r, v), b) in frame.iter_mut().zip(&o).zip(&bias) {
+            *r = v + b + noise_std * rng.sample::<f64, _>(StandardNormal);
         }
     }
-    Ok((sim.ground_face(), sum.map(|s| s / HOLD_STEPS as f64)))
+    Ok((sim.ground_face(), frames))
 }
 
 /// The nominal robot settled on each closed face: where every reading starts.
@@ -236,11 +230,15 @@ fn measure_from(
         .enumerate()
         .map(|(k, (&face, start))| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
-            let (rests, reading) = read_at_rest(start, robot, command_m, noise_std, &mut rng)?;
-            Ok((face, rests, reading))
+            let (rests, frames) = read_at_rest(start, robot, command_m, noise_std, &mut rng)?;
+            Ok((face, rests, frames))
         })
         .collect::<Result<Vec<_>, ParamError>>()?;
-    Ok(StaticReadings { command_m, faces })
+    let mut readings = StaticReadings::new(command_m);
+    for (face, rests, frames) in faces {
+        readings.put(face, rests, &FrameAverage::of(&frames));
+    }
+    Ok(readings)
 }
 
 /// The model's noise-free readings for offsets `a` (fractions), stacked face by face.

@@ -3,10 +3,10 @@
 //! `gateway --calibration` corrects its commands by (`tt4_shared::calibration`).
 
 use super::gateway::read_json;
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::path::PathBuf;
-use tt4_shared::calibration::{Calibrator, StaticReadings};
+use tt4_shared::calibration::{Calibrator, FitCheck, StaticReadings};
 use tt4_shared::run::write_atomic;
 
 #[derive(Args)]
@@ -25,6 +25,10 @@ pub struct CalibrateArgs {
     /// --calibrate` fits); by default the six IMU biases are fitted with them.
     #[arg(long)]
     offsets_only: bool,
+    /// Write the calibration even when it explains nothing of the readings (a residual beyond
+    /// 1 m/s² past their noise: a face misread, an IMU wired otherwise), which is refused.
+    #[arg(long)]
+    accept_residual: bool,
 }
 
 pub fn calibrate(a: CalibrateArgs) -> Result<()> {
@@ -38,6 +42,22 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     }
     .with_context(|| a.readings.display().to_string())?;
     let (residual, fitted) = calibrator.residual_rms(&readings, &calibration)?;
+    let noise = readings.reading_noise_m_per_s2();
+    let noise_words = match noise {
+        Some(n) => format!("their noise {n:.3} m/s²"),
+        None => "their noise unknown (the readings file has no frame spread)".into(),
+    };
+    let check = FitCheck::of(residual, noise.unwrap_or(0.0));
+    if check == FitCheck::Unexplained && !a.accept_residual {
+        bail!(
+            "{}: the readings are fitted to {residual:.3} m/s² RMS, {noise_words}: the estimate \
+             explains nothing of them (a face misread or put on another face, an IMU wired or \
+             mounted otherwise); nothing written to {}. Read the faces again, or write it anyway \
+             with --accept-residual",
+            a.readings.display(),
+            a.out.display()
+        );
+    }
     let json = serde_json::to_string_pretty(&calibration)?;
     write_atomic(&a.out, json.as_bytes())
         .with_context(|| format!("{}: cannot write", a.out.display()))?;
@@ -51,12 +71,20 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         .collect();
     println!(
         "cable offsets {:.1} mm RMS, {:.1} mm at most, IMU biases [{}] m/s², written to {}; the \
-         {fitted} readings fitted to {residual:.3} m/s² RMS (about their noise if the robot is \
-         the model)",
+         {fitted} readings fitted to {residual:.3} m/s² RMS, {noise_words}",
         1e3 * rms,
         1e3 * max,
         bias.join(", "),
         a.out.display()
     );
+    if check != FitCheck::Explained {
+        eprintln!(
+            "warning: {}: a residual of {residual:.3} m/s² is well above the readings' noise: \
+             the robot differs from the model in more than its cable offsets and IMU biases \
+             (rod masses, stiffness, a loose cable), and the offsets may carry some of that; \
+             check the robot and the faces read",
+            a.readings.display()
+        );
+    }
     Ok(())
 }

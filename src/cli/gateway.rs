@@ -252,10 +252,7 @@ fn read_rest(
     let mut readings = if path.exists() {
         read_json::<StaticReadings>(path)?
     } else {
-        StaticReadings {
-            command_m,
-            faces: Vec::new(),
-        }
+        StaticReadings::new(command_m)
     };
     if readings.command_m != command_m {
         bail!(

@@ -66,6 +66,47 @@ fn the_offsets_of_an_asymmetric_robot_are_recovered_from_its_readings() {
         fitted < 0.03 && uncorrected > 10.0 * fitted,
         "{fitted} vs {uncorrected}"
     );
+    // The readings know their noise (0.05 m/s² per step over HOLD_STEPS frames), and the fit
+    // is explained by it; two faces' readings swapped are explained by nothing.
+    let noise = readings.reading_noise_m_per_s2().unwrap();
+    let expected = 0.05 / (HOLD_STEPS as f64).sqrt();
+    assert!(
+        (noise - expected).abs() < 0.3 * expected,
+        "{noise} vs {expected}"
+    );
+    assert_eq!(FitCheck::of(fitted, noise), FitCheck::Explained);
+    let mut swapped = readings.clone();
+    let (a, b) = (swapped.faces[3].2, swapped.faces[4].2);
+    (swapped.faces[3].2, swapped.faces[4].2) = (b, a);
+    let misfit = calibrator.estimate(&swapped).unwrap();
+    let (residual, _) = calibrator.residual_rms(&swapped, &misfit).unwrap();
+    assert_eq!(
+        FitCheck::of(residual, noise),
+        FitCheck::Unexplained,
+        "{residual}"
+    );
+}
+
+/// The fit's verdict: the readings' noise widens what is explained; NaN explains nothing.
+#[test]
+fn a_fit_is_judged_beyond_three_times_the_readings_noise() {
+    assert_eq!(FitCheck::of(0.02, 0.0), FitCheck::Explained);
+    assert_eq!(FitCheck::of(0.2, 0.0), FitCheck::Suspect);
+    assert_eq!(FitCheck::of(0.2, 0.05), FitCheck::Explained);
+    assert_eq!(FitCheck::of(1.5, 0.0), FitCheck::Unexplained);
+    assert_eq!(FitCheck::of(1.5, 0.2), FitCheck::Suspect);
+    assert_eq!(FitCheck::of(f64::NAN, 0.0), FitCheck::Unexplained);
+}
+
+/// A readings file written before the frames' spread was recorded still reads; its noise is
+/// unknown.
+#[test]
+fn readings_without_their_spread_read_with_unknown_noise() {
+    let old = r#"{"command_m": 0.587, "faces": [[0, 0, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]]]}"#;
+    let readings: StaticReadings = serde_json::from_str(old).unwrap();
+    assert!(readings.frame_std_m_per_s2.is_empty());
+    assert_eq!(readings.reading_noise_m_per_s2(), None);
+    assert_eq!(StaticReadings::new(0.587).reading_noise_m_per_s2(), None);
 }
 
 /// IMU biases of up to ±0.3 m/s² on a 5 % robot: fitted alone, the offsets absorb them (the
