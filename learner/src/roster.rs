@@ -37,9 +37,15 @@ impl Members {
     /// Takes in every membership change announced since the last call.
     pub fn update(&mut self) -> Result<(), IpcError> {
         while let Some(m) = self.subscriber.receive()? {
-            self.departed = self
-                .departed
-                .union(Roster(self.latest.remote).without(Roster(m.remote)));
+            // Changes skipped (the channel keeps a few and drops the oldest): any remote worker
+            // may have left and come back in them.
+            let skipped = m.seq > self.latest.seq + 1;
+            let gone = if skipped {
+                Roster(self.latest.remote)
+            } else {
+                Roster(self.latest.remote).without(Roster(m.remote))
+            };
+            self.departed = self.departed.union(gone);
             self.latest = m;
         }
         Ok(())
@@ -122,6 +128,20 @@ mod tests {
             let again = members.deal();
             assert_eq!(again, dealt);
             assert!(members.lost_since(again).is_empty());
+            // Lost and back again, then more changes than the channel keeps: the loss itself
+            // is dropped, and the gap in the sequence counts every remote worker as departed.
+            let mut m = back;
+            for change in [0, remote, remote, remote, remote, remote] {
+                m = Membership {
+                    seq: m.seq + 1,
+                    remote: change,
+                    ..m
+                };
+                bridge.send(&m).unwrap();
+            }
+            members.update().unwrap();
+            assert_eq!(members.roster(), dealt);
+            assert_eq!(members.lost_since(again), Roster::range(1, 2));
         }
         // SAFETY: the domain is private to this test and its node is gone.
         unsafe { domain.remove_node_counter() };

@@ -25,8 +25,9 @@ pub struct CalibrateArgs {
     /// --calibrate` fits); by default the six IMU biases are fitted with them.
     #[arg(long)]
     offsets_only: bool,
-    /// Write the calibration even when it explains nothing of the readings (a residual beyond
-    /// 1 m/s² past their noise: a face misread, an IMU wired otherwise), which is refused.
+    /// Write the calibration even when it explains nothing of the readings (a residual more
+    /// than 1 m/s² beyond three times their noise: a face misread, an IMU wired otherwise),
+    /// which is refused.
     #[arg(long)]
     accept_residual: bool,
 }
@@ -45,7 +46,11 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let noise = readings.reading_noise_m_per_s2();
     let noise_words = match noise {
         Some(n) => format!("their noise {n:.3} m/s²"),
-        None => "their noise unknown (the readings file has no frame spread)".into(),
+        None => format!(
+            "their noise unknown (faces {:?} were read without their frames' spread: read them \
+             again to know it)",
+            readings.faces_without_spread()
+        ),
     };
     let check = FitCheck::of(residual, noise.unwrap_or(0.0));
     if check == FitCheck::Unexplained && !a.accept_residual {
@@ -77,14 +82,20 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         bias.join(", "),
         a.out.display()
     );
-    if check != FitCheck::Explained {
-        eprintln!(
+    match check {
+        FitCheck::Explained => {}
+        FitCheck::Suspect => eprintln!(
             "warning: {}: a residual of {residual:.3} m/s² is well above the readings' noise: \
              the robot differs from the model in more than its cable offsets and IMU biases \
              (rod masses, stiffness, a loose cable), and the offsets may carry some of that; \
              check the robot and the faces read",
             a.readings.display()
-        );
+        ),
+        FitCheck::Unexplained => eprintln!(
+            "warning: {}: a residual of {residual:.3} m/s² — the estimate explains nothing of \
+             the readings and was written only because --accept-residual asked for it",
+            a.readings.display()
+        ),
     }
     Ok(())
 }

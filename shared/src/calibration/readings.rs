@@ -42,6 +42,15 @@ impl StaticReadings {
         self.frame_std_m_per_s2.sort_by_key(|f| order(f.0));
     }
 
+    /// The faces read without their frames' spread (by a gateway from before it was recorded).
+    pub fn faces_without_spread(&self) -> Vec<usize> {
+        self.faces
+            .iter()
+            .map(|f| f.0)
+            .filter(|&face| !self.frame_std_m_per_s2.iter().any(|s| s.0 == face))
+            .collect()
+    }
+
     /// The noise of the averaged readings (m/s² RMS over the faces and IMUs: each frame spread
     /// over √[`HOLD_STEPS`]); None unless every face read has its spread.
     pub fn reading_noise_m_per_s2(&self) -> Option<f64> {
@@ -70,7 +79,8 @@ pub struct FrameAverage {
 
 impl FrameAverage {
     /// Of `frames` (one `acc6` reading per control step). The mean is summed in frame order,
-    /// then divided, as every recorded calibration computed it.
+    /// then divided, as the simulated readings of every recorded calibration were (the
+    /// gateway's summed each frame over n until 2026-12-17: the last bit may differ).
     pub fn of(frames: &[[f64; RODS]]) -> Self {
         let n = frames.len().max(1) as f64;
         let mut sum = [0.0; RODS];

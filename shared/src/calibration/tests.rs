@@ -106,6 +106,7 @@ fn readings_without_their_spread_read_with_unknown_noise() {
     let readings: StaticReadings = serde_json::from_str(old).unwrap();
     assert!(readings.frame_std_m_per_s2.is_empty());
     assert_eq!(readings.reading_noise_m_per_s2(), None);
+    assert_eq!(readings.faces_without_spread(), [0]);
     assert_eq!(StaticReadings::new(0.587).reading_noise_m_per_s2(), None);
 }
 

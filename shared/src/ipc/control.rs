@@ -396,7 +396,9 @@ impl Wakeable for StatusSubscriber {
 }
 
 /// Which workers of joined hosts take part in the run, as the host bridge of a multi-host run
-/// sees them (`tt4-cluster up --listen`). The latest message is what counts (history 1).
+/// sees them (`tt4-cluster up --listen`). Each change is one message with the next `seq`; the
+/// learner reads them in order (a host lost and back on the same ids is two), and one that
+/// connects late gets the latest (history 1).
 /// `#[repr(C)]`, 32 bytes.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
