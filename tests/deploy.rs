@@ -72,7 +72,7 @@ fn the_deployable_policy_rolls_an_imperfect_robot_through_the_gateway() {
 }
 
 /// The same robot with the policy's mean action (`--action-noise 0`, as the evaluations run
-/// it): still rolling, by the same threshold (7.1 m over 16 faces, 2026-12-16).
+/// it): still rolling, by the same threshold (7.2 m over 16 faces, 2026-12-16).
 #[test]
 fn the_mean_policy_rolls_the_imperfect_robot_too() {
     let (distance, faces, report) = roll_imperfect_robot(&["--action-noise", "0"]);

@@ -64,10 +64,8 @@ pub struct Deployment {
     pub calibration: Option<Calibration>,
 }
 
-/// `policy` for `seconds` from `base` on the robot `perturbation` describes (its masses, cables,
-/// motors, control delay and sensors; [`Perturbation::build`] re-settles it), run as
-/// `deployment` says. The noise stream (seed, iteration u64::MAX, base) is the same for every
-/// robot (common random numbers across the draws of a study).
+/// `policy` for `seconds` from `base` on the robot `perturbation` describes, run as
+/// `deployment` says ([`controller_on_robot`]).
 pub fn policy_on_robot(
     config: &SimConfig,
     policy: &MlpPolicy,
@@ -78,24 +76,47 @@ pub fn policy_on_robot(
     deployment: &Deployment,
 ) -> Result<RolloutSummary, ParamError> {
     let obs = ObservationSpace::parse(policy.obs_space())?;
-    let mut sim = perturbation.build(&Simulator::settled_on(config, base)?);
     let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
     let mut controller: Box<dyn Controller> = match &deployment.calibration {
         Some(c) => Box::new(Calibrated::new(acting, c.clone(), obs.clone())),
         None => Box::new(acting),
     };
+    controller_on_robot(
+        config,
+        controller.as_mut(),
+        &obs,
+        base,
+        seconds,
+        seed,
+        perturbation,
+    )
+}
+
+/// `controller` (reading `obs`) for `seconds` from `base` on the robot `perturbation` describes
+/// (its masses, cables, motors, control delay and sensors; [`Perturbation::build`] re-settles
+/// it). The noise stream (seed, iteration u64::MAX, base) is the same for every robot (common
+/// random numbers across the draws of a study).
+pub fn controller_on_robot(
+    config: &SimConfig,
+    controller: &mut dyn Controller,
+    obs: &ObservationSpace,
+    base: usize,
+    seconds: f64,
+    seed: u64,
+    perturbation: &Perturbation,
+) -> Result<RolloutSummary, ParamError> {
+    let mut sim = perturbation.build(&Simulator::settled_on(config, base)?);
     let steps = (seconds / config.sim.control_period_s).round() as usize;
     let mut rng = rollout_rng(seed, u64::MAX, base as u64, 0);
     let opts = RolloutOptions {
         steps,
         obs_noise_std: 0.0,
     };
-    let cost = heading_cost(config);
     Ok(rollout::run_perturbed(
         &mut sim,
-        &mut controller,
-        &obs,
-        &cost,
+        controller,
+        obs,
+        &heading_cost(config),
         opts,
         &mut rng,
         perturbation,
