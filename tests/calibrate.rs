@@ -103,16 +103,21 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
     assert_eq!(std::fs::read(&readings).unwrap(), before);
 
     // `calibrate` on the readings with `extra` flags, into `out`: its stdout and the file read.
-    let calibrate = |extra: &[&str], out: &Path| -> (String, Calibration) {
-        let run = Command::new(EXE)
+    let run_calibrate = |readings: &Path, extra: &[&str], out: &Path| {
+        Command::new(EXE)
             .arg("calibrate")
             .args(extra)
-            .args(["--readings", readings_arg, "--out"])
+            .arg("--readings")
+            .arg(readings)
+            .arg("--out")
             .arg(out)
             .arg("--config")
             .arg(dir.join("hw.toml"))
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    let calibrate = |extra: &[&str], out: &Path| -> (String, Calibration) {
+        let run = run_calibrate(&readings, extra, out);
         assert_ok(&run, "calibrate");
         let file = std::fs::read_to_string(out).unwrap();
         let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
@@ -141,19 +146,7 @@ fn an_emulated_robot_is_calibrated_from_its_readings_at_rest() {
     faces[4][2] = third;
     let swapped_path = dir.join("swapped.json");
     std::fs::write(&swapped_path, swapped.to_string()).unwrap();
-    let misfit = |extra: &[&str]| {
-        Command::new(EXE)
-            .arg("calibrate")
-            .args(extra)
-            .arg("--readings")
-            .arg(&swapped_path)
-            .arg("--out")
-            .arg(dir.join("misfit.json"))
-            .arg("--config")
-            .arg(dir.join("hw.toml"))
-            .output()
-            .unwrap()
-    };
+    let misfit = |extra: &[&str]| run_calibrate(&swapped_path, extra, &dir.join("misfit.json"));
     let refused = misfit(&[]);
     let stderr = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success(), "{stderr}");
