@@ -165,8 +165,8 @@ fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
         ("worst", "worst: 200 ms + ±20 % + 5 % + mass + μ 0.5", worst),
         // Near-nominal: cables off by at most 3 mm. How far this already moves the distance is
         // how much of every share above is the nominal robot's luck rather than robustness.
-        // After the cells above (and every later cell after it), because a cell's draws are
-        // seeded by its place in the grid: the cells above keep their robots.
+        // Appended after the cells above, as every new cell is, because a cell's draws are
+        // seeded by its place in the grid: the cells before it keep their robots.
         ("asym05", "asymmetry 0.5 %", asymmetry(0.005)),
         // Accelerometer zero offsets: ±0.3 m/s² (≈ 30 mg) is within the initial tolerance of
         // common MEMS parts (MPU-6050 product specification: ±50 mg on X and Y). They tilt
