@@ -5,6 +5,7 @@ use anyhow::{Context, Result, bail};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::PathBuf;
+use std::sync::Arc;
 use tt4_shared::controller::Controller;
 use tt4_shared::controller::hand::HandEngineered;
 use tt4_shared::controller::policy::PolicyController;
@@ -21,7 +22,8 @@ use tt4_shared::sim::Simulator;
 pub enum ControllerSpec {
     Hand,
     Lqr,
-    Policy(PathBuf),
+    /// A saved policy, loaded (and its digest verified) once, and the file it came from.
+    Policy(PathBuf, Arc<MlpPolicy>),
 }
 
 impl ControllerSpec {
@@ -33,11 +35,17 @@ impl ControllerSpec {
         }
     }
 
+    /// The saved policy at `path` (its digest verified).
+    pub fn policy(path: PathBuf) -> Result<Self> {
+        let policy = MlpPolicy::load_saved(&path)?;
+        Ok(Self::Policy(path, Arc::new(policy)))
+    }
+
     pub fn label(&self) -> String {
         match self {
             Self::Hand => "hand".into(),
             Self::Lqr => "lqr".into(),
-            Self::Policy(p) => format!("policy:{}", p.display()),
+            Self::Policy(p, _) => format!("policy:{}", p.display()),
         }
     }
 
@@ -56,11 +64,10 @@ impl ControllerSpec {
                 Box::new(tt4_learner::lqr::LqrController::for_base(config, base)?),
                 ObservationSpace::parse("acc6")?,
             )),
-            Self::Policy(path) => {
-                let policy = MlpPolicy::load_saved(path)?;
+            Self::Policy(path, policy) => {
                 let obs = ObservationSpace::parse(policy.obs_space())
                     .with_context(|| format!("{}: observation space", path.display()))?;
-                Ok((Box::new(PolicyController::new(policy)), obs))
+                Ok((Box::new(PolicyController::new((**policy).clone())), obs))
             }
         }
     }

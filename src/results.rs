@@ -50,12 +50,8 @@ pub fn evaluate_and_write(
     wall_s: f64,
 ) -> Result<String> {
     let sim = &config.sim;
-    let policy = eval::evaluate(
-        &ControllerSpec::Policy(run_dir.policy()),
-        sim,
-        seconds,
-        config.seed,
-    )?;
+    let spec = ControllerSpec::policy(run_dir.policy())?;
+    let policy = eval::evaluate(&spec, sim, seconds, config.seed)?;
     let baselines = sim.for_baselines();
     let hand = eval::evaluate(&ControllerSpec::Hand, &baselines, seconds, config.seed)?;
     let lqr = eval::evaluate(&ControllerSpec::Lqr, &baselines, seconds, config.seed)?;
@@ -174,15 +170,11 @@ fn rollout_pictures(run_dir: &RunDir, config: &TrainConfig, seconds: f64) -> Str
         height: 360,
     };
     let gif = run_dir.path().join("rollout.gif");
-    match render::render(
-        &ControllerSpec::Policy(run_dir.policy()),
-        &config.sim,
-        0,
-        seconds,
-        config.seed,
-        &opts,
-        &gif,
-    ) {
+    let spec = match ControllerSpec::policy(run_dir.policy()) {
+        Ok(spec) => spec,
+        Err(e) => return format!("The rollout could not be drawn: {e:#}.\n"),
+    };
+    match render::render(&spec, &config.sim, 0, seconds, config.seed, &opts, &gif) {
         Ok(_) => format!(
             "\nThe policy from base 0 for {seconds} s (film strip: [rollout.png](rollout.png)):\n\n\
              ![rollout](rollout.gif)\n"

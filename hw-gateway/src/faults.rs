@@ -13,17 +13,14 @@
 //!
 //! **Link latency and control delay.** The trainer's `randomization.latency_ms` d is a control
 //! delay: the command computed from the observation at step t acts d after t. On the robot that
-//! is the loop latency L (sensor frame stamped → command applied, the emulator report's
-//! `loop_latency`): at 10 Hz, a loop latency L is a command applied L later. The emulator steps
-//! its simulator one whole control period at each cycle boundary, so link latency alone only shows
-//! up in whole cycles (a command that misses a boundary waits for the next). To give a link of
-//! one-way latency ℓ the control delay 2ℓ of the real robot, the emulator also delays each
-//! command inside the simulator by the rest of the loop, (2ℓ mod period) in sim time
-//! ([`FaultConfig::sim_delay_ms`]); the boundaries it misses make up the whole periods. Any
-//! `randomization.latency_ms` of the emulated robot comes on top (delay on the robot itself).
+//! is the loop latency L (sensor frame read → command acting, the emulator report's
+//! `control_delay`). The emulator applies every command at the physics step it arrives on, so a
+//! link of one-way latency ℓ gives the control delay 2ℓ plus the gateway's own time, as on the
+//! robot; `randomization.latency_ms` of the emulated robot comes on top (delay inside the robot,
+//! the same model as training's).
 
 use std::collections::VecDeque;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 use tt4_shared::randomization::RandomizationConfig;
 
 /// Fault settings of the emulator.
@@ -82,19 +79,6 @@ impl FaultConfig {
             r.asymmetry = self.asymmetry;
         }
         r
-    }
-
-    /// The part of the loop latency 2ℓ that whole missed cycles do not produce, in sim time (ms),
-    /// for an emulator whose cycles take `period` of wall time and `control_period_s` of sim
-    /// time: (2ℓ mod period) · control_period / period. A sped-up emulator (period shorter than
-    /// the control period) stretches its wall-time latency by the same factor as everything else.
-    pub fn sim_delay_ms(&self, period: Duration, control_period_s: f64) -> f64 {
-        let period_ms = period.as_secs_f64() * 1e3;
-        if period_ms <= 0.0 {
-            return 0.0;
-        }
-        let rest_ms = (2.0 * self.latency_ms) % period_ms;
-        rest_ms * control_period_s * 1e3 / period_ms
     }
 }
 
@@ -169,24 +153,6 @@ mod tests {
             .validate()
             .is_err()
         );
-    }
-
-    #[test]
-    fn the_sim_delay_is_the_part_of_the_loop_that_whole_cycles_miss() {
-        let real_time = Duration::from_millis(100);
-        let l = |ms: f64| FaultConfig {
-            latency_ms: ms,
-            ..FaultConfig::default()
-        };
-        assert_eq!(l(0.0).sim_delay_ms(real_time, 0.1), 0.0);
-        // 2 × 20 ms, inside one cycle: all of it in the simulator.
-        assert!((l(20.0).sim_delay_ms(real_time, 0.1) - 40.0).abs() < 1e-9);
-        // 2 × 70 ms = one missed cycle + 40 ms.
-        assert!((l(70.0).sim_delay_ms(real_time, 0.1) - 40.0).abs() < 1e-9);
-        // Five times real time: 2 × 4 ms of wall time is 40 ms of robot time.
-        let fast = Duration::from_millis(20);
-        assert!((l(4.0).sim_delay_ms(fast, 0.1) - 40.0).abs() < 1e-9);
-        assert_eq!(l(30.0).sim_delay_ms(fast, 0.1), 0.0);
     }
 
     #[test]

@@ -197,12 +197,20 @@ fn a_robot_drawn_from_randomization_is_the_trainers_robot_with_its_control_delay
         }
     }
     let r = robot.finish();
-    // The first cycle under the command: 40 ms on the old target, then 60 ms at 0.15 m/s.
+    // The first cycle under the command: it arrives a moment after the frame and acts 40 ms
+    // later (the robot's delay), so the motors run at 0.15 m/s for the cycle's remaining
+    // 100 − d ms, d the frame-to-effect delay the emulator measured.
+    let d = r.control_delay;
+    assert!(
+        d.count >= 1 && (40_000.0..50_000.0).contains(&d.p50_us),
+        "{d:?}"
+    );
+    let (early, late) = (d.max_us / 1e6, (d.p50_us.min(d.mean_us) - 1e3) / 1e6);
     for (a, b) in start.encoders.iter().zip(&s.encoders) {
+        let moved = (a - b) as f64;
         assert!(
-            ((a - b) - 0.009).abs() < 2e-4,
-            "moved {} m, not 9 mm",
-            a - b
+            (0.15 * (0.1 - early) - 2e-4..0.15 * (0.1 - late) + 2e-4).contains(&moved),
+            "moved {moved} m, not 0.15 m/s for 100 ms − {d:?}"
         );
     }
     // The same draw as a training rollout with this seed and these ranges.

@@ -50,7 +50,7 @@ use std::time::Instant;
 use steps::{ConditionBatch, PolicyShift, SEED_POLICY_INIT};
 use tt4_shared::config::{Algorithm, Pi2Feedback, TrainConfig};
 use tt4_shared::linear_gaussian::LinearGaussian;
-use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::mlp::{MlpPolicy, RobotProfile};
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::state::ACTION_DIM as DU;
@@ -154,7 +154,8 @@ impl Mdgps {
             .map(|c| initial_controller(config, c))
             .collect::<Result<Vec<_>, _>>()?;
         let seed = rollout_seed(config.seed ^ SEED_POLICY_INIT, 0, 0, 0);
-        let policy = MlpPolicy::new(obs.name(), obs.dim(), &config.hidden, DU, seed);
+        let mut policy = MlpPolicy::new(obs.name(), obs.dim(), &config.hidden, DU, seed);
+        policy.profile = Some(RobotProfile::of(&config.sim));
         Ok(Self {
             cost: TrainingCost::new(config),
             config: config.clone(),

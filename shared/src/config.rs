@@ -330,6 +330,17 @@ impl TrainConfig {
     /// out keeps its embedded default ([`TrainConfig::default`]), in nested tables too: a file
     /// with `[sim.robot] rod_mass_kg = 0.5` keeps the hardware window of the default robot.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        Self::from_toml_str_over(text, origin, &TrainConfig::default())
+    }
+
+    /// [`TrainConfig::from_toml_str`] with `base` in place of the embedded defaults: what the
+    /// text does not set keeps `base`'s value (a policy's robot profile, for the commands that
+    /// run one).
+    pub fn from_toml_str_over(
+        text: &str,
+        origin: &Path,
+        base: &TrainConfig,
+    ) -> Result<Self, ConfigError> {
         let path = origin.to_path_buf();
         let parse_error = |e: toml::de::Error| ConfigError::Parse {
             path: path.clone(),
@@ -338,8 +349,8 @@ impl TrainConfig {
         // Read on its own first: unknown fields and wrong types are reported with their line.
         toml::from_str::<TrainConfig>(text).map_err(parse_error)?;
         let written: toml::Table = toml::from_str(text).map_err(parse_error)?;
-        let mut merged = toml::Table::try_from(TrainConfig::default())
-            .expect("a TrainConfig always serialises to TOML");
+        let mut merged =
+            toml::Table::try_from(base).expect("a TrainConfig always serialises to TOML");
         overlay(&mut merged, written);
         let cfg: TrainConfig = merged.try_into().map_err(parse_error)?;
         cfg.validate()
@@ -367,7 +378,7 @@ impl TrainConfig {
 /// values are tables and replaced otherwise (arrays and enum values are replaced whole). Every
 /// table of the embedded defaults is a struct (its enums serialize as strings); an enum whose
 /// default serialized as a table would need replacing here, not merging.
-fn overlay(base: &mut toml::Table, written: toml::Table) {
+pub fn overlay(base: &mut toml::Table, written: toml::Table) {
     for (key, value) in written {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(inner)), toml::Value::Table(over)) => overlay(inner, over),

@@ -19,8 +19,11 @@
 //!   robot drawn from a seed, and the sensor bias and noise (shared with the emulator).
 //! - [`calibration`]: the cable offsets identified from the robot at rest on its closed faces,
 //!   and the command correction they give.
+//! - [`certificate`]: whether a policy is safe to deploy, judged run by run on robots that are
+//!   not the model.
 //! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
-//! - [`mlp`]: the global neural-network policy: inference and safetensors checkpoints.
+//! - [`mlp`]: the global neural-network policy: inference, safetensors checkpoints, the robot
+//!   profile a policy was trained for and the digest every load verifies.
 //! - [`ipc`]: iceoryx2 service names and zero-copy message types.
 //! - [`assignment`]: which worker samples which (condition, sample).
 //! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
@@ -28,6 +31,7 @@
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
 pub mod assignment;
 pub mod calibration;
+pub mod certificate;
 pub mod config;
 pub mod controller;
 pub mod cost;

@@ -1,6 +1,7 @@
 //! `gateway` (the link to the TT-4, or its emulator), `emulate-robot` (the simulator behind
 //! the robot protocol, `docs/robot-protocol.md`) and `keygen` (the link's pre-shared key).
 
+use super::policy_file::{self, PolicyFileArgs};
 use anyhow::{Context, Result, bail};
 use clap::{ArgGroup, Args};
 use std::net::SocketAddr;
@@ -17,7 +18,6 @@ use tt4_hw_gateway::pilot::{DEFAULT_ACTION_NOISE, Pilot, PolicyPilot};
 use tt4_hw_gateway::signal::StopSignal;
 use tt4_shared::calibration::{Calibration, StaticReadings};
 use tt4_shared::evaluation::Deployment;
-use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
 use tt4_shared::run::write_atomic;
 
@@ -56,9 +56,12 @@ pub struct GatewayArgs {
     /// Local address to bind (default: port 0 on loopback for a loopback robot, else on all).
     #[arg(long)]
     bind: Option<SocketAddr>,
-    /// A saved global policy (safetensors).
+    /// A saved global policy (safetensors); the robot's window and control period come from its
+    /// robot profile (`--config` may not contradict them).
     #[arg(long)]
     policy: Option<PathBuf>,
+    #[command(flatten)]
+    policy_file: PolicyFileArgs,
     /// Follow the cluster run in this directory (its run.json) over iceoryx2.
     #[arg(long)]
     follow: Option<PathBuf>,
@@ -144,6 +147,12 @@ pub struct EmulateArgs {
     /// drawn from: masses, friction, stiffness, damping, offsets, motors, sensors, delay.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Emulate the robot this policy was trained for (its robot profile: window, control
+    /// period, parameters); `--config` goes on top and may not contradict it.
+    #[arg(long)]
+    robot_of: Option<PathBuf>,
+    #[command(flatten)]
+    policy_file: PolicyFileArgs,
     #[arg(long)]
     json: bool,
 }
@@ -157,7 +166,25 @@ fn period(ms: Option<f64>, control_period_s: f64) -> Result<Duration> {
 }
 
 pub fn gateway(a: GatewayArgs) -> Result<()> {
-    let sim = super::sim_config(a.config.as_deref(), None, None)?;
+    let policy = a
+        .policy
+        .as_deref()
+        .map(|p| a.policy_file.load(p))
+        .transpose()?;
+    let sim = match (&policy, &a.policy) {
+        (Some(policy), Some(path)) => {
+            let sim = policy_file::sim_for_policy(policy, path, a.config.as_deref())?;
+            if let Some(profile) = &policy.profile {
+                eprintln!(
+                    "policy {}: trained for {}",
+                    path.display(),
+                    profile.describe()
+                );
+            }
+            sim
+        }
+        _ => super::sim_config(a.config.as_deref(), None, None)?,
+    };
     // The robot's own bound, tighter than the simulator's: the rate limit derives from it.
     tt4_hw_gateway::safety::check_motor_speed(sim.robot.motor_speed_m_per_s).map_err(|e| {
         let file = a
@@ -205,9 +232,9 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
             Ok(())
         };
     }
-    let pilot: Box<dyn Pilot> = match (&a.policy, a.controller.as_deref()) {
-        (Some(path), _) => Box::new(
-            PolicyPilot::with_noise(MlpPolicy::load_saved(path)?, a.action_noise, a.noise_seed)
+    let pilot: Box<dyn Pilot> = match (policy, a.controller.as_deref()) {
+        (Some(policy), _) => Box::new(
+            PolicyPilot::with_noise(policy, a.action_noise, a.noise_seed)
                 .with_context(|| format!("--action-noise {}", a.action_noise))?,
         ),
         (None, Some("hand")) => Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
@@ -327,11 +354,45 @@ fn print_gateway(r: &gateway::GatewayReport) {
 }
 
 pub fn emulate_robot(a: EmulateArgs) -> Result<()> {
-    let robot = match &a.config {
-        Some(path) => RobotFile::from_toml_file(path)?,
-        None => RobotFile::default(),
+    let robot = match (&a.robot_of, &a.config) {
+        (Some(policy_path), config) => {
+            let policy = a.policy_file.load(policy_path)?;
+            let Some(profile) = &policy.profile else {
+                bail!(
+                    "--robot-of {}: the policy carries no robot profile; give the robot with \
+                     --config",
+                    policy_path.display()
+                );
+            };
+            let robot = match config {
+                Some(path) => RobotFile::from_toml_file_over(path, &profile.sim)?,
+                None => RobotFile {
+                    sim: profile.sim.clone(),
+                    ..RobotFile::default()
+                },
+            };
+            let contradictions = profile.contradictions(&robot.sim);
+            if let (false, Some(path)) = (contradictions.is_empty(), config) {
+                bail!(
+                    "{}: {} contradicts the policy {}, trained for {}",
+                    path.display(),
+                    contradictions.join(", "),
+                    policy_path.display(),
+                    profile.describe()
+                );
+            }
+            robot
+        }
+        (None, Some(path)) => RobotFile::from_toml_file(path)?,
+        (None, None) => RobotFile::default(),
     };
     let sim = robot.sim;
+    eprintln!(
+        "emulated TT-4: rest lengths {}–{} m at {} Hz",
+        sim.robot.rest_length_min_m,
+        sim.robot.rest_length_max_m,
+        1.0 / sim.sim.control_period_s
+    );
     let control = sim.sim.control_period_s;
     let max_cycles = match a.seconds {
         Some(s) if s.is_finite() && s > 0.0 => Some((s / control).round() as u64),

@@ -4,6 +4,7 @@ pub mod calibrate;
 pub mod cluster;
 pub mod gateway;
 pub mod net;
+pub mod policy_file;
 pub mod render;
 pub mod robustness;
 pub mod seeds;
@@ -26,14 +27,24 @@ pub fn sim_config(
     terrain: Option<&str>,
     seed: Option<u64>,
 ) -> Result<SimConfig> {
-    let mut config = match file {
-        Some(p) => {
-            TrainConfig::from_toml_file(p)
-                .map_err(|e| with_spelling_hint(p, e.into()))?
-                .sim
-        }
+    let config = match file {
+        Some(p) => read_config(p)?.sim,
         None => SimConfig::default(),
     };
+    with_terrain(config, terrain, seed)
+}
+
+/// A training configuration file over the embedded defaults; errors name the file.
+pub fn read_config(path: &Path) -> Result<TrainConfig> {
+    TrainConfig::from_toml_file(path).map_err(|e| with_spelling_hint(path, e.into()))
+}
+
+/// `config` with the `--terrain` and `--seed` flags applied, validated.
+pub fn with_terrain(
+    mut config: SimConfig,
+    terrain: Option<&str>,
+    seed: Option<u64>,
+) -> Result<SimConfig> {
     if let Some(t) = terrain {
         config.sim.terrain.kind = t.parse::<TerrainKind>()?;
     }
@@ -46,7 +57,7 @@ pub fn sim_config(
 
 /// Adds the right spelling to the error of a file written in the simulator's own layout
 /// (`[robot]`, `[sim] dt_s`, `[sim.terrain]`), which `up` never accepted.
-fn with_spelling_hint(path: &Path, e: anyhow::Error) -> anyhow::Error {
+pub(crate) fn with_spelling_hint(path: &Path, e: anyhow::Error) -> anyhow::Error {
     let Some(table) = std::fs::read_to_string(path)
         .ok()
         .and_then(|t| t.parse::<toml::Table>().ok())

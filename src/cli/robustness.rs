@@ -15,7 +15,6 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tt4_shared::calibration::{Calibration, Calibrator};
-use tt4_shared::config::TrainConfig;
 use tt4_shared::evaluation::{Deployment, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
@@ -28,8 +27,8 @@ use tt4_shared::state::RODS;
 
 #[derive(Args)]
 pub struct RobustnessArgs {
-    /// The policy to test (a `policy.safetensors`), on the embedded defaults' simulator (the TT-4
-    /// hardware's rest-length window, where the default policy trains).
+    /// The policy to test (a `policy.safetensors`), on the robot of its profile (the simulator
+    /// it was trained on).
     #[arg(long, conflicts_with = "run")]
     pub(crate) policy: Option<PathBuf>,
     /// A run directory: its policy, on its own simulator configuration.
@@ -281,7 +280,13 @@ fn sha256_hex(bytes: &[u8]) -> String {
 /// The policy file and the simulator it is tested on.
 fn inputs(a: &RobustnessArgs) -> Result<(PathBuf, SimConfig)> {
     match (&a.policy, &a.run) {
-        (Some(p), None) => Ok((p.clone(), TrainConfig::default().sim)),
+        (Some(p), None) => {
+            let policy = MlpPolicy::load_saved(p)?;
+            Ok((
+                p.clone(),
+                super::policy_file::sim_for_policy(&policy, p, None)?,
+            ))
+        }
         (None, Some(run)) => {
             let dir = RunDir::new(run);
             let manifest = dir.read_manifest().map_err(anyhow::Error::msg)?;

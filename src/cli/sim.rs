@@ -23,9 +23,12 @@ pub struct RunArgs {
     /// Seed of the random terrain (rough, rubble) and of the rollout.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Parameter overrides (`[sim.robot]`, `[sim.sim]`, `[sim.sim.terrain]`, as for `up`).
+    /// Parameter overrides (`[sim.robot]`, `[sim.sim]`, `[sim.sim.terrain]`, as for `up`); with
+    /// --policy, over the policy's robot profile, and refused where they contradict it.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub policy_file: super::policy_file::PolicyFileArgs,
     #[arg(long)]
     pub json: bool,
 }
@@ -36,16 +39,16 @@ impl RunArgs {
         if !(self.seconds.is_finite() && self.seconds > 0.0) {
             bail!("--seconds = {}: must be a number > 0", self.seconds);
         }
-        let spec = match &self.policy {
-            Some(p) => ControllerSpec::Policy(p.clone()),
-            None => ControllerSpec::parse(&self.controller)
-                .map_err(|e| anyhow::anyhow!("--controller = {}: {e}", self.controller))?,
-        };
-        let config = super::sim_config(
-            self.config.as_deref(),
-            self.terrain.as_deref(),
-            Some(self.seed),
-        )?;
+        let (terrain, seed) = (self.terrain.as_deref(), Some(self.seed));
+        if let Some(path) = &self.policy {
+            let policy = self.policy_file.load(path)?;
+            let sim = super::policy_file::sim_for_policy(&policy, path, self.config.as_deref())?;
+            let spec = ControllerSpec::Policy(path.clone(), std::sync::Arc::new(policy));
+            return Ok((spec, super::with_terrain(sim, terrain, seed)?));
+        }
+        let spec = ControllerSpec::parse(&self.controller)
+            .map_err(|e| anyhow::anyhow!("--controller = {}: {e}", self.controller))?;
+        let config = super::sim_config(self.config.as_deref(), terrain, seed)?;
         Ok((spec, config))
     }
 }

@@ -127,7 +127,7 @@ pub fn render(
     let simulate_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let label = match spec {
-        ControllerSpec::Policy(p) => format!(
+        ControllerSpec::Policy(p, _) => format!(
             "policy {}",
             p.file_name()
                 .map_or(String::new(), |n| n.to_string_lossy().into_owned())

@@ -4,8 +4,12 @@
 //! `[randomization]` says so.
 //!
 //! Every cycle (`period` of wall time; the simulator always advances `sim.control_period_s`), the
-//! robot applies the newest command that has arrived, steps the simulator, and sends a sensor
-//! frame to its gateway: the six rod-axis IMU readings exactly as [`tt4_shared::obs`] defines
+//! robot steps the simulator and sends a sensor frame to its gateway. A command takes effect
+//! when it arrives, at the physics step its arrival time falls on (wall time within the cycle,
+//! scaled to the control period), not at the next cycle boundary: the physics steps up to it
+//! are taken then, the rest at the boundary. A loop latency L on the link is therefore a control
+//! delay L, exactly as `[randomization] latency_ms = L` on the robot itself, which is how
+//! training models it ([`tt4_shared::sim::link`]). The frame holds the six rod-axis IMU readings exactly as [`tt4_shared::obs`] defines
 //! `acc6`, the encoders, status and battery. Every frame is sealed and checked with the
 //! configured [`Auth`]. The robot pairs with a gateway whose authenticated frame answers its own
 //! session and obeys only that one ([`pairing`]); another address takes over once the paired
@@ -75,8 +79,11 @@ pub struct EmulatorConfig {
     pub auth: Auth,
 }
 
-/// A datagram in flight.
-type Datagram = (SocketAddr, usize, [u8; MAX_FRAME_LEN]);
+/// A datagram in flight, and when it reaches the robot.
+type Datagram = (SocketAddr, usize, [u8; MAX_FRAME_LEN], Instant);
+
+/// Sensor frames remembered to date a command by the frame it answers (a second at 10 Hz).
+const FRAMES_REMEMBERED: usize = 16;
 
 /// How long before a due time the emulator stops trusting socket timeouts, and its poll step.
 const PRECISE_WINDOW: Duration = Duration::from_millis(5);
@@ -96,13 +103,19 @@ pub struct Emulator {
     sensors: SensorModel,
     rng: ChaCha8Rng,
     nominal_m: f64,
-    /// Motor targets in encoder coordinates (m).
-    motor_target: [f64; ACTION_DIM],
     mode: MotorMode,
     pairing: Pairing,
     inbound: DelayLine<Datagram>,
     outbound: DelayLine<(usize, [u8; MAX_FRAME_LEN])>,
     epoch: Instant,
+    /// When the current cycle began (wall time): a command's arrival maps to a physics step of
+    /// the cycle from it.
+    cycle_start: Instant,
+    /// (timestamp µs, simulated time s) of the latest sensor frames, newest last.
+    frames_sent: std::collections::VecDeque<(u64, f64)>,
+    /// Simulated time from a sensor frame to the moment the command answering it acts on the
+    /// motors (the robot's own control delay included): the control delay the policy lives with.
+    control_delay: LatencyLog,
     next_seq: u32,
     cycle: u64,
     start_com: [f64; 3],
@@ -139,6 +152,7 @@ impl Emulator {
             gateway_frames_lost: 0,
             rejected: RobotRejects::default(),
             loop_latency: LatencySummary::default(),
+            control_delay: LatencySummary::default(),
             events: Vec::new(),
             final_mode: MotorMode::Relaxed,
         };
@@ -150,12 +164,14 @@ impl Emulator {
             sensors,
             rng,
             nominal_m,
-            motor_target: [nominal_m; ACTION_DIM],
             mode: MotorMode::Relaxed,
             pairing: Pairing::new(protocol::new_session(), REPAIR_SILENCE_CYCLES),
             inbound: DelayLine::with_capacity(1024),
             outbound: DelayLine::with_capacity(1024),
             epoch: Instant::now(),
+            cycle_start: Instant::now(),
+            frames_sent: std::collections::VecDeque::with_capacity(FRAMES_REMEMBERED),
+            control_delay: LatencyLog::with_capacity(1 << 14),
             next_seq: 1,
             cycle: 0,
             start_com,
@@ -180,7 +196,9 @@ impl Emulator {
 
     /// Runs cycles until `stop` or `max_cycles`; returns the report.
     pub fn run(&mut self, stop: &StopSignal) -> Result<EmulatorReport> {
-        let mut next = Instant::now() + self.config.period;
+        self.cycle_start = Instant::now();
+        self.sim.begin_control_step();
+        let mut next = self.cycle_start + self.config.period;
         let mut radio_was_cut = false;
         while !stop.requested() && self.config.max_cycles.is_none_or(|m| self.cycle < m) {
             self.serve_until(next)?;
@@ -194,11 +212,12 @@ impl Emulator {
                 self.event(what);
                 radio_was_cut = cut;
             }
-            self.cycle_once(cut);
+            self.cycle_once(cut, next);
             next += self.config.period;
             let now = Instant::now();
             if next < now {
                 // Overrun: skip ahead rather than burst to catch up.
+                self.cycle_start = now;
                 next = now + self.config.period;
             }
         }
@@ -214,6 +233,7 @@ impl Emulator {
         r.distance_m = d[0] * HEADING[0] + d[1] * HEADING[1] + d[2] * HEADING[2];
         r.invalid = self.sim.invalid().map(|i| i.describe().to_string());
         r.loop_latency = self.latency.summary();
+        r.control_delay = self.control_delay.summary();
         r.final_mode = self.mode;
         r
     }
@@ -270,7 +290,7 @@ impl Emulator {
             let mut d = [0u8; MAX_FRAME_LEN];
             d[..bytes.len()].copy_from_slice(bytes);
             let due = Instant::now() + self.latency_delay();
-            self.inbound.push(due, (from, bytes.len(), d));
+            self.inbound.push(due, (from, bytes.len(), d, due));
         }
     }
 
@@ -290,13 +310,13 @@ impl Emulator {
                 self.report.sensor_frames_sent += 1;
             }
         }
-        while let Some((from, n, bytes)) = self.inbound.pop_due(now) {
-            self.deliver(from, &bytes[..n]);
+        while let Some((from, n, bytes, at)) = self.inbound.pop_due(now) {
+            self.deliver(from, &bytes[..n], at);
         }
     }
 
-    /// The robot's firmware receiving one datagram.
-    fn deliver(&mut self, from: SocketAddr, bytes: &[u8]) {
+    /// The robot's firmware receiving one datagram at `at`.
+    fn deliver(&mut self, from: SocketAddr, bytes: &[u8], at: Instant) {
         let rejected = &mut self.report.rejected;
         let frame = match protocol::decode(bytes, &self.config.auth) {
             Ok(Frame::Gateway(g)) => g,
@@ -315,25 +335,28 @@ impl Emulator {
             Err(Refusal::WrongSession) => return rejected.wrong_session += 1,
             Err(Refusal::Replayed) => return rejected.replayed += 1,
         }
-        let mode = match frame {
+        // The physics up to the arrival first: the command acts from the step it arrives on.
+        self.advance_to(at);
+        let (mode, targets) = match frame {
             GatewayFrame::Command { targets, .. } => {
                 self.report.commands += 1;
-                for (m, &t) in self.motor_target.iter_mut().zip(&targets) {
-                    *m = t as f64;
-                }
-                MotorMode::Commanded
+                (MotorMode::Commanded, targets.map(f64::from))
             }
             GatewayFrame::Relax { .. } => {
                 self.report.relax += 1;
-                self.motor_target = [self.nominal_m; ACTION_DIM];
-                MotorMode::Relaxed
+                (MotorMode::Relaxed, [self.nominal_m; ACTION_DIM])
             }
             GatewayFrame::Stop { .. } => {
                 self.report.stop += 1;
-                self.motor_target = *self.sim.rest_lengths();
-                MotorMode::Stopped
+                (MotorMode::Stopped, *self.sim.rest_lengths())
             }
         };
+        if self.sim.invalid().is_none() {
+            self.sim.command(&targets);
+            if matches!(frame, GatewayFrame::Command { .. }) {
+                self.record_control_delay(header.timestamp_us);
+            }
+        }
         if header.timestamp_us > 0 {
             let now_us = self.robot_time_us() as f64;
             self.latency.record_us(now_us - header.timestamp_us as f64);
@@ -341,6 +364,25 @@ impl Emulator {
         if mode != self.mode {
             self.mode = mode;
             self.event(LinkEventKind::Mode(mode));
+        }
+    }
+
+    /// Takes the physics steps of the current cycle up to wall time `at`.
+    fn advance_to(&mut self, at: Instant) {
+        if self.sim.invalid().is_some() {
+            return;
+        }
+        let into = at.saturating_duration_since(self.cycle_start).as_secs_f64();
+        let n = self.config.sim.sim.substeps();
+        let step = (into / self.config.period.as_secs_f64() * n as f64).floor();
+        self.sim.advance_to_substep((step as usize).min(n));
+    }
+
+    /// A command answering the frame stamped `timestamp_us` acts now plus the robot's own delay.
+    fn record_control_delay(&mut self, timestamp_us: u64) {
+        if let Some(&(_, read_s)) = self.frames_sent.iter().find(|(t, _)| *t == timestamp_us) {
+            let acts_s = self.sim.time_s() + self.sim.control_delay_ms() / 1e3;
+            self.control_delay.record_us((acts_s - read_s) * 1e6);
         }
     }
 
@@ -357,24 +399,13 @@ impl Emulator {
         self.epoch.elapsed().as_micros() as u64
     }
 
-    /// One control cycle: step the simulator under the newest command (its motors run at their
-    /// own speeds toward it, after the control delay), send the sensor frame.
-    ///
-    /// The command is handed over as the firmware would drive each motor for one cycle: at most
-    /// one cycle of that motor's travel away from where it is. The simulator's motors obey the
-    /// same limit themselves; passing the intermediate target keeps the nominal robot's motion
-    /// identical, to the bit, to the emulator before per-motor speeds lived in the simulator.
-    fn cycle_once(&mut self, radio_cut: bool) {
+    /// The end of a control cycle: the rest of its physics steps (the motors run at their own
+    /// speeds toward the commands that arrived, after the robot's own delay), the sensor frame,
+    /// and the start of the next cycle.
+    fn cycle_once(&mut self, radio_cut: bool, boundary: Instant) {
         if self.sim.invalid().is_none() {
-            let nominal_speed = self.config.sim.robot.motor_speed_m_per_s;
-            let period = self.config.sim.sim.control_period_s;
-            let rest = *self.sim.rest_lengths();
-            let factor = &self.report.robot.motor_speed_factor;
-            let targets: [f64; ACTION_DIM] = std::array::from_fn(|i| {
-                let reach = nominal_speed * factor[i] * period;
-                rest[i] + (self.motor_target[i] - rest[i]).clamp(-reach, reach)
-            });
-            self.sim.step_control(&targets);
+            self.sim.advance_to_substep(self.config.sim.sim.substeps());
+            self.sim.end_control_step();
             let face = self.sim.ground_face();
             if geometry::is_closed(face) && self.report.faces.last() != Some(&face) {
                 self.report.faces.push(face);
@@ -383,6 +414,16 @@ impl Emulator {
         self.cycle += 1;
         self.control.cycles.store(self.cycle, Ordering::Relaxed);
         let frame = self.sensor_frame();
+        if self.frames_sent.len() == FRAMES_REMEMBERED {
+            self.frames_sent.pop_front();
+        }
+        let sent = (frame.header.timestamp_us, self.sim.time_s());
+        self.frames_sent.push_back(sent);
+        // The next cycle starts at the boundary: what arrives from now on maps into it.
+        self.cycle_start = boundary;
+        if self.sim.invalid().is_none() {
+            self.sim.begin_control_step();
+        }
         if radio_cut || self.pairing.destination().is_none() {
             return;
         }

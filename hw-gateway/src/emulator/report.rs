@@ -83,6 +83,10 @@ pub struct EmulatorReport {
     pub rejected: RobotRejects,
     /// Sensor frame → command applied, on the robot's clock (both ways' latency and the gateway).
     pub loop_latency: LatencySummary,
+    /// Sensor frame read → the command answering it acts on the motors, in simulated time (µs):
+    /// the loop latency at physics-step resolution plus the robot's own delay, the control delay
+    /// the policy lives with (training's `randomization.latency_ms` and jitter).
+    pub control_delay: LatencySummary,
     pub events: Vec<LinkEvent>,
     pub final_mode: MotorMode,
 }

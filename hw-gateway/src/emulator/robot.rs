@@ -7,7 +7,7 @@
 
 use super::EmulatorConfig;
 use anyhow::{Context, Result};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
@@ -28,7 +28,7 @@ pub fn frame_space() -> ObservationSpace {
 
 /// The emulated robot's file, laid out as the training config's tables: `[sim.robot]`,
 /// `[sim.sim]`, `[sim.sim.terrain]` and `[randomization]` (alias `[perturbation]`).
-#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotFile {
     pub sim: SimConfig,
@@ -39,7 +39,25 @@ pub struct RobotFile {
 impl RobotFile {
     /// Parses and validates TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, String> {
-        let f: RobotFile = toml::from_str(text).map_err(|e| e.to_string())?;
+        Self::from_toml_str_over(text, &SimConfig::default())
+    }
+
+    /// [`RobotFile::from_toml_str`] with `sim` in place of the default robot: what the text does
+    /// not set keeps `sim`'s value (the robot a policy was trained for, `emulate-robot --robot-of`).
+    pub fn from_toml_str_over(text: &str, sim: &SimConfig) -> Result<Self, String> {
+        toml::from_str::<RobotFile>(text).map_err(|e| e.to_string())?;
+        let written: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
+        let base = RobotFile {
+            sim: sim.clone(),
+            randomization: RandomizationConfig::default(),
+        };
+        let mut merged = toml::Table::try_from(base).map_err(|e| e.to_string())?;
+        tt4_shared::config::overlay(&mut merged, written);
+        // `[perturbation]` is the alias of `[randomization]`: the written table stands.
+        if let Some(p) = merged.remove("perturbation") {
+            merged.insert("randomization".into(), p);
+        }
+        let f: RobotFile = merged.try_into().map_err(|e| e.to_string())?;
         f.sim.validate().map_err(|e| format!("sim.{e}"))?;
         f.randomization.validate().map_err(|e| e.to_string())?;
         Ok(f)
@@ -47,26 +65,26 @@ impl RobotFile {
 
     /// Loads and validates a file; errors name it.
     pub fn from_toml_file(path: &Path) -> Result<Self> {
+        Self::from_toml_file_over(path, &SimConfig::default())
+    }
+
+    /// [`RobotFile::from_toml_str_over`] of a file; errors name it.
+    pub fn from_toml_file_over(path: &Path, sim: &SimConfig) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
-        Self::from_toml_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+        Self::from_toml_str_over(&text, sim).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
     }
 }
 
 /// The robot of `config`: settled on its base, then made the drawn robot (and settled again if
-/// its statics changed), with the control delay of the draw plus the part of the link's loop
-/// latency that whole cycles do not produce ([`crate::faults::FaultConfig::sim_delay_ms`]).
+/// its statics changed), with the draw's own control delay and jitter (delay inside the robot;
+/// the link's latency is the link's, applied as commands arrive).
 pub fn build(config: &EmulatorConfig) -> Result<(Simulator, Perturbation)> {
     let r = config.faults.randomization(&config.randomization);
     r.validate()?;
     let perturbation = Perturbation::draw(&r, perturbation_seed(config.faults.seed));
     let start = Simulator::settled_on(&config.sim, config.base)?;
-    let mut sim = perturbation.build(&start);
-    let link_ms = config
-        .faults
-        .sim_delay_ms(config.period, config.sim.sim.control_period_s);
-    sim.set_control_delay_ms(perturbation.latency_ms + link_ms);
-    Ok((sim, perturbation))
+    Ok((perturbation.build(&start), perturbation))
 }
 
 /// The frame's readings with the robot's sensor bias and noise.

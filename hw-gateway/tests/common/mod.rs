@@ -60,9 +60,20 @@ impl RobotThread {
         base: usize,
         auth: Auth,
     ) -> Self {
+        Self::start_robot_at(faults, randomization, base, auth, PERIOD)
+    }
+
+    /// [`RobotThread::start_robot`] with cycles of `period` wall time.
+    pub fn start_robot_at(
+        faults: FaultConfig,
+        randomization: RandomizationConfig,
+        base: usize,
+        auth: Auth,
+        period: Duration,
+    ) -> Self {
         let mut emulator = Emulator::bind(EmulatorConfig {
             listen: loopback(),
-            period: PERIOD,
+            period,
             base,
             faults,
             sim: SimConfig::default(),

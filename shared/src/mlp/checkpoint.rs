@@ -5,12 +5,15 @@
 //! `format` = `tt4-mlp-policy`, `version` = `1`, `obs_space`, `obs_dim`, `action_dim`,
 //! `hidden` (e.g. `[128,128,128]`), `activation` = `relu`, `obs_mean`, `obs_std`, `variance`
 //! (JSON arrays of f32 written in shortest round-trip form, so loading is bit-exact),
-//! `normalisation_fitted` (`true`/`false`) and `iteration`.
+//! `normalisation_fitted` (`true`/`false`), `iteration`, the robot `profile` the policy was
+//! trained for (JSON, when known) and the `digest` of all of it ([`super::profile`]), which every
+//! load verifies.
 //!
 //! Writes go to a temporary file in the same directory, which is synced and then renamed over the
 //! target, so a reader never sees a half-written checkpoint.
 
 use super::MlpPolicy;
+use super::profile::{self, DIGEST_KEY, Integrity, PROFILE_KEY, RobotProfile, Undigested};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use std::collections::HashMap;
 use std::io::Write;
@@ -51,6 +54,22 @@ pub enum CheckpointError {
         field: String,
         reason: String,
     },
+    #[error(
+        "{}: its content does not match its digest (stored {stored}, computed {computed}): \
+         the file was damaged or edited after it was written",
+        path.display()
+    )]
+    Digest {
+        path: PathBuf,
+        stored: String,
+        computed: String,
+    },
+    #[error(
+        "{}: has no digest (written before policy files carried one), so its weights cannot be \
+         verified; pass --accept-undigested-policy to load it anyway",
+        path.display()
+    )]
+    Undigested { path: PathBuf },
     #[error("{}: `{field}` is {found} in the file but {expected} was expected", path.display())]
     Mismatch {
         path: PathBuf,
@@ -129,6 +148,10 @@ impl MlpPolicy {
             self.normalisation_fitted.to_string(),
         );
         meta.insert("iteration".into(), self.iteration.to_string());
+        if let Some(p) = &self.profile {
+            let json = serde_json::to_string(p).expect("a robot profile serialises to JSON");
+            meta.insert(PROFILE_KEY.into(), json);
+        }
         let mut buffers = Vec::with_capacity(2 * self.layers.len());
         for (l, s) in self.layers.iter().enumerate() {
             let w = &self.params[s.weight_offset..s.bias_offset];
@@ -143,6 +166,11 @@ impl MlpPolicy {
                 le_bytes(self.bias(l)),
             ));
         }
+        let tensors = buffers
+            .iter()
+            .map(|(n, shape, d)| (n.as_str(), format!("{:?}", Dtype::F32), &shape[..], &d[..]));
+        let digest = profile::digest(&meta, tensors);
+        meta.insert(DIGEST_KEY.into(), digest);
         let mut views = Vec::with_capacity(buffers.len());
         for (name, shape, data) in &buffers {
             views.push((
@@ -154,13 +182,25 @@ impl MlpPolicy {
     }
 
     /// Parses a checkpoint already read from `path` (which only names it in errors) and checks
-    /// it against `expected`. Every weight, bias and normalisation value must be finite: a NaN
-    /// policy would otherwise be trained on, published and driven onto the robot.
+    /// it against `expected` and its digest; a file without a digest is refused. Every weight,
+    /// bias and normalisation value must be finite: a NaN policy would otherwise be trained on,
+    /// published and driven onto the robot.
     pub fn from_bytes(
         bytes: &[u8],
         path: &Path,
         expected: &CheckpointExpectation,
     ) -> Result<Self, CheckpointError> {
+        Self::from_bytes_with(bytes, path, expected, Undigested::Refuse).map(|(p, _)| p)
+    }
+
+    /// [`MlpPolicy::from_bytes`], saying what to do with a file that has no digest and whether
+    /// it had one.
+    pub fn from_bytes_with(
+        bytes: &[u8],
+        path: &Path,
+        expected: &CheckpointExpectation,
+        undigested: Undigested,
+    ) -> Result<(Self, Integrity), CheckpointError> {
         let p = || path.to_path_buf();
         let format = |source| CheckpointError::Format { path: p(), source };
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(format)?;
@@ -194,6 +234,25 @@ impl MlpPolicy {
         };
         check("format", FORMAT)?;
         check("version", VERSION)?;
+        let integrity = match (meta.get(DIGEST_KEY), undigested) {
+            (Some(stored), _) => {
+                let all = tensors.tensors();
+                let views = all
+                    .iter()
+                    .map(|(n, v)| (n.as_str(), format!("{:?}", v.dtype()), v.shape(), v.data()));
+                let computed = profile::digest(meta, views);
+                if *stored != computed {
+                    return Err(CheckpointError::Digest {
+                        path: p(),
+                        stored: stored.clone(),
+                        computed,
+                    });
+                }
+                Integrity::Verified
+            }
+            (None, Undigested::Refuse) => return Err(CheckpointError::Undigested { path: p() }),
+            (None, Undigested::Accept) => Integrity::Undigested,
+        };
         check("activation", ACTIVATION)?;
         check("obs_space", &expected.obs_space)?;
         check("obs_dim", &expected.obs_dim.to_string())?;
@@ -215,6 +274,11 @@ impl MlpPolicy {
             .parse()
             .map_err(|e| invalid("normalisation_fitted", format!("{e}")))?;
         policy.set_normalisation_fitted(fitted);
+        policy.profile = meta
+            .get(PROFILE_KEY)
+            .map(|json| serde_json::from_str::<RobotProfile>(json))
+            .transpose()
+            .map_err(|e| invalid(PROFILE_KEY, e.to_string()))?;
 
         let slots = policy.layers.clone();
         for (l, s) in slots.iter().enumerate() {
@@ -281,7 +345,7 @@ impl MlpPolicy {
             all_finite(&values).map_err(|reason| invalid(field, reason))?;
             policy.params[offset..offset + len].copy_from_slice(&values);
         }
-        Ok(policy)
+        Ok((policy, integrity))
     }
 }
 

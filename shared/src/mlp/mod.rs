@@ -20,9 +20,11 @@
 //! do not affect inference.
 
 pub mod checkpoint;
+pub mod profile;
 mod saved;
 
 pub use checkpoint::{CheckpointError, CheckpointExpectation};
+pub use profile::{Integrity, RobotProfile, Undigested};
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -72,6 +74,8 @@ pub struct MlpPolicy {
     normalisation_fitted: bool,
     /// GPS iteration whose S-step produced these parameters (set by the learner loop).
     pub iteration: u64,
+    /// The robot the policy was trained for (set by the learner; saved in the file's metadata).
+    pub profile: Option<RobotProfile>,
 }
 
 impl MlpPolicy {
@@ -158,6 +162,7 @@ impl MlpPolicy {
             params: vec![0.0; offset + 2 * obs_dim + action_dim],
             normalisation_fitted: false,
             iteration: 0,
+            profile: None,
         }
     }
 

@@ -4,14 +4,25 @@
 
 use super::MlpPolicy;
 use super::checkpoint::{CheckpointError, CheckpointExpectation};
+use super::profile::{Integrity, Undigested};
 use crate::obs::ObservationSpace;
 use crate::state::ACTION_DIM;
 use std::path::Path;
 
 impl MlpPolicy {
     /// Loads any saved policy of the TT-4 (24 actions); its metadata says which observation
-    /// space it reads. Every error names the file.
+    /// space it reads, and its digest is verified (a file without one is refused). Every error
+    /// names the file.
     pub fn load_saved(path: impl AsRef<Path>) -> Result<Self, CheckpointError> {
+        Self::load_saved_with(path, Undigested::Refuse).map(|(p, _)| p)
+    }
+
+    /// [`MlpPolicy::load_saved`], saying what to do with a file that has no digest and whether
+    /// it had one.
+    pub fn load_saved_with(
+        path: impl AsRef<Path>,
+        undigested: Undigested,
+    ) -> Result<(Self, Integrity), CheckpointError> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
             path: path.to_path_buf(),
@@ -43,7 +54,7 @@ impl MlpPolicy {
             obs_dim,
             action_dim: ACTION_DIM,
         };
-        Self::load(path, &expected)
+        Self::from_bytes_with(&bytes, path, &expected, undigested)
     }
 }
 

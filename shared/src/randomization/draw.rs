@@ -2,7 +2,7 @@
 //! of a rollout on it ([`SensorModel`]).
 //!
 //! Streams: the seed keys a ChaCha8 generator; stream 0 draws the robot, stream 1 the sensor
-//! biases, stream 2 the per-step sensor noise. Every uniform is drawn whether its range is zero
+//! biases, stream 2 the per-step sensor noise, stream 3 the per-command link jitter. Every uniform is drawn whether its range is zero
 //! or not, in a fixed order, so switching one range on never changes the draws of another, and
 //! the biases of d sensed channels are the first d of a longer draw (the emulator's 30 channels,
 //! IMUs then encoders, are exactly what an `acc6` or `acc6+motors` policy sees). Each sensed
@@ -12,6 +12,7 @@
 use super::RandomizationConfig;
 use crate::obs::{ObservationSpace, Sensed};
 use crate::sim::Simulator;
+use crate::sim::link::{DelayJitter, JitterModel};
 use crate::state::{CABLES, RODS};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,6 +22,7 @@ use serde::Serialize;
 const ROBOT_STREAM: u64 = 0;
 const BIAS_STREAM: u64 = 1;
 const NOISE_STREAM: u64 = 2;
+const JITTER_STREAM: u64 = 3;
 
 /// The robot of one rollout: every randomized quantity, drawn.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -41,6 +43,8 @@ pub struct Perturbation {
     pub damping_factor: f64,
     /// Control delay (ms), applied at physics-step resolution.
     pub latency_ms: f64,
+    /// Each command's extra delay on top of it ([`crate::sim::link`]).
+    pub latency_jitter: JitterModel,
     /// Sensor noise std and bias bound (observation units); biases come from
     /// [`Perturbation::sensor_bias`].
     pub sensor_noise_std: f64,
@@ -87,6 +91,7 @@ impl Perturbation {
             stiffness_factor,
             damping_factor,
             latency_ms,
+            latency_jitter: config.jitter(),
             sensor_noise_std: config.sensor_noise_std,
             sensor_bias_bound: config.sensor_bias,
             encoder_noise_std_m: config.encoder_noise_std_m,
@@ -121,6 +126,8 @@ impl Perturbation {
         }
         sim.scale_cables(self.stiffness_factor, self.damping_factor);
         sim.set_control_delay_ms(self.latency_ms);
+        let jitter = DelayJitter::new(self.latency_jitter, self.seed, JITTER_STREAM);
+        sim.set_delay_jitter(Some(jitter));
     }
 
     /// A copy of the settled state `start` made this robot; if its statics changed it settles
@@ -232,6 +239,9 @@ mod tests {
             encoder_noise_std_m: 0.001,
             encoder_bias_m: 0.002,
             latency_ms: [20.0, 80.0],
+            latency_jitter_ms: 3.0,
+            latency_spike: 0.01,
+            latency_spike_ms: [0.0, 100.0],
             settle_s: 1.0,
         }
     }
@@ -329,7 +339,28 @@ mod tests {
 
     #[test]
     fn bad_ranges_are_rejected_naming_the_field() {
-        let cases: [(RandomizationConfig, &str); 8] = [
+        let cases: [(RandomizationConfig, &str); 11] = [
+            (
+                RandomizationConfig {
+                    latency_jitter_ms: -1.0,
+                    ..Default::default()
+                },
+                "randomization.latency_jitter_ms = -1",
+            ),
+            (
+                RandomizationConfig {
+                    latency_spike: 1.5,
+                    ..Default::default()
+                },
+                "randomization.latency_spike = 1.5",
+            ),
+            (
+                RandomizationConfig {
+                    latency_spike_ms: [50.0, 10.0],
+                    ..Default::default()
+                },
+                "randomization.latency_spike_ms = [50, 10]: min must not exceed max",
+            ),
             (
                 RandomizationConfig {
                     motor_spread: -0.1,
@@ -427,6 +458,10 @@ mod tests {
             },
             RandomizationConfig {
                 sensor_noise_std: 0.01,
+                ..fixed.clone()
+            },
+            RandomizationConfig {
+                latency_jitter_ms: 1.0,
                 ..fixed.clone()
             },
         ] {

@@ -20,7 +20,8 @@
 //! | `sensor_noise_std` σ | (fixed) | N(0, σ²) added per such channel and step, own stream |
 //! | `encoder_bias_m` B_e | b_j ~ U[−B_e, B_e] per encoder (`motors` channel) | added to the reading |
 //! | `encoder_noise_std_m` σ_e | (fixed) | N(0, σ_e²) per encoder and step, own stream |
-//! | `latency_ms` [lo, hi] | d ~ U[lo, hi] | command from o_t applied d later, in physics steps |
+//! | `latency_ms` [lo, hi] | d ~ U[lo, hi] | command from o_t applied d + j_t later, in physics steps |
+//! | `latency_jitter_ms` J, `latency_spike` p, `latency_spike_ms` [lo, hi] | (fixed) | j_t ~ Exp(mean J) + (with prob. p) U[lo, hi], per command, own stream; an overtaken command is dropped |
 //!
 //! Submodule `draw`: [`Perturbation`], its draw and application, and [`SensorModel`].
 
@@ -29,6 +30,7 @@ mod draw;
 pub use draw::{Perturbation, SensorModel};
 
 use crate::params::ParamError;
+use crate::sim::link::JitterModel;
 use serde::{Deserialize, Serialize};
 
 /// Largest `asymmetry`: a fifth of the rest length already moves the robot's statics by
@@ -39,6 +41,8 @@ pub const MAX_ASYMMETRY: f64 = 0.2;
 pub const MAX_FACTOR_SPREAD: f64 = 0.9;
 /// Largest `latency_ms` bound (10 s) when no horizon is known.
 pub const MAX_LATENCY_MS: f64 = 10_000.0;
+/// Largest mean per-command jitter (ms): a tenth of a second is already a broken link.
+pub const MAX_JITTER_MS: f64 = 100.0;
 
 /// The randomization ranges (`[randomization]` of a training config or of an emulated robot).
 /// Every field defaults to off; see the module doc for the model of each.
@@ -70,6 +74,13 @@ pub struct RandomizationConfig {
     /// Range [min, max] of the control delay (ms): the command computed from the observation at
     /// control step t is applied this much later, at physics-step resolution.
     pub latency_ms: [f64; 2],
+    /// Mean of each command's extra delay on top of `latency_ms`, drawn again for every command
+    /// from an exponential distribution (ms; [`crate::sim::link`]).
+    pub latency_jitter_ms: f64,
+    /// Probability that a command is held up by a spike, in [0, 1] ...
+    pub latency_spike: f64,
+    /// ... of an extra delay uniform in this range (ms).
+    pub latency_spike_ms: [f64; 2],
     /// Time a robot whose statics changed (offsets, masses, stiffness) settles, motors held,
     /// before its rollout starts (s); 0 starts from the nominal settled state as it is.
     pub settle_s: f64,
@@ -89,6 +100,9 @@ impl Default for RandomizationConfig {
             encoder_noise_std_m: 0.0,
             encoder_bias_m: 0.0,
             latency_ms: [0.0, 0.0],
+            latency_jitter_ms: 0.0,
+            latency_spike: 0.0,
+            latency_spike_ms: [0.0, 0.0],
             // A 5 % asymmetry moves rest lengths by up to 3 cm. After 1 s the largest node speed
             // is ≤ 0.1 m/s at 2 % (≤ 0.17 at 5 %), after 2 s ≤ 0.04 (≤ 0.07), against 0.02–0.04
             // m/s of the nominal start itself (docs/model.md, "Randomization"): 1 s costs a fifth
@@ -142,6 +156,16 @@ impl RandomizationConfig {
             && self.encoder_noise_std_m == 0.0
             && self.encoder_bias_m == 0.0
             && self.latency_ms == [0.0, 0.0]
+            && self.jitter().is_none()
+    }
+
+    /// The per-command jitter of the link ([`crate::sim::link`]).
+    pub fn jitter(&self) -> JitterModel {
+        JitterModel {
+            mean_ms: self.latency_jitter_ms,
+            spike: self.latency_spike,
+            spike_ms: self.latency_spike_ms,
+        }
     }
 
     /// True when every draw is the same robot (no range has width and no noise is drawn), such
@@ -159,6 +183,7 @@ impl RandomizationConfig {
             && self.encoder_noise_std_m == 0.0
             && self.encoder_bias_m == 0.0
             && fixed(self.latency_ms)
+            && self.jitter().is_none()
     }
 
     /// Checks every range; the error names the field (`randomization.…`) and the value.
@@ -199,6 +224,19 @@ impl RandomizationConfig {
         range(
             "randomization.latency_ms",
             self.latency_ms,
+            0.0,
+            MAX_LATENCY_MS,
+        )?;
+        within(
+            "randomization.latency_jitter_ms",
+            self.latency_jitter_ms,
+            0.0,
+            MAX_JITTER_MS,
+        )?;
+        within("randomization.latency_spike", self.latency_spike, 0.0, 1.0)?;
+        range(
+            "randomization.latency_spike_ms",
+            self.latency_spike_ms,
             0.0,
             MAX_LATENCY_MS,
         )?;

@@ -8,7 +8,8 @@
 //! overstretched — mark the simulator invalid with the reason; they never pass silently.
 //!
 //! Submodules: [`anchor`] (where cables attach to the rods, rod twist), [`cable`] (cable law),
-//! [`motors`] (encoder coordinates, per-motor speeds and offsets, control delay), [`perturb`]
+//! [`motors`] (encoder coordinates, per-motor speeds and offsets, control delay), [`link`] (the
+//! control delay's per-command jitter), [`perturb`]
 //! (setters that turn the built robot into a perturbed one), [`terrain`] (flat, rough, steps,
 //! rubble and slope ground), [`start`] (settled start states on a base face), [`invalid`]
 //! (blow-up reasons), `kinematics` (nodes, anchors and checks after each step),
@@ -17,8 +18,10 @@
 pub mod anchor;
 pub mod bench;
 pub mod cable;
+mod control;
 pub mod invalid;
 mod kinematics;
+pub mod link;
 pub mod motors;
 pub mod perturb;
 pub mod start;
@@ -32,6 +35,7 @@ use anchor::{Anchor, RodFrame};
 use cable::CableLaw;
 pub use invalid::Invalid;
 use kinematics::{from_vec, to_vec};
+use link::DelayJitter;
 use motors::Motors;
 use rapier3d::prelude::*;
 
@@ -61,6 +65,11 @@ pub struct Simulator {
     rods: [RigidBodyHandle; RODS],
     /// Motor positions and targets (encoder coordinates), speeds, offsets and control delay.
     motors: Motors,
+    /// The per-command extra delay of the link, if any.
+    jitter: Option<DelayJitter>,
+    /// Physics steps taken in the current control step (the emulator steps them as commands
+    /// arrive).
+    substep: usize,
     /// Node positions (m) and velocities (m/s), world frame, refreshed after every physics step.
     nodes: [[f64; 3]; NODES],
     node_vel: [[f64; 3]; NODES],
@@ -93,6 +102,8 @@ impl Clone for Simulator {
             ccd: CCDSolver::new(),
             rods: self.rods,
             motors: self.motors.clone(),
+            jitter: self.jitter.clone(),
+            substep: self.substep,
             nodes: self.nodes,
             node_vel: self.node_vel,
             rod_vel_at_control_start: self.rod_vel_at_control_start,
@@ -184,6 +195,8 @@ impl Simulator {
             ccd: CCDSolver::new(),
             rods,
             motors: Motors::new(&law, l0),
+            jitter: None,
+            substep: 0,
             nodes: [[0.0; 3]; NODES],
             node_vel: [[0.0; 3]; NODES],
             rod_vel_at_control_start: [[0.0; 3]; RODS],
@@ -295,29 +308,6 @@ impl Simulator {
             &(),
             &(),
         );
-    }
-
-    /// One control step: commands the targets (they apply after the control delay, at once
-    /// without one), then runs `control_period_s / dt_s` physics steps and updates the
-    /// accelerometer estimates. Returns the invalid reason, if the state blew up.
-    pub fn step_control(&mut self, targets: &[f64]) -> Option<Invalid> {
-        self.motors.command(targets);
-        self.previous_acc6 = Some(crate::obs::acc6_readings(self));
-        self.rod_vel_at_control_start = self.rod_velocities();
-        for _ in 0..self.config.sim.substeps() {
-            self.step_physics();
-            if self.invalid.is_some() {
-                break;
-            }
-        }
-        let v = self.rod_velocities();
-        let period = self.config.sim.control_period_s;
-        for r in 0..RODS {
-            for k in 0..3 {
-                self.rod_accel[r][k] = (v[r][k] - self.rod_vel_at_control_start[r][k]) / period;
-            }
-        }
-        self.invalid
     }
 
     /// Writes the 96-d state (layout in [`crate::state`]).

@@ -123,16 +123,27 @@ impl Motors {
 
     /// A command: applied after the control delay (at once without one).
     pub fn command(&mut self, targets: &[f64]) {
+        self.command_after(targets, 0);
+    }
+
+    /// A command applied `extra_steps` physics steps after the control delay (a link's jitter).
+    /// Waiting commands due after it are dropped: overtaken, they would reach the robot after a
+    /// newer one, which drops them.
+    pub fn command_after(&mut self, targets: &[f64], extra_steps: u64) {
         let (lo, hi) = (self.min_m, self.max_m);
         for (c, &u) in self.commanded.iter_mut().zip(targets) {
             *c = if u.is_finite() { u.clamp(lo, hi) } else { *c };
         }
-        if self.delay_steps == 0 {
+        let due = self.step + self.delay_steps + extra_steps;
+        while self.pending.back().is_some_and(|&(d, _)| d > due) {
+            self.pending.pop_back();
+        }
+        if due == self.step {
             self.set_targets(targets);
         } else {
             let mut t = self.target;
             t[..targets.len().min(CABLES)].copy_from_slice(&targets[..targets.len().min(CABLES)]);
-            self.pending.push_back((self.step + self.delay_steps, t));
+            self.pending.push_back((due, t));
         }
     }
 
@@ -253,5 +264,33 @@ mod tests {
             m.end_step();
         }
         assert_eq!(seen, vec![0.55, 0.60, 0.62]);
+    }
+
+    #[test]
+    fn a_jittered_command_overtaken_by_a_later_one_never_applies() {
+        let law = law();
+        let mut m = Motors::new(&law, 0.6);
+        m.set_delay_steps(10);
+        let run = |m: &mut Motors, steps: usize, seen: &mut Vec<f64>| {
+            for _ in 0..steps {
+                m.begin_step();
+                if seen.last() != Some(&m.targets()[0]) {
+                    seen.push(m.targets()[0]);
+                }
+                m.end_step();
+            }
+        };
+        let mut seen = Vec::new();
+        m.command_after(&[0.55; CABLES], 50); // due at step 60
+        run(&mut m, 5, &mut seen);
+        m.command_after(&[0.58; CABLES], 0); // due at 15: overtakes the first
+        run(&mut m, 100, &mut seen);
+        assert_eq!(seen, vec![0.6, 0.58]);
+        // In order, both apply at their own steps.
+        m.command_after(&[0.52; CABLES], 5);
+        m.command_after(&[0.53; CABLES], 8);
+        let mut seen = Vec::new();
+        run(&mut m, 30, &mut seen);
+        assert_eq!(seen, vec![0.58, 0.52, 0.53]);
     }
 }

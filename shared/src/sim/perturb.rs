@@ -84,4 +84,15 @@ impl Simulator {
         let steps = (delay_ms / (self.config.sim.dt_s * 1e3)).round();
         self.motors.set_delay_steps(steps.max(0.0) as u64);
     }
+
+    /// The control delay in use (ms, whole physics steps).
+    pub fn control_delay_ms(&self) -> f64 {
+        self.motors.delay_steps() as f64 * self.config.sim.dt_s * 1e3
+    }
+
+    /// Each command's extra delay on top of the control delay ([`super::link`]); `None`, or a
+    /// model without jitter, gives every command exactly the control delay.
+    pub fn set_delay_jitter(&mut self, jitter: Option<super::link::DelayJitter>) {
+        self.jitter = jitter.filter(|j| !j.model().is_none());
+    }
 }
