@@ -60,6 +60,9 @@ enum Command {
     Gateway(cli::gateway::GatewayArgs),
     /// A robot's cable offsets from its readings at rest on the eight closed faces.
     Calibrate(cli::calibrate::CalibrateArgs),
+    /// Whether a policy is safe to deploy, measured run by run on robots that are not its model;
+    /// written into the policy file.
+    Certify(cli::certify::CertifyArgs),
     /// The simulator behind the robot protocol, with latency, loss and motor faults.
     EmulateRobot(cli::gateway::EmulateArgs),
     /// Write a new random pre-shared key for the robot link (hex, mode 600).
@@ -89,6 +92,7 @@ fn main() -> ExitCode {
         Command::Bridge(a) => cli::net::bridge(a),
         Command::Gateway(a) => cli::gateway::gateway(a),
         Command::Calibrate(a) => cli::calibrate::calibrate(a),
+        Command::Certify(a) => cli::certify::certify(a),
         Command::EmulateRobot(a) => cli::gateway::emulate_robot(a),
         Command::Keygen(a) => cli::gateway::keygen(a),
     };

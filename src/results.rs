@@ -7,6 +7,7 @@ use crate::plots;
 use crate::render::{self, RenderOptions, camera::CameraMode};
 use anyhow::{Context, Result};
 use serde::Serialize;
+use tt4_shared::certificate::{self, Certificate};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::params::SimConfig;
 use tt4_shared::run::{RunDir, write_atomic};
@@ -28,6 +29,8 @@ pub struct Results {
     /// policy / hand mean distance; null when the baseline did not move forward.
     pub ratio_vs_hand: Option<f64>,
     pub ratio_vs_lqr: Option<f64>,
+    /// Whether the policy is safe to deploy (`[certificate]`; null when switched off).
+    pub certificate: Option<Certificate>,
 }
 
 fn ratio(a: f64, b: f64) -> Option<f64> {
@@ -61,6 +64,7 @@ pub fn evaluate_and_write(
         eval_seconds: seconds,
         ratio_vs_hand: ratio(policy.mean_distance_m, hand.mean_distance_m),
         ratio_vs_lqr: ratio(policy.mean_distance_m, lqr.mean_distance_m),
+        certificate: certify(run_dir, config, &spec, hand.mean_distance_m)?,
         controllers: Controllers { policy, hand, lqr },
     };
     let json = serde_json::to_string_pretty(&results)?;
@@ -145,11 +149,16 @@ pub fn evaluate_and_write(
         fmt_ratio(results.ratio_vs_lqr)
     );
     md += &rollout_pictures(run_dir, config, seconds);
+    md += &deployable(results.certificate.as_ref());
     let path = run_dir.path().join("results.md");
     write_atomic(&path, md.as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))?;
+    let verdict = results.certificate.as_ref().map_or(
+        "not certified ([certificate] robots_per_cell = 0)".into(),
+        Certificate::verdict,
+    );
     Ok(format!(
-        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\nwrote {}/results.{{md,json}}, training_cost.png, distance.png, rollout.{{gif,png}}",
+        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\ndeployable: {verdict}\nwrote {}/results.{{md,json}}, training_cost.png, distance.png, rollout.{{gif,png}}",
         c.policy.mean_distance_m,
         c.hand.mean_distance_m,
         c.lqr.mean_distance_m,
@@ -183,5 +192,47 @@ fn rollout_pictures(run_dir: &RunDir, config: &TrainConfig, seconds: f64) -> Str
             tracing::warn!("{}: not drawn: {e:#}", gif.display());
             format!("\nThe rollout GIF could not be drawn: {e:#}\n")
         }
+    }
+}
+
+/// The certificate of the run's policy (`[certificate]`), written into `policy.safetensors`
+/// beside its weights; `None` when switched off.
+fn certify(
+    run_dir: &RunDir,
+    config: &TrainConfig,
+    spec: &ControllerSpec,
+    hand_gait_m: f64,
+) -> Result<Option<Certificate>> {
+    let settings = &config.certificate;
+    let ControllerSpec::Policy(path, policy) = spec else {
+        unreachable!("up certifies its policy")
+    };
+    if settings.robots_per_cell == 0 {
+        return Ok(None);
+    }
+    let t0 = std::time::Instant::now();
+    let c = certificate::certify(&config.sim, policy, settings, config.seed, hand_gait_m)?;
+    tracing::info!(
+        seconds = t0.elapsed().as_secs_f64(),
+        verdict = %c.verdict(),
+        "certificate measured"
+    );
+    let mut certified = (**policy).clone();
+    certified.certificate = Some(c.clone());
+    certified.save(path)?;
+    debug_assert_eq!(path, &run_dir.policy());
+    Ok(Some(c))
+}
+
+/// The "Deployable?" section of `results.md`.
+fn deployable(c: Option<&Certificate>) -> String {
+    match c {
+        None => "\n## Deployable?\n\nNot certified (`[certificate] robots_per_cell = 0`).\n".into(),
+        Some(c) => format!(
+            "\n## Deployable?\n\nThe policy on robots that are not its model, each run judged \
+             alone as on the robot ({}).\n\n{}",
+            c.how,
+            c.table()
+        ),
     }
 }

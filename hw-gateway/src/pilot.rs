@@ -139,12 +139,8 @@ impl ObsBuilder {
 }
 
 /// The action noise the gateway samples a policy with unless told otherwise (units of the
-/// policy's σ). Measured in simulation (`study robustness --calibrate --action-noise S`, 30
-/// drawn robots per fault): at 0.25 σ the embedded defaults' policy, calibrated, keeps ≥ 70 % of
-/// its nominal distance on every robot at 100 ms of latency, ±20 % motor spread, 5 % asymmetry and
-/// the three together; at its mean 34 of 155 robots of seeds 0–4 fall below 70 % against 13 —
-/// the mean action stalls on some robots where a little noise rolls on.
-pub const DEFAULT_ACTION_NOISE: f64 = 0.25;
+/// policy's σ; why, in [`tt4_shared::evaluation::DEFAULT_ACTION_NOISE`]).
+pub use tt4_shared::evaluation::DEFAULT_ACTION_NOISE;
 
 /// The global policy as on evaluation ([`PolicyController`]): its mean action f_θ(o), or with
 /// action noise s > 0 a sample f_θ(o) + s·σ·ε, ε white from the pilot's own seeded stream.

@@ -14,6 +14,7 @@
 //! bases, 3 × 128 ReLU) except where it or a field's doc says why it differs (20 samples per
 //! condition rather than 15, domain randomization, the hardware's sensors and window).
 
+use crate::certificate::CertificateConfig;
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
 use crate::obs::ObservationSpace;
@@ -83,6 +84,8 @@ pub struct TrainConfig {
     pub c_step: CStepParams,
     pub s_step: SStepParams,
     pub pi2: Pi2Params,
+    /// How `up` certifies the policy it hands over ([`crate::certificate`]).
+    pub certificate: CertificateConfig,
 }
 
 impl Default for TrainConfig {
@@ -156,6 +159,7 @@ impl Default for TrainConfig {
             },
             s_step: SStepParams::default(),
             pi2: Pi2Params::default(),
+            certificate: CertificateConfig::default(),
         }
     }
 }
@@ -299,7 +303,8 @@ impl TrainConfig {
         positive("pi2.kl_threshold", p.kl_threshold)?;
         positive("pi2.min_temperature", p.min_temperature)?;
         non_negative("pi2.covariance_damping", p.covariance_damping)?;
-        non_negative("pi2.variance_floor", p.variance_floor)
+        non_negative("pi2.variance_floor", p.variance_floor)?;
+        self.certificate.validate()
     }
 
     fn validate_c_step(&self) -> Result<(), ParamError> {

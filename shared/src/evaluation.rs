@@ -15,6 +15,15 @@ use crate::seed::rollout_rng;
 use crate::sim::Simulator;
 use crate::sim::start::HEADING;
 
+/// The action noise a policy runs with on the robot unless told otherwise (units of the
+/// policy's σ): the gateway's default and the certificate's. Measured in simulation (`study
+/// robustness --calibrate --action-noise S`, 30 drawn robots per fault): at 0.25 σ the embedded
+/// defaults' policy, calibrated, keeps ≥ 70 % of its nominal distance on every robot at 100 ms of
+/// latency, ±20 % motor spread, 5 % asymmetry and the three together; at its mean 34 of 155
+/// robots of seeds 0–4 fall below 70 % against 13 — the mean action stalls on some robots where
+/// a little noise rolls on.
+pub const DEFAULT_ACTION_NOISE: f64 = 0.25;
+
 /// The cost of the paper: CoM velocity along the heading (the default [`CostParams`]).
 pub fn heading_cost(config: &SimConfig) -> StepCost {
     StepCost {

@@ -174,13 +174,7 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
     let sim = match (&policy, &a.policy) {
         (Some(policy), Some(path)) => {
             let sim = policy_file::sim_for_policy(policy, path, a.config.as_deref())?;
-            if let Some(profile) = &policy.profile {
-                eprintln!(
-                    "policy {}: trained for {}",
-                    path.display(),
-                    profile.describe()
-                );
-            }
+            policy_file::announce(policy, path);
             sim
         }
         _ => super::sim_config(a.config.as_deref(), None, None)?,

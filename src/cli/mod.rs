@@ -1,6 +1,7 @@
 //! One module per subcommand; each parses its arguments and prints its report.
 pub mod bench;
 pub mod calibrate;
+pub mod certify;
 pub mod cluster;
 pub mod gateway;
 pub mod net;

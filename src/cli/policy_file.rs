@@ -89,3 +89,41 @@ pub fn sim_for_policy(policy: &MlpPolicy, path: &Path, file: Option<&Path>) -> R
     }
     Ok(config.sim)
 }
+
+/// What the gateway says of a policy before it drives a robot with it: the robot it was trained
+/// for and its certificate's verdict, with a loud warning when it has none or failed it. Returns
+/// the lines printed.
+pub fn announce(policy: &MlpPolicy, path: &Path) -> Vec<String> {
+    let mut lines = Vec::new();
+    if let Some(profile) = &policy.profile {
+        lines.push(format!(
+            "policy {}: trained for {}",
+            path.display(),
+            profile.describe()
+        ));
+    }
+    lines.push(match &policy.certificate {
+        Some(c) if c.passed => format!(
+            "policy {}: certified deployable: {} (nominal {:.2} m a run, {:.2}× the hand gait)",
+            path.display(),
+            c.verdict(),
+            c.nominal_m,
+            c.hand_ratio
+        ),
+        Some(c) => format!(
+            "WARNING: policy {} FAILED its certificate: {}. It may stall or turn on a robot that \
+             is not its model.",
+            path.display(),
+            c.verdict()
+        ),
+        None => format!(
+            "WARNING: policy {} has NO certificate: nothing says it keeps rolling on a robot that \
+             is not its model (`up` certifies the policy it writes; `[certificate]`).",
+            path.display()
+        ),
+    });
+    for l in &lines {
+        eprintln!("{l}");
+    }
+    lines
+}

@@ -6,14 +6,16 @@
 //! `hidden` (e.g. `[128,128,128]`), `activation` = `relu`, `obs_mean`, `obs_std`, `variance`
 //! (JSON arrays of f32 written in shortest round-trip form, so loading is bit-exact),
 //! `normalisation_fitted` (`true`/`false`), `iteration`, the robot `profile` the policy was
-//! trained for (JSON, when known) and the `digest` of all of it ([`super::profile`]), which every
+//! trained for and the `certificate` `up` measured (JSON, when known) and the `digest` of all of it ([`super::profile`]), which every
 //! load verifies.
 //!
 //! Writes go to a temporary file in the same directory, which is synced and then renamed over the
 //! target, so a reader never sees a half-written checkpoint.
 
 use super::MlpPolicy;
-use super::profile::{self, DIGEST_KEY, Integrity, PROFILE_KEY, RobotProfile, Undigested};
+use super::profile::{
+    self, CERTIFICATE_KEY, DIGEST_KEY, Integrity, PROFILE_KEY, RobotProfile, Undigested,
+};
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use std::collections::HashMap;
 use std::io::Write;
@@ -152,6 +154,10 @@ impl MlpPolicy {
             let json = serde_json::to_string(p).expect("a robot profile serialises to JSON");
             meta.insert(PROFILE_KEY.into(), json);
         }
+        if let Some(c) = &self.certificate {
+            let json = serde_json::to_string(c).expect("a certificate serialises to JSON");
+            meta.insert(CERTIFICATE_KEY.into(), json);
+        }
         let mut buffers = Vec::with_capacity(2 * self.layers.len());
         for (l, s) in self.layers.iter().enumerate() {
             let w = &self.params[s.weight_offset..s.bias_offset];
@@ -279,6 +285,11 @@ impl MlpPolicy {
             .map(|json| serde_json::from_str::<RobotProfile>(json))
             .transpose()
             .map_err(|e| invalid(PROFILE_KEY, e.to_string()))?;
+        policy.certificate = meta
+            .get(CERTIFICATE_KEY)
+            .map(|json| serde_json::from_str(json))
+            .transpose()
+            .map_err(|e| invalid(CERTIFICATE_KEY, e.to_string()))?;
 
         let slots = policy.layers.clone();
         for (l, s) in slots.iter().enumerate() {

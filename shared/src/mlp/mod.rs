@@ -76,6 +76,8 @@ pub struct MlpPolicy {
     pub iteration: u64,
     /// The robot the policy was trained for (set by the learner; saved in the file's metadata).
     pub profile: Option<RobotProfile>,
+    /// Whether it is safe to deploy, as `up` measured it (saved in the file's metadata).
+    pub certificate: Option<crate::certificate::Certificate>,
 }
 
 impl MlpPolicy {
@@ -163,6 +165,7 @@ impl MlpPolicy {
             normalisation_fitted: false,
             iteration: 0,
             profile: None,
+            certificate: None,
         }
     }
 

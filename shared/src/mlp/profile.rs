@@ -25,6 +25,8 @@ pub const ROBOT_TT4: &str = "tt4";
 pub(crate) const DIGEST_KEY: &str = "digest";
 /// Name of the metadata entry holding the robot profile.
 pub(crate) const PROFILE_KEY: &str = "profile";
+/// Name of the metadata entry holding the certificate ([`crate::certificate`]).
+pub(crate) const CERTIFICATE_KEY: &str = "certificate";
 const DIGEST_PREFIX: &str = "sha256:";
 
 /// What a policy was trained for.

@@ -2,7 +2,8 @@
 //! of a rollout on it ([`SensorModel`]).
 //!
 //! Streams: the seed keys a ChaCha8 generator; stream 0 draws the robot, stream 1 the sensor
-//! biases, stream 2 the per-step sensor noise, stream 3 the per-command link jitter. Every uniform is drawn whether its range is zero
+//! biases, stream 2 the per-step sensor noise, stream 3 + 4r the per-command link jitter of the
+//! robot's r-th run. Every uniform is drawn whether its range is zero
 //! or not, in a fixed order, so switching one range on never changes the draws of another, and
 //! the biases of d sensed channels are the first d of a longer draw (the emulator's 30 channels,
 //! IMUs then encoders, are exactly what an `acc6` or `acc6+motors` policy sees). Each sensed
@@ -45,6 +46,9 @@ pub struct Perturbation {
     pub latency_ms: f64,
     /// Each command's extra delay on top of it ([`crate::sim::link`]).
     pub latency_jitter: JitterModel,
+    /// Which run of this robot (0: the first): keys the jitter's stream, so repeated runs of
+    /// one robot see different jitter ([`Perturbation::run`]).
+    pub run: u64,
     /// Sensor noise std and bias bound (observation units); biases come from
     /// [`Perturbation::sensor_bias`].
     pub sensor_noise_std: f64,
@@ -92,11 +96,21 @@ impl Perturbation {
             damping_factor,
             latency_ms,
             latency_jitter: config.jitter(),
+            run: 0,
             sensor_noise_std: config.sensor_noise_std,
             sensor_bias_bound: config.sensor_bias,
             encoder_noise_std_m: config.encoder_noise_std_m,
             encoder_bias_bound_m: config.encoder_bias_m,
             settle_s: config.settle_s,
+        }
+    }
+
+    /// The same robot for its `run`-th run: the same body, motors and sensors, another draw of
+    /// the link's jitter.
+    pub fn run(&self, run: u64) -> Self {
+        Self {
+            run,
+            ..self.clone()
         }
     }
 
@@ -126,7 +140,8 @@ impl Perturbation {
         }
         sim.scale_cables(self.stiffness_factor, self.damping_factor);
         sim.set_control_delay_ms(self.latency_ms);
-        let jitter = DelayJitter::new(self.latency_jitter, self.seed, JITTER_STREAM);
+        let stream = JITTER_STREAM + 4 * self.run;
+        let jitter = DelayJitter::new(self.latency_jitter, self.seed, stream);
         sim.set_delay_jitter(Some(jitter));
     }
 

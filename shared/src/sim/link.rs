@@ -37,6 +37,14 @@ impl JitterModel {
         spike_ms: [0.0, 0.0],
     };
 
+    /// The link measured between the project's gateway and emulator (the module doc), on top of
+    /// the latency.
+    pub const MEASURED: Self = Self {
+        mean_ms: 3.0,
+        spike: 0.005,
+        spike_ms: [0.0, 120.0],
+    };
+
     pub fn is_none(&self) -> bool {
         self.mean_ms == 0.0 && (self.spike == 0.0 || self.spike_ms == [0.0, 0.0])
     }
@@ -100,12 +108,7 @@ mod tests {
 
     #[test]
     fn the_default_link_jitter_gives_the_measured_quantiles_on_a_100_ms_latency() {
-        let model = JitterModel {
-            mean_ms: 3.0,
-            spike: 0.005,
-            spike_ms: [0.0, 120.0],
-        };
-        let mut j = DelayJitter::new(model, 7, 3);
+        let mut j = DelayJitter::new(JitterModel::MEASURED, 7, 3);
         let mut d: Vec<f64> = (0..200_000).map(|_| 100.0 + j.draw_ms()).collect();
         let (p50, p99, max) = (
             quantile(&mut d, 0.5),

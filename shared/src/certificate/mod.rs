@@ -6,8 +6,13 @@
 //! 5 % cable asymmetry, the three together), at most [`BAR_SHARE_BELOW`] of its runs may fall
 //! below [`BAR_FRACTION`] of the nominal robot's mean run and none below [`FLOOR_FRACTION`];
 //! the nominal mean must be at least [`BAR_HAND_RATIO`] times the hand-engineered gait's.
-//! [`Certificate::judge`] turns the runs' distances into that verdict; the studies and `up`
-//! measure them.
+//! [`Certificate::judge`] turns the runs' distances into that verdict; [`measure`] makes the
+//! runs as the gateway runs a policy (calibrated, sampling at its default noise, on a jittered
+//! link), on robots drawn from the run seed on a stream that training never draws from.
+
+mod measure;
+
+pub use measure::{CertificateConfig, bar_cells, certify};
 
 use serde::{Deserialize, Serialize};
 
@@ -61,7 +66,11 @@ impl CellVerdict {
             .iter()
             .filter(|&&d| nominal_m <= 0.0 || d < BAR_FRACTION * nominal_m)
             .count();
-        let worst_run_m = runs.iter().copied().fold(f64::INFINITY, f64::min);
+        let worst_run_m = if runs.is_empty() {
+            0.0
+        } else {
+            runs.iter().copied().fold(f64::INFINITY, f64::min)
+        };
         let mut sorted = runs.to_vec();
         sorted.sort_by(f64::total_cmp);
         let median = match sorted.len() {

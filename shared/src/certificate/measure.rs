@@ -1,0 +1,252 @@
+//! The runs a certificate judges: the bar's four cells of robots that are not the model, each
+//! robot calibrated at rest on its closed faces and then driven as the gateway drives a policy
+//! (sampling at [`DEFAULT_ACTION_NOISE`], commands corrected by the calibration, IMU biases
+//! subtracted), with the measured link jitter on every cell that has a latency
+//! ([`JitterModel::MEASURED`]).
+//!
+//! Robots are drawn from `rollout_seed(run seed ^ CERTIFICATE_STREAM, cell, robot, 0)`: no
+//! training rollout, study cell or evaluation draws from that stream, so the certificate is
+//! measured on robots the policy was never trained or chosen on. Run r of a robot from base b
+//! takes its action noise from `rollout_seed(… , cell, robot, 1 + r)` and its jitter from the
+//! robot's r-th jitter stream ([`Perturbation::run`]).
+
+use super::Certificate;
+use crate::calibration::Calibrator;
+use crate::evaluation::{DEFAULT_ACTION_NOISE, Deployment, policy_on_robot};
+use crate::geometry::BELT;
+use crate::mlp::MlpPolicy;
+use crate::params::{ParamError, SimConfig};
+use crate::randomization::{Perturbation, RandomizationConfig};
+use crate::seed::rollout_seed;
+use crate::sim::link::JitterModel;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Keys the certificate's robots apart from every other draw ("certify").
+const CERTIFICATE_STREAM: u64 = 0x6365_7274_6966_7900;
+
+/// `[certificate]` of a training configuration: how `up` measures its policy's certificate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CertificateConfig {
+    /// Robots drawn per cell; 0 measures no certificate.
+    pub robots_per_cell: usize,
+    /// Runs of each robot from each of the six belt bases (and of the nominal robot), each with
+    /// its own action noise and jitter.
+    pub runs_per_robot: usize,
+    /// Length of one run (s): the robot's 60.
+    pub seconds: f64,
+    /// Action noise of the runs (units of the policy's σ): the gateway's default.
+    pub action_noise: f64,
+    /// Calibrate every robot first (cable offsets and IMU biases), as `tt4-cluster calibrate`.
+    pub calibrate: bool,
+    /// The calibration readings' accelerometer noise (m/s² per control step).
+    pub calibration_noise_m_per_s2: f64,
+}
+
+impl Default for CertificateConfig {
+    fn default() -> Self {
+        Self {
+            robots_per_cell: 5,
+            runs_per_robot: 1,
+            seconds: 60.0,
+            action_noise: DEFAULT_ACTION_NOISE,
+            calibrate: true,
+            calibration_noise_m_per_s2: 0.05,
+        }
+    }
+}
+
+impl CertificateConfig {
+    /// Checks every field; the error names it (`certificate.…`) and its value.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let positive = |field: &str, v: f64, hi: f64| {
+            if v.is_finite() && v > 0.0 && v <= hi {
+                Ok(())
+            } else {
+                Err(ParamError::new(field, v, &format!("must be in (0, {hi}]")))
+            }
+        };
+        positive("certificate.seconds", self.seconds, 600.0)?;
+        for (field, v) in [
+            ("certificate.action_noise", self.action_noise),
+            (
+                "certificate.calibration_noise_m_per_s2",
+                self.calibration_noise_m_per_s2,
+            ),
+        ] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                return Err(ParamError::new(field, v, "must be in [0, 10]"));
+            }
+        }
+        if self.robots_per_cell > 1000 {
+            let v = self.robots_per_cell;
+            return Err(ParamError::new(
+                "certificate.robots_per_cell",
+                v,
+                "at most 1000",
+            ));
+        }
+        if !(1..=100).contains(&self.runs_per_robot) {
+            let v = self.runs_per_robot;
+            return Err(ParamError::new(
+                "certificate.runs_per_robot",
+                v,
+                "must be in [1, 100]",
+            ));
+        }
+        Ok(())
+    }
+
+    /// How the runs are made, in words (the certificate's `how`).
+    pub fn describe(&self, cells: usize) -> String {
+        format!(
+            "{} robots per cell × {} bases × {} run(s), {} s each; the policy samples at {} σ{}; \
+             robots drawn from the run seed on a stream training never draws from; link jitter \
+             on every latency",
+            self.robots_per_cell,
+            BELT.len(),
+            self.runs_per_robot,
+            self.seconds,
+            self.action_noise,
+            if self.calibrate {
+                format!(
+                    ", each robot calibrated first (offsets and IMU biases, readings with \
+                     {} m/s² of noise)",
+                    self.calibration_noise_m_per_s2
+                )
+            } else {
+                String::new()
+            }
+        ) + &format!("; {cells} cells")
+    }
+}
+
+/// The bar's cells: a key, a name and the ranges its robots are drawn from, latencies with the
+/// measured link jitter.
+pub fn bar_cells() -> [(&'static str, &'static str, RandomizationConfig); 4] {
+    let link = |latency_ms: f64| RandomizationConfig {
+        latency_ms: [latency_ms, latency_ms],
+        latency_jitter_ms: JitterModel::MEASURED.mean_ms,
+        latency_spike: JitterModel::MEASURED.spike,
+        latency_spike_ms: JitterModel::MEASURED.spike_ms,
+        ..RandomizationConfig::default()
+    };
+    [
+        ("lat100", "latency 100 ms + jitter", link(100.0)),
+        (
+            "spread20",
+            "motor spread ±20 %",
+            RandomizationConfig {
+                motor_spread: 0.2,
+                ..RandomizationConfig::default()
+            },
+        ),
+        (
+            "asym5",
+            "asymmetry 5 %",
+            RandomizationConfig {
+                asymmetry: 0.05,
+                ..RandomizationConfig::default()
+            },
+        ),
+        (
+            "three",
+            "100 ms + jitter, ±20 %, 5 %",
+            RandomizationConfig {
+                motor_spread: 0.2,
+                asymmetry: 0.05,
+                ..link(100.0)
+            },
+        ),
+    ]
+}
+
+/// The certificate of `policy` on `sim` (its training robot), with the hand gait's mean run
+/// `hand_gait_m` (measured by the caller, in the window where the gait can roll).
+pub fn certify(
+    sim: &SimConfig,
+    policy: &MlpPolicy,
+    settings: &CertificateConfig,
+    run_seed: u64,
+    hand_gait_m: f64,
+) -> Result<Certificate, ParamError> {
+    settings.validate()?;
+    let seed = run_seed ^ CERTIFICATE_STREAM;
+    let calibrator = settings
+        .calibrate
+        .then(|| Calibrator::new(sim, sim.robot.nominal_rest_length_m()))
+        .transpose()?;
+    // Cell 0 is the nominal robot, run uncalibrated (it is the model).
+    let cells = bar_cells();
+    let mut robots: Vec<(usize, usize, Perturbation)> = vec![(0, 0, Perturbation::none())];
+    for (c, (_, _, ranges)) in cells.iter().enumerate() {
+        for k in 0..settings.robots_per_cell {
+            let draw = rollout_seed(seed, 1 + c as u64, k as u64, 0);
+            robots.push((1 + c, k, Perturbation::draw(ranges, draw)));
+        }
+    }
+    let deployments = robots
+        .par_iter()
+        .map(|(c, k, robot)| {
+            let calibration = match (&calibrator, *c) {
+                (Some(cal), c) if c > 0 => {
+                    let noise_seed = rollout_seed(seed, c as u64, *k as u64, u64::MAX);
+                    let noise = settings.calibration_noise_m_per_s2;
+                    let readings = cal.measure(robot, noise, noise_seed)?;
+                    Some(cal.estimate_with_imu_bias(&readings)?)
+                }
+                _ => None,
+            };
+            Ok(Deployment {
+                action_noise: settings.action_noise,
+                calibration,
+            })
+        })
+        .collect::<Result<Vec<_>, ParamError>>()?;
+    let runs = settings.runs_per_robot;
+    // The nominal robot gets two runs per base at least: its mean is every cell's yardstick.
+    let jobs: Vec<(usize, usize, u64)> = (0..robots.len())
+        .flat_map(|i| {
+            let n = if i == 0 { runs.max(2) } else { runs };
+            BELT.iter()
+                .flat_map(move |&b| (0..n as u64).map(move |r| (i, b, r)))
+        })
+        .collect();
+    let distances = jobs
+        .par_iter()
+        .map(|&(i, base, r)| {
+            let (c, k, robot) = &robots[i];
+            let noise_seed = rollout_seed(seed, *c as u64, *k as u64, 1 + r);
+            let on = robot.run(r);
+            policy_on_robot(
+                sim,
+                policy,
+                base,
+                settings.seconds,
+                noise_seed,
+                &on,
+                &deployments[i],
+            )
+            .map(|s| (robots[i].0, s.distance_m))
+        })
+        .collect::<Result<Vec<_>, ParamError>>()?;
+    let of_cell = |c: usize| -> Vec<f64> {
+        distances
+            .iter()
+            .filter(|(cell, _)| *cell == c)
+            .map(|&(_, d)| d)
+            .collect()
+    };
+    let named: Vec<(&str, Vec<f64>)> = cells
+        .iter()
+        .enumerate()
+        .map(|(c, (_, name, _))| (*name, of_cell(1 + c)))
+        .collect();
+    Ok(Certificate::judge(
+        &of_cell(0),
+        hand_gait_m,
+        &named,
+        settings.describe(cells.len()),
+    ))
+}
