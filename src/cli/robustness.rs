@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tt4_shared::calibration::{Calibration, Calibrator};
+use tt4_shared::certificate::Certificate;
 use tt4_shared::evaluation::{Deployment, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
@@ -598,7 +599,32 @@ fn table(r: &RobustnessReport) -> String {
             r.hand_gait_m
         ));
     }
+    if let Some(c) = run_by_run(r) {
+        md.push_str(&format!(
+            "\nRun by run, as the robot judges (each run from one base alone, against the \
+             nominal robot's mean run):\n\n{}",
+            c.table()
+        ));
+    }
     md
+}
+
+/// The bar's cells judged run by run ([`Certificate::judge`]), once they are all done.
+fn run_by_run(r: &RobustnessReport) -> Option<Certificate> {
+    let nominal = r.cells.first()?;
+    let runs = |c: &Cell| c.per_base_m.iter().flatten().copied().collect::<Vec<f64>>();
+    let cells: Vec<(&str, Vec<f64>)> = grid()
+        .into_iter()
+        .filter(|c| BAR.contains(&c.0))
+        .filter_map(|(_, name, _)| {
+            let cell = r.cells.iter().find(|c| c.name == name)?;
+            Some((name, runs(cell)))
+        })
+        .collect();
+    (cells.len() == BAR.len()).then(|| {
+        let how = acting(r.action_noise, r.calibration_noise, r.imu_bias_fitted);
+        Certificate::judge(&runs(nominal), r.hand_gait_m, &cells, how)
+    })
 }
 
 /// The lowest worst-draw share over the bar's cells and that cell's name, once all are done.

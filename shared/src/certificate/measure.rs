@@ -4,11 +4,13 @@
 //! subtracted), with the measured link jitter on every cell that has a latency
 //! ([`JitterModel::MEASURED`]).
 //!
-//! Robots are drawn from `rollout_seed(run seed ^ CERTIFICATE_STREAM, cell, robot, 0)`: no
-//! training rollout, study cell or evaluation draws from that stream, so the certificate is
-//! measured on robots the policy was never trained or chosen on. Run r of a robot from base b
-//! takes its action noise from `rollout_seed(… , cell, robot, 1 + r)` and its jitter from the
-//! robot's r-th jitter stream ([`Perturbation::run`]).
+//! Robot k of cell c is the one `emulate-robot --seed S` draws for S = [`robot_seed`]`(run seed,
+//! c, k)` (`Perturbation::draw(ranges, perturbation_seed(S))`), from a stream no training
+//! rollout, study cell or evaluation draws from: the certificate is measured on robots the
+//! policy was never trained or chosen on, and `certify --real-path` drives the same robots
+//! through the real gateway and emulator. Run r of a robot from base b takes its action noise
+//! from `rollout_seed(…, c, k, 1 + r)` and its jitter from the robot's r-th jitter stream
+//! ([`Perturbation::run`]).
 
 use super::Certificate;
 use crate::calibration::Calibrator;
@@ -17,7 +19,7 @@ use crate::geometry::BELT;
 use crate::mlp::MlpPolicy;
 use crate::params::{ParamError, SimConfig};
 use crate::randomization::{Perturbation, RandomizationConfig};
-use crate::seed::rollout_seed;
+use crate::seed::{perturbation_seed, rollout_seed};
 use crate::sim::link::JitterModel;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -162,6 +164,22 @@ pub fn bar_cells() -> [(&'static str, &'static str, RandomizationConfig); 4] {
     ]
 }
 
+/// The `emulate-robot --seed` of the certificate's robot `k` of cell `cell` (0-based, in
+/// [`bar_cells`] order) for a run seeded `run_seed`.
+pub fn robot_seed(run_seed: u64, cell: usize, k: usize) -> u64 {
+    rollout_seed(run_seed ^ CERTIFICATE_STREAM, 1 + cell as u64, k as u64, 0)
+}
+
+/// One run of a certificate: cell (`None`: the nominal robot), robot, base, repeat, distance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    pub cell: Option<usize>,
+    pub robot: usize,
+    pub base: usize,
+    pub run: u64,
+    pub distance_m: f64,
+}
+
 /// The certificate of `policy` on `sim` (its training robot), with the hand gait's mean run
 /// `hand_gait_m` (measured by the caller, in the window where the gait can roll).
 pub fn certify(
@@ -171,6 +189,36 @@ pub fn certify(
     run_seed: u64,
     hand_gait_m: f64,
 ) -> Result<Certificate, ParamError> {
+    let runs = measure_runs(sim, policy, settings, run_seed, &BELT)?;
+    let cells = bar_cells();
+    let of_cell = |c: Option<usize>| -> Vec<f64> {
+        runs.iter()
+            .filter(|r| r.cell == c)
+            .map(|r| r.distance_m)
+            .collect()
+    };
+    let named: Vec<(&str, Vec<f64>)> = cells
+        .iter()
+        .enumerate()
+        .map(|(c, (_, name, _))| (*name, of_cell(Some(c))))
+        .collect();
+    Ok(Certificate::judge(
+        &of_cell(None),
+        hand_gait_m,
+        &named,
+        settings.describe(cells.len()),
+    ))
+}
+
+/// Every run of the certificate from `bases`, in a fixed order (nominal first, then cell by
+/// cell, robot by robot, base by base, run by run).
+pub fn measure_runs(
+    sim: &SimConfig,
+    policy: &MlpPolicy,
+    settings: &CertificateConfig,
+    run_seed: u64,
+    bases: &[usize],
+) -> Result<Vec<RunRecord>, ParamError> {
     settings.validate()?;
     let seed = run_seed ^ CERTIFICATE_STREAM;
     let calibrator = settings
@@ -182,7 +230,7 @@ pub fn certify(
     let mut robots: Vec<(usize, usize, Perturbation)> = vec![(0, 0, Perturbation::none())];
     for (c, (_, _, ranges)) in cells.iter().enumerate() {
         for k in 0..settings.robots_per_cell {
-            let draw = rollout_seed(seed, 1 + c as u64, k as u64, 0);
+            let draw = perturbation_seed(robot_seed(run_seed, c, k));
             robots.push((1 + c, k, Perturbation::draw(ranges, draw)));
         }
     }
@@ -209,12 +257,12 @@ pub fn certify(
     let jobs: Vec<(usize, usize, u64)> = (0..robots.len())
         .flat_map(|i| {
             let n = if i == 0 { runs.max(2) } else { runs };
-            BELT.iter()
+            bases
+                .iter()
                 .flat_map(move |&b| (0..n as u64).map(move |r| (i, b, r)))
         })
         .collect();
-    let distances = jobs
-        .par_iter()
+    jobs.par_iter()
         .map(|&(i, base, r)| {
             let (c, k, robot) = &robots[i];
             let noise_seed = rollout_seed(seed, *c as u64, *k as u64, 1 + r);
@@ -228,25 +276,13 @@ pub fn certify(
                 &on,
                 &deployments[i],
             )
-            .map(|s| (robots[i].0, s.distance_m))
+            .map(|s| RunRecord {
+                cell: c.checked_sub(1),
+                robot: *k,
+                base,
+                run: r,
+                distance_m: s.distance_m,
+            })
         })
-        .collect::<Result<Vec<_>, ParamError>>()?;
-    let of_cell = |c: usize| -> Vec<f64> {
-        distances
-            .iter()
-            .filter(|(cell, _)| *cell == c)
-            .map(|&(_, d)| d)
-            .collect()
-    };
-    let named: Vec<(&str, Vec<f64>)> = cells
-        .iter()
-        .enumerate()
-        .map(|(c, (_, name, _))| (*name, of_cell(1 + c)))
-        .collect();
-    Ok(Certificate::judge(
-        &of_cell(0),
-        hand_gait_m,
-        &named,
-        settings.describe(cells.len()),
-    ))
+        .collect()
 }

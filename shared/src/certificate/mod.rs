@@ -12,7 +12,7 @@
 
 mod measure;
 
-pub use measure::{CertificateConfig, bar_cells, certify};
+pub use measure::{CertificateConfig, RunRecord, bar_cells, certify, measure_runs, robot_seed};
 
 use serde::{Deserialize, Serialize};
 
