@@ -35,10 +35,22 @@ impl FakeGateway {
             seq: 0,
             robot_session: std::cell::Cell::new(0),
         };
-        g.send(GatewayFrame::Relax {
-            header: Header::default(),
-            answers: 0,
-        });
+        // As the gateway does: RELAX until the robot's first frame (its challenge) arrives, which
+        // a lossy link may drop, like the RELAX itself.
+        g.socket.set_read_timeout(Some(PERIOD * 10)).unwrap();
+        let mut buf = [0u8; 512];
+        for _ in 0..50 {
+            g.send(GatewayFrame::Relax {
+                header: Header::default(),
+                answers: 0,
+            });
+            if g.socket.peek_from(&mut buf).is_ok() {
+                break;
+            }
+        }
+        g.socket
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
         g
     }
 
@@ -106,13 +118,16 @@ fn latency_and_loss_are_applied_both_ways() {
     let mut gw = FakeGateway::pair(robot.addr);
     gw.socket.set_read_timeout(Some(PERIOD * 10)).unwrap();
     let mut frames = 0;
-    // Unpaired, the robot samples without sending: count gaps from the first frame received.
+    // Unpaired, the robot samples without sending: its first frame is the challenge, and it
+    // sends no other until the answer to it has arrived and paired. Count gaps after that.
     let mut last_seq = None;
     let mut gaps = 0u64;
     while frames < 150 {
         // Lost commands leave the robot holding; a lost frame is simply skipped.
         let Some(s) = gw.try_sensor() else { break };
-        if let Some(last) = last_seq {
+        if let Some(last) = last_seq
+            && frames > 1
+        {
             gaps += (s.header.seq - last - 1) as u64;
         }
         last_seq = Some(s.header.seq);

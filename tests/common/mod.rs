@@ -7,6 +7,7 @@ use std::process::{Command, Output};
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
 
+#[allow(dead_code)] // not every test crate runs `up`
 /// 2 conditions, 3 rollouts, 1-s horizon, a small network, `iterations` iterations, plus `extra`
 /// TOML lines; written into `dir`.
 pub fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
@@ -18,6 +19,7 @@ pub fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
     path
 }
 
+#[allow(dead_code)] // not every test crate runs `up`
 /// `tt4-cluster up ARGS`, logging warnings only.
 pub fn up(args: &[&str]) -> Command {
     let mut c = Command::new(EXE);
@@ -25,6 +27,7 @@ pub fn up(args: &[&str]) -> Command {
     c
 }
 
+#[allow(dead_code)] // not every test crate runs `up`
 /// `up ARGS --config CFG --run-dir RUN`.
 pub fn up_with(cfg: &Path, run: &Path, args: &[&str]) -> Command {
     let mut c = up(args);

@@ -8,10 +8,11 @@
 //! frame to its gateway: the six rod-axis IMU readings exactly as [`tt4_shared::obs`] defines
 //! `acc6`, the encoders, status and battery. Every frame is sealed and checked with the
 //! configured [`Auth`]. The robot pairs with a gateway whose authenticated frame answers its own
-//! session and obeys only that one ([`pairing`]); another address takes over once the paired
-//! gateway has been silent for [`REPAIR_SILENCE_CYCLES`] cycles (a restarted gateway). Like the
-//! gateway, it drops malformed, bad-CRC, wrong-version, unauthenticated, wrong-session and
-//! replayed frames and counts them.
+//! session and obeys only that one ([`pairing`]); a gateway that does not know the session yet
+//! is sent it, in a copy of the next sensor frame answering its own, and nothing more. Another
+//! address takes over once the paired gateway has been silent for [`REPAIR_SILENCE_CYCLES`]
+//! cycles (a restarted gateway). Like the gateway, it drops malformed, bad-CRC, wrong-version,
+//! unauthenticated, wrong-session and replayed frames and counts them.
 //!
 //! Submodules: `report` (live controls, link events and the report), [`pairing`] (sessions),
 //! `robot` (the emulated robot's file and how its simulator is built).
@@ -101,7 +102,7 @@ pub struct Emulator {
     mode: MotorMode,
     pairing: Pairing,
     inbound: DelayLine<Datagram>,
-    outbound: DelayLine<(usize, [u8; MAX_FRAME_LEN])>,
+    outbound: DelayLine<Datagram>,
     epoch: Instant,
     next_seq: u32,
     cycle: u64,
@@ -283,10 +284,8 @@ impl Emulator {
     }
 
     fn flush_due(&mut self, now: Instant) {
-        while let Some((n, bytes)) = self.outbound.pop_due(now) {
-            if let Some((to, _)) = self.pairing.destination()
-                && self.socket.send_to(&bytes[..n], to).is_ok()
-            {
+        while let Some((to, n, bytes)) = self.outbound.pop_due(now) {
+            if self.socket.send_to(&bytes[..n], to).is_ok() {
                 self.report.sensor_frames_sent += 1;
             }
         }
@@ -358,7 +357,8 @@ impl Emulator {
     }
 
     /// One control cycle: step the simulator under the newest command (its motors run at their
-    /// own speeds toward it, after the control delay), send the sensor frame.
+    /// own speeds toward it, after the control delay), send the sensor frame to the paired
+    /// gateway and, answering each one's session, to the gateways challenged since the last.
     ///
     /// The command is handed over as the firmware would drive each motor for one cycle: at most
     /// one cycle of that motor's travel away from where it is. The simulator's motors obey the
@@ -382,22 +382,32 @@ impl Emulator {
         }
         self.cycle += 1;
         self.control.cycles.store(self.cycle, Ordering::Relaxed);
-        let frame = self.sensor_frame();
-        if radio_cut || self.pairing.destination().is_none() {
+        let mut frame = self.sensor_frame();
+        let destinations = self.pairing.take_destinations();
+        if radio_cut {
             return;
         }
-        if self.lost() {
-            self.report.sensor_frames_lost += 1;
-            return;
+        for (i, (to, gateway_session)) in destinations.into_iter().enumerate() {
+            if i > 0 {
+                // A challenge: the same reading, a frame of its own.
+                frame.header.seq = self.next_seq;
+                self.next_seq = self.next_seq.wrapping_add(1);
+            }
+            frame.header.peer_session = gateway_session;
+            if self.lost() {
+                self.report.sensor_frames_lost += 1;
+                continue;
+            }
+            let mut bytes = [0u8; MAX_FRAME_LEN];
+            let n = frame.encode(&mut bytes, &self.config.auth);
+            self.outbound
+                .push(Instant::now() + self.latency_delay(), (to, n, bytes));
         }
-        let mut bytes = [0u8; MAX_FRAME_LEN];
-        let n = frame.encode(&mut bytes, &self.config.auth);
-        self.outbound
-            .push(Instant::now() + self.latency_delay(), (n, bytes));
         self.flush_due(Instant::now());
     }
 
-    /// What the robot's sensors read now (the next frame: takes a sequence number).
+    /// What the robot's sensors read now (the next frame: takes a sequence number; it answers
+    /// no gateway session until addressed).
     fn sensor_frame(&mut self) -> SensorFrame {
         let (acc, encoders) =
             robot::corrupt(read_sensors(&self.sim, &self.acc6), &mut self.sensors);
@@ -416,7 +426,7 @@ impl Emulator {
         }
         let header = Header {
             session: self.pairing.session(),
-            peer_session: self.pairing.destination().map_or(0, |(_, s)| s),
+            peer_session: 0,
             seq: self.next_seq,
             timestamp_us: self.robot_time_us().max(1),
         };

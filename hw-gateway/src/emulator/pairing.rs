@@ -1,17 +1,24 @@
 //! The robot's side of the link sessions: which gateway it obeys, where its sensor frames go,
-//! and which gateway frames are replays (`docs/robot-protocol.md`, "Sessions and pairing").
+//! and which gateway frames are replays (`docs/robot-protocol.md`, "Sessions").
 //!
 //! Only authenticated frames reach [`Pairing::admit`]. The robot obeys a gateway frame only if it
 //! answers the robot's own session (it was made after this boot: no recording from an earlier
 //! one passes) and is not a replay within its gateway session. An authenticated frame that does
-//! not answer the robot's session, from an address allowed to pair, makes its sender the
-//! candidate: the robot's sensor frames go there, answering its session, so that its next frame
-//! can answer the robot's and pair. A candidate is told the robot's readings, nothing more.
+//! not answer the robot's session (a *hello*: a gateway's start-up frame, or a recording of one)
+//! moves no state: its sender, if it is allowed to pair, is sent the robot's next sensor frame
+//! answering its session (a *challenge*: the robot's session, fresh at every boot, is the nonce
+//! it must answer under the key), and nothing else. The paired gateway keeps its sensor frames
+//! whatever hellos arrive, so a replayed hello can neither keep a gateway from pairing nor take
+//! the frames of a live link.
 
 use std::net::SocketAddr;
 
 /// Gateway sessions remembered as replaced (their frames are replays); the oldest is forgotten.
 const MAX_RETIRED_SESSIONS: usize = 64;
+
+/// Challenges sent with one sensor frame at most: distinct (address, gateway session) hellos
+/// beyond these in one cycle wait for a later cycle (and are flooding, which no protocol stops).
+pub const MAX_CHALLENGES: usize = 8;
 
 /// The gateway the robot obeys.
 #[derive(Clone, Copy, Debug)]
@@ -28,7 +35,7 @@ struct Peer {
 pub enum Refusal {
     /// Another address, while the paired gateway is alive.
     Foreign,
-    /// Does not answer this robot session (the sender may become the candidate).
+    /// Does not answer this robot session (a hello: its sender may be challenged).
     WrongSession,
     /// A sequence number already seen in its session, or a replaced session.
     Replayed,
@@ -39,7 +46,8 @@ pub enum Refusal {
 pub struct Pairing {
     session: u32,
     peer: Option<Peer>,
-    candidate: Option<(SocketAddr, u32)>,
+    /// Hellos since the last sensor frame: (address, gateway session), each challenged once.
+    challenges: Vec<(SocketAddr, u32)>,
     retired: Vec<u32>,
     /// Silence (robot cycles) after which another address may pair.
     repair_silence_cycles: u64,
@@ -50,7 +58,7 @@ impl Pairing {
         Self {
             session,
             peer: None,
-            candidate: None,
+            challenges: Vec::new(),
             retired: Vec::new(),
             repair_silence_cycles,
         }
@@ -61,11 +69,18 @@ impl Pairing {
         self.session
     }
 
-    /// Where the next sensor frame goes and the gateway session it answers: the candidate if
-    /// there is one (it must learn this robot's session), else the paired gateway.
-    pub fn destination(&self) -> Option<(SocketAddr, u32)> {
-        self.candidate
-            .or_else(|| self.peer.map(|p| (p.addr, p.session)))
+    /// The paired gateway's address and session: every sensor frame goes there, answering it.
+    pub fn peer(&self) -> Option<(SocketAddr, u32)> {
+        self.peer.map(|p| (p.addr, p.session))
+    }
+
+    /// Where the next sensor frame goes and the gateway session each copy answers: the paired
+    /// gateway, then every sender of a hello since the last frame (at most [`MAX_CHALLENGES`]).
+    /// Empties the challenges: each hello is answered once.
+    pub fn take_destinations(&mut self) -> Vec<(SocketAddr, u32)> {
+        let mut to: Vec<_> = self.peer().into_iter().collect();
+        to.append(&mut self.challenges);
+        to
     }
 
     /// Decides on an authenticated frame with header fields `session`, `peer_session`, `seq`
@@ -92,8 +107,12 @@ impl Pairing {
         }
         let current = self.peer.filter(|p| p.session == session);
         if peer_session != self.session {
-            if current.is_none() {
-                self.candidate = Some((from, session));
+            let hello = (from, session);
+            if current.is_none()
+                && !self.challenges.contains(&hello)
+                && self.challenges.len() < MAX_CHALLENGES
+            {
+                self.challenges.push(hello);
             }
             return Err(Refusal::WrongSession);
         }
@@ -116,7 +135,7 @@ impl Pairing {
             last_seq: seq,
             heard_cycle: cycle,
         });
-        self.candidate = None;
+        self.challenges.retain(|&(_, s)| s != session);
         Ok(paired)
     }
 }
@@ -132,22 +151,55 @@ mod tests {
     }
 
     #[test]
-    fn a_gateway_pairs_by_answering_the_robot_session_it_was_told() {
+    fn a_gateway_pairs_by_answering_the_robot_session_it_was_challenged_with() {
         let mut p = Pairing::new(ROBOT, 10);
-        assert_eq!(p.destination(), None);
-        // The gateway's first RELAX cannot know the robot's session: it becomes the candidate.
+        assert_eq!(p.take_destinations(), []);
+        // The gateway's first RELAX cannot know the robot's session: it is challenged, once.
         assert_eq!(p.admit(addr(1), 77, 0, 1, 0), Err(Refusal::WrongSession));
-        assert_eq!(p.destination(), Some((addr(1), 77)));
+        assert_eq!(p.peer(), None);
+        assert_eq!(p.take_destinations(), [(addr(1), 77)]);
+        assert_eq!(p.take_destinations(), []);
         assert_eq!(p.admit(addr(1), 77, ROBOT, 2, 1), Ok(true));
+        assert_eq!(p.take_destinations(), [(addr(1), 77)]);
         assert_eq!(p.admit(addr(1), 77, ROBOT, 3, 2), Ok(false));
         assert_eq!(p.admit(addr(1), 77, ROBOT, 3, 2), Err(Refusal::Replayed));
         // Another address is foreign while the gateway is alive, and after its silence may pair.
         assert_eq!(p.admit(addr(2), 88, ROBOT, 1, 5), Err(Refusal::Foreign));
         assert_eq!(p.admit(addr(2), 88, 0, 1, 13), Err(Refusal::WrongSession));
-        assert_eq!(p.destination(), Some((addr(2), 88)));
+        assert_eq!(p.take_destinations(), [(addr(1), 77), (addr(2), 88)]);
         assert_eq!(p.admit(addr(2), 88, ROBOT, 2, 13), Ok(true));
+        assert_eq!(p.take_destinations(), [(addr(2), 88)]);
         // The replaced session is a replay from anywhere.
         assert_eq!(p.admit(addr(1), 77, ROBOT, 99, 40), Err(Refusal::Replayed));
+    }
+
+    #[test]
+    fn a_replayed_hello_neither_holds_off_a_gateway_nor_takes_a_live_link() {
+        let mut p = Pairing::new(ROBOT, 10);
+        // A recorded start-up frame, replayed many times a cycle before the gateway starts.
+        for _ in 0..20 {
+            assert_eq!(p.admit(addr(9), 55, 0, 1, 0), Err(Refusal::WrongSession));
+        }
+        assert_eq!(p.take_destinations(), [(addr(9), 55)]);
+        // The gateway starts while the replays go on: it is challenged all the same, and pairs.
+        p.admit(addr(9), 55, 0, 1, 1).unwrap_err();
+        p.admit(addr(1), 77, 0, 1, 1).unwrap_err();
+        p.admit(addr(9), 55, 0, 1, 1).unwrap_err();
+        assert_eq!(p.take_destinations(), [(addr(9), 55), (addr(1), 77)]);
+        assert_eq!(p.admit(addr(1), 77, ROBOT, 2, 2), Ok(true));
+        // From another address while the gateway lives: foreign, not even challenged.
+        assert_eq!(p.admit(addr(9), 55, 0, 1, 3), Err(Refusal::Foreign));
+        assert_eq!(p.take_destinations(), [(addr(1), 77)]);
+        // From the paired gateway's own address: challenged, but the link keeps its frames.
+        assert_eq!(p.admit(addr(1), 55, 0, 1, 4), Err(Refusal::WrongSession));
+        assert_eq!(p.take_destinations(), [(addr(1), 77), (addr(1), 55)]);
+        assert_eq!(p.admit(addr(1), 77, ROBOT, 3, 4), Ok(false));
+        assert_eq!(p.peer(), Some((addr(1), 77)));
+        // Replays of many recordings challenge a bounded number of senders per frame.
+        for s in 0..100 {
+            p.admit(addr(1), 1000 + s, 0, 1, 5).unwrap_err();
+        }
+        assert_eq!(p.take_destinations().len(), 1 + MAX_CHALLENGES);
     }
 
     #[test]
@@ -162,7 +214,7 @@ mod tests {
             Err(Refusal::WrongSession)
         );
         assert_eq!(p.admit(addr(1), 77, ROBOT, 6, 21), Ok(false));
-        assert_eq!(p.destination(), Some((addr(1), 77)));
+        assert_eq!(p.peer(), Some((addr(1), 77)));
     }
 
     #[test]
@@ -171,8 +223,9 @@ mod tests {
         p.admit(addr(1), 77, ROBOT, 50, 0).unwrap();
         // Same address, new session, sequence from 1: it must first learn the robot's session.
         assert_eq!(p.admit(addr(1), 78, 0, 1, 1), Err(Refusal::WrongSession));
-        assert_eq!(p.destination(), Some((addr(1), 78)));
+        assert_eq!(p.take_destinations(), [(addr(1), 77), (addr(1), 78)]);
         assert_eq!(p.admit(addr(1), 78, ROBOT, 2, 2), Ok(true));
+        assert_eq!(p.peer(), Some((addr(1), 78)));
         assert_eq!(p.admit(addr(1), 77, ROBOT, 51, 3), Err(Refusal::Replayed));
     }
 }
