@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{tiny_config, up, up_with};
+use common::{assert_nothing_left, kill9, pids_with, tiny_config, up, up_with};
 
 fn spawn_piped(mut c: Command) -> Child {
     c.stdout(Stdio::piped())
@@ -27,24 +27,6 @@ fn resume(run: &Path) -> Command {
     c
 }
 
-/// Pids of the processes whose command line contains every one of `needles`.
-fn pids_with(needles: &[&str]) -> Vec<i32> {
-    let mut pids = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-        if needles.iter().all(|n| cmd.contains(n)) {
-            pids.push(pid);
-        }
-    }
-    pids
-}
-
 /// Waits until some line of `RUN/metrics.jsonl` exists (the whole cluster is up and sampling).
 fn wait_for_first_iteration(run: &Path, timeout: Duration) {
     let t0 = Instant::now();
@@ -52,11 +34,6 @@ fn wait_for_first_iteration(run: &Path, timeout: Duration) {
         assert!(t0.elapsed() < timeout, "no iteration after {timeout:?}");
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-fn kill9(pid: i32) {
-    // SAFETY: kill(2); at worst the process is already gone.
-    unsafe { libc::kill(pid, libc::SIGKILL) };
 }
 
 fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
@@ -69,50 +46,6 @@ fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
         std::thread::sleep(Duration::from_millis(50));
     }
     child.wait_with_output().unwrap()
-}
-
-/// Files under /dev/shm and iceoryx2's /tmp/iceoryx2 whose name contains `prefix`.
-fn shm_files_of(prefix: &str) -> Vec<PathBuf> {
-    fn walk(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>) {
-        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-            let path = entry.path();
-            if path.is_dir() {
-                walk(&path, prefix, found);
-            } else if entry.file_name().to_string_lossy().contains(prefix) {
-                found.push(path);
-            }
-        }
-    }
-    let mut found = Vec::new();
-    walk(Path::new("/dev/shm"), prefix, &mut found);
-    walk(Path::new("/tmp/iceoryx2"), prefix, &mut found);
-    found
-}
-
-fn ipc_prefix(run: &Path) -> String {
-    let spec: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
-    spec["ipc_prefix"].as_str().unwrap().to_owned()
-}
-
-/// Within 2 s: no process whose command line names the run directory, no shared memory of its
-/// prefix.
-fn assert_nothing_left(run: &Path) {
-    let (run_s, prefix) = (run.display().to_string(), ipc_prefix(run));
-    let t0 = Instant::now();
-    loop {
-        let (pids, files) = (pids_with(&[&run_s]), shm_files_of(&prefix));
-        if pids.is_empty() && files.is_empty() {
-            return;
-        }
-        if t0.elapsed() > Duration::from_secs(2) {
-            for &pid in &pids {
-                kill9(pid);
-            }
-            panic!("left 2 s after the supervisor: processes {pids:?}, files {files:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 #[test]
