@@ -183,6 +183,35 @@ fn a_second_resume_of_a_running_run_is_refused() {
     assert_nothing_left(&run);
 }
 
+#[test]
+fn a_bad_link_key_is_refused_before_anything_starts_or_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 1, "");
+    let key = tmp.path().join("link.key");
+    std::fs::write(&key, "0123\n").unwrap();
+    let private = std::os::unix::fs::PermissionsExt::from_mode(0o600);
+    std::fs::set_permissions(&key, private).unwrap();
+    let listen = format!("tcp/127.0.0.1:{}", common::free_udp_port());
+    let args = [
+        "--workers",
+        "1",
+        "--no-eval",
+        "--listen",
+        &listen,
+        "--link-key",
+    ];
+    let out = up_with(&cfg, &run, &args).arg(&key).output().unwrap();
+    let stderr = stderr_of(&out);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("--link-key") && stderr.contains("link.key"),
+        "{stderr}"
+    );
+    // Nothing started, nothing written: the directory is free for the run once the key is good.
+    assert!(!run.exists(), "{stderr}");
+}
+
 fn stderr_of(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }

@@ -1,5 +1,8 @@
-//! `up`: the training cluster. Resolves the configuration, prepares the run directory, starts the
-//! learner and the workers under the supervisor, shows progress, and evaluates the result.
+//! `up`: the training cluster. Checks every input ([`inputs`]), prepares the run directory,
+//! starts the learner and the workers under the supervisor, shows progress, and evaluates the
+//! result.
+
+mod inputs;
 
 use crate::results;
 use crate::run_lock::RunLock;
@@ -7,13 +10,12 @@ use crate::supervisor::{self, Event, Role, Supervisor};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use inputs::{Plan, check_checkpoint, resolve, resolve_config};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 use tt4_hw_gateway::auth::KeySource;
 use tt4_learner::metrics::MetricsLine;
-use tt4_shared::config::TrainConfig;
-use tt4_shared::params::TerrainKind;
 use tt4_shared::run::{RunDir, RunManifest};
 
 #[derive(Args)]
@@ -82,141 +84,6 @@ pub struct UpArgs {
     print_config: bool,
 }
 
-fn utc_stamp() -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        rem / 60 % 60,
-        rem % 60
-    )
-}
-
-/// The robot link's authentication for `--gateway`: `--gateway-key` (made absolute: the gateway
-/// is restarted from the supervisor) or `--gateway-insecure-no-key`.
-fn gateway_key(args: &UpArgs) -> Result<KeySource> {
-    let key = match &args.gateway_key {
-        Some(p) => {
-            Some(std::path::absolute(p).with_context(|| format!("--gateway-key {}", p.display()))?)
-        }
-        None => None,
-    };
-    KeySource::from_flags(key, args.gateway_insecure_no_key)
-        .context("--gateway: give --gateway-key FILE, or --gateway-insecure-no-key on loopback")
-}
-
-/// `--gateway-calibration`, made absolute (the gateway is restarted from the supervisor).
-fn gateway_calibration(args: &UpArgs) -> Result<Option<PathBuf>> {
-    args.gateway_calibration
-        .as_ref()
-        .map(|p| {
-            std::path::absolute(p).with_context(|| format!("--gateway-calibration {}", p.display()))
-        })
-        .transpose()
-}
-
-/// The embedded defaults, then `--config`, then the flags; validated.
-fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
-    let mut config = match &args.config {
-        Some(p) => TrainConfig::from_toml_file(p)?,
-        None => TrainConfig::default(),
-    };
-    if let Some(i) = args.iterations {
-        config.iterations = i;
-    }
-    if let Some(s) = args.seed {
-        config.seed = s;
-    }
-    if let Some(a) = &args.algorithm {
-        config.algorithm = toml::Value::String(a.clone())
-            .try_into()
-            .map_err(|_| anyhow::anyhow!("--algorithm = {a}: known algorithms: mdgps, pigps"))?;
-    }
-    if let Some(t) = &args.terrain {
-        config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
-    }
-    config.validate().context("the resolved configuration")?;
-    Ok(config)
-}
-
-fn resolve(args: &UpArgs) -> Result<(RunDir, RunManifest, bool)> {
-    if args.workers == 0 || args.workers > 64 {
-        bail!("--workers = {}: must be between 1 and 64", args.workers);
-    }
-    if let Some(dir) = &args.resume {
-        let run_dir = RunDir::new(dir);
-        let mut manifest = run_dir.read_manifest().map_err(anyhow::Error::msg)?;
-        manifest.workers = args.workers;
-        return Ok((run_dir, manifest, true));
-    }
-    let config = resolve_config(args)?;
-    if let Some(robot) = &args.gateway {
-        // Refuse a missing, unreadable or world-readable key now, not in a restart loop.
-        let addr = tt4_hw_gateway::gateway::parse_robot_url(robot)?;
-        gateway_key(args)?.resolve(addr)?;
-        tt4_hw_gateway::pilot::ObsBuilder::new(config.observation_space()?).with_context(|| {
-            format!(
-                "--gateway {robot}: the policy's observation space must be one the robot measures"
-            )
-        })?;
-        let noise = args.gateway_action_noise;
-        if !(noise.is_finite() && noise >= 0.0) {
-            bail!("--gateway-action-noise = {noise}: must be ≥ 0 (units of the policy's σ)");
-        }
-        if let Some(path) = gateway_calibration(args)? {
-            super::gateway::read_json::<tt4_shared::calibration::Calibration>(&path)?;
-        }
-    }
-    let run_dir = RunDir::new(
-        args.run_dir
-            .clone()
-            .unwrap_or_else(|| PathBuf::from("runs").join(utc_stamp())),
-    );
-    refuse_non_empty(&run_dir)?;
-    let run_id = tt4_shared::ipc::now_unix_ns() ^ u64::from(std::process::id()) << 32;
-    let domain = tt4_shared::ipc::RunDomain::from_run_id(run_id);
-    let manifest = RunManifest {
-        run_id,
-        ipc_prefix: domain.prefix().to_string(),
-        workers: args.workers,
-        first_worker_id: 0,
-        config,
-    };
-    Ok((run_dir, manifest, false))
-}
-
-/// A new run starts in a missing or empty directory only: writing into another would overwrite
-/// its manifest and policy and append to its metrics.
-fn refuse_non_empty(run_dir: &RunDir) -> Result<()> {
-    let dir = run_dir.path().display();
-    let mut entries = match std::fs::read_dir(run_dir.path()) {
-        Ok(entries) => entries,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => bail!("{dir}: cannot read the run directory: {e}"),
-    };
-    if entries.next().is_none() {
-        return Ok(());
-    }
-    if run_dir.manifest().exists() {
-        bail!("{dir}: already holds a run; use --resume {dir} or another --run-dir");
-    }
-    bail!("{dir}: not empty; a new run needs a missing or empty --run-dir");
-}
-
 /// Removes what the run left in shared memory: the resources of nodes that died without
 /// cleaning up, what iceoryx2 cannot clean, and its per-prefix node counter, once no node of the
 /// run is alive.
@@ -253,7 +120,8 @@ pub fn up(args: UpArgs) -> Result<()> {
         print!("{}", config.to_toml());
         return Ok(());
     }
-    let (run_dir, manifest, resume) = resolve(&args)?;
+    let plan = resolve(&args)?;
+    let (run_dir, manifest, resume) = (&plan.run_dir, &plan.manifest, plan.resume);
     let config = &manifest.config;
     std::fs::create_dir_all(run_dir.path()).with_context(|| {
         format!(
@@ -262,17 +130,17 @@ pub fn up(args: UpArgs) -> Result<()> {
         )
     })?;
     // Before anything is written: a resumed run rewrites run.json (its worker count).
-    let lock = RunLock::acquire(&run_dir)?;
+    let lock = RunLock::acquire(run_dir)?;
     if resume {
-        check_checkpoint(&run_dir, config)?;
+        check_checkpoint(run_dir, config)?;
     }
     run_dir
-        .write_manifest(&manifest)
+        .write_manifest(manifest)
         .with_context(|| format!("{}: cannot write", run_dir.manifest().display()))?;
     // The supervisor's only iceoryx2 use is cleaning up this run.
     manifest.domain()?.make_process_global();
     // What an earlier supervisor of this run left, if it was killed.
-    release_shared_memory(&manifest);
+    release_shared_memory(manifest);
     eprintln!(
         "tt4-cluster up: {} · {} workers · {} iterations × {} conditions × {} rollouts of {} steps → {}",
         format!("{:?}", config.algorithm).to_lowercase(),
@@ -284,9 +152,9 @@ pub fn up(args: UpArgs) -> Result<()> {
         run_dir.path().display()
     );
     let started = Instant::now();
-    let trained = train(&run_dir, &manifest, resume, &args, &lock);
+    let trained = train(&plan, &args, &lock);
     // The supervisor, dropped inside `train`, has stopped every child whatever the outcome.
-    release_shared_memory(&manifest);
+    release_shared_memory(manifest);
     trained?;
     let train_s = started.elapsed().as_secs_f64();
     if args.no_eval {
@@ -296,73 +164,15 @@ pub fn up(args: UpArgs) -> Result<()> {
         "evaluating the policy, the hand-engineered gait and LQR for {} s from each base…",
         args.eval_seconds
     );
-    let summary = results::evaluate_and_write(&run_dir, config, args.eval_seconds, train_s)?;
+    let summary = results::evaluate_and_write(run_dir, config, args.eval_seconds, train_s)?;
     println!("{summary}");
     Ok(())
 }
 
-/// Loads the run's checkpoint, if it has one, as the learner will: a damaged or lying checkpoint
-/// is refused here, naming the file, before any process starts (and without the advice to
-/// `--resume`, which would only fail again).
-fn check_checkpoint(run_dir: &RunDir, config: &TrainConfig) -> Result<()> {
-    let dir = run_dir.checkpoint();
-    if !tt4_learner::mdgps::Mdgps::has_checkpoint(&dir) {
-        return Ok(());
-    }
-    tt4_learner::mdgps::Mdgps::load(&dir, config).with_context(|| {
-        format!(
-            "{}: cannot resume from this checkpoint; restore it, or start a new run in another \
-             --run-dir",
-            dir.display()
-        )
-    })?;
-    Ok(())
-}
-
-/// The bridge's arguments for `--listen` (the key made absolute: the bridge may be restarted).
-/// A listener beyond loopback without a key is allowed (a trusted cluster network) but warned
-/// about: whoever reaches the port can feed the run.
-fn listen_args(args: &UpArgs, run_dir: &RunDir) -> Result<Option<Vec<String>>> {
-    let Some(listen) = &args.listen else {
-        return Ok(None);
-    };
-    let mut v = vec![
-        "bridge".to_string(),
-        "--run-dir".into(),
-        run_dir.path().display().to_string(),
-        "--listen".into(),
-        listen.clone(),
-    ];
-    match &args.link_key {
-        Some(p) => {
-            tt4_hw_gateway::auth::load_keys(p)?;
-            let p =
-                std::path::absolute(p).with_context(|| format!("--link-key {}", p.display()))?;
-            v.extend(["--link-key".into(), p.display().to_string()]);
-        }
-        None if !crate::net::is_loopback(listen) => warn!(
-            %listen,
-            "listening beyond loopback without --link-key: any host that reaches this port can \
-             join the run and send it trajectories"
-        ),
-        None => {}
-    }
-    Ok(Some(v))
-}
-
-fn train(
-    run_dir: &RunDir,
-    manifest: &RunManifest,
-    resume: bool,
-    args: &UpArgs,
-    lock: &RunLock,
-) -> Result<()> {
-    let gateway = match &args.gateway {
-        Some(robot) => Some((robot.as_str(), gateway_key(args)?)),
-        None => None,
-    };
-    let calibration = gateway_calibration(args)?;
-    let gateway_args = |(robot, key): &(&str, KeySource)| -> Vec<String> {
+fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
+    let (run_dir, manifest, resume) = (&plan.run_dir, &plan.manifest, plan.resume);
+    let (gateway, calibration) = (&plan.gateway, &plan.calibration);
+    let gateway_args = |(robot, key): &(String, KeySource)| -> Vec<String> {
         tt4_hw_gateway::follow::supervised_gateway_args(
             robot,
             run_dir.path(),
@@ -385,7 +195,7 @@ fn train(
     for w in 0..manifest.workers {
         sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
     }
-    if let Some(g) = &gateway {
+    if let Some(g) = gateway {
         if calibration.is_none() {
             // The robot's cable offsets turn it; the bar was met calibrated (docs/RESULTS.md).
             tracing::warn!(
@@ -396,8 +206,8 @@ fn train(
         }
         sup.spawn(Role::Gateway, &gateway_args(g))?;
     }
-    let bridge_args = listen_args(args, run_dir)?;
-    if let Some(b) = &bridge_args {
+    let bridge_args = &plan.bridge;
+    if let Some(b) = bridge_args {
         sup.spawn(Role::Bridge, b)?;
         let hash = crate::net::handshake::config_hash(&manifest.config);
         eprintln!(
@@ -511,7 +321,7 @@ fn train(
                 bar.suspend(|| eprintln!("{role} (pid {pid}) died: {why}; restarting it"));
                 sup.record_restart(role, pid, why)?;
                 supervisor::check_restart_budget(sup.restarts.len(), max_restarts)?;
-                let args = match (role, &gateway, &bridge_args) {
+                let args = match (role, gateway, bridge_args) {
                     (Role::Worker(w), _, _) => supervisor::worker_args(run_dir.path(), w),
                     (Role::Gateway, Some(g), _) => gateway_args(g),
                     (Role::Bridge, _, Some(b)) => b.clone(),
