@@ -1,11 +1,12 @@
 //! `tt4-cluster`: the command line and supervisor of the TT-4 guided-policy-search cluster.
 //!
 //! Modules: [`cli`] (one module per subcommand), [`eval`] (controller evaluation from the six belt
-//! bases), [`net`] (runs that span hosts, over Zenoh), [`supervisor`] (child processes, restarts, signals), [`run_lock`] (one supervisor per
+//! bases), [`net`] (runs that span hosts, over Zenoh), [`supervisor`] (child processes, restarts, signals), [`interrupt`] (Ctrl-C in every phase), [`run_lock`] (one supervisor per
 //! run directory), [`results`] and [`plots`] (the end of a run), [`render`] (GIFs of a rollout).
 
 mod cli;
 mod eval;
+mod interrupt;
 mod net;
 mod plots;
 mod render;

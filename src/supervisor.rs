@@ -1,7 +1,7 @@
 //! The supervisor: spawns the learner and the workers (and optionally the gateway) as real OS
 //! processes, restarts a worker that dies and says which one and why, and stops everything cleanly
 //! on Ctrl-C/SIGTERM (children get SIGTERM, then SIGKILL after a grace period; the run's shared
-//! memory is released).
+//! memory is released; a second Ctrl-C exits at once, [`crate::interrupt`]).
 //!
 //! No child outlives the supervisor: dropping the [`Supervisor`] (any return from `up`, an error
 //! included) stops every child, and if the supervisor itself is killed each child gets SIGTERM
@@ -91,12 +91,8 @@ impl Supervisor {
     pub fn new(run_dir: RunDir, lock_fd: RawFd) -> Result<Self> {
         let exe = std::env::current_exe().context("locating the tt4-cluster executable")?;
         let (tx, rx) = channel();
-        let signal_tx = tx.clone();
-        // A second Ctrl-C while stopping is ignored by the handler; the stop already escalates.
-        ctrlc::set_handler(move || {
-            let _ = signal_tx.send(Event::Signal);
-        })
-        .context("installing the Ctrl-C/SIGTERM handler")?;
+        // The first Ctrl-C is an event; a second one exits at once (`crate::interrupt`).
+        crate::interrupt::to_supervisor(tx.clone())?;
         std::fs::create_dir_all(run_dir.logs())?;
         Ok(Self {
             exe,
@@ -246,13 +242,15 @@ impl Supervisor {
         }
     }
 
-    /// Waits up to `timeout` for all children to exit on their own.
+    /// Waits up to `timeout` for all children to exit on their own; false if some are left,
+    /// or a Ctrl-C cut the wait short.
     pub fn wait_all(&mut self, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         while !self.pids.is_empty() {
             let left = deadline.saturating_duration_since(Instant::now());
             match self.rx.recv_timeout(left) {
                 Ok(Event::Exited { role, .. }) => self.exited(role),
+                Ok(Event::Signal) => return false,
                 Ok(_) => {}
                 Err(_) => return false,
             }
@@ -267,6 +265,7 @@ impl Drop for Supervisor {
         if !self.pids.is_empty() {
             self.stop_all(Duration::from_secs(3));
         }
+        crate::interrupt::from_supervisor();
     }
 }
 

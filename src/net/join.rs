@@ -198,6 +198,9 @@ fn take_part(
                 if !sup.wait_all(Duration::from_secs(10)) {
                     sup.stop_all(Duration::from_secs(3));
                 }
+                if crate::interrupt::requested() {
+                    break Err(anyhow::anyhow!("interrupted: this host left the run"));
+                }
                 info!("the run is done: the learner shut it down");
                 break Ok(());
             }

@@ -1,9 +1,10 @@
 //! `up`: the training cluster. Checks every input ([`inputs`]), prepares the run directory,
 //! starts the learner and the workers under the supervisor, shows progress, and evaluates the
-//! result.
+//! result. Ctrl-C or SIGTERM stops any phase, non-zero ([`crate::interrupt`]).
 
 mod inputs;
 
+use crate::interrupt;
 use crate::results;
 use crate::run_lock::RunLock;
 use crate::supervisor::{self, Event, Role, Supervisor};
@@ -120,6 +121,8 @@ pub fn up(args: UpArgs) -> Result<()> {
         print!("{}", config.to_toml());
         return Ok(());
     }
+    interrupt::install()?;
+    interrupt::set_phase("while setting up the run");
     let plan = resolve(&args)?;
     let (run_dir, manifest, resume) = (&plan.run_dir, &plan.manifest, plan.resume);
     let config = &manifest.config;
@@ -156,10 +159,23 @@ pub fn up(args: UpArgs) -> Result<()> {
     // The supervisor, dropped inside `train`, has stopped every child whatever the outcome.
     release_shared_memory(manifest);
     trained?;
+    if interrupt::requested() {
+        bail!(
+            "interrupted as the training ended; evaluate later with: tt4-cluster up --resume {}",
+            run_dir.path().display()
+        );
+    }
     let train_s = started.elapsed().as_secs_f64();
     if args.no_eval {
         return Ok(());
     }
+    // Nothing runs but this process from here: a signal exits at once.
+    interrupt::set_phase(format!(
+        "during the final evaluation: the trained policy is {}; its results are not written \
+         (evaluate again with: tt4-cluster up --resume {})",
+        run_dir.policy().display(),
+        run_dir.path().display()
+    ));
     eprintln!(
         "evaluating the policy, the hand-engineered gait and LQR for {} s from each base…",
         args.eval_seconds
@@ -185,6 +201,7 @@ fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
         .collect()
     };
     let mut sup = Supervisor::new(run_dir.clone(), lock.fd())?;
+    interrupt::set_phase("");
     let mut learner_args = supervisor::learner_args(run_dir.path(), resume);
     learner_args.push("--iteration-timeout-s".into());
     learner_args.push(args.iteration_timeout_s.to_string());
@@ -259,7 +276,9 @@ fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
                     sup.terminate(Role::Gateway);
                     sup.terminate(Role::Bridge);
                     if !sup.wait_all(Duration::from_secs(10)) {
-                        warn!("workers did not leave after shutdown; stopping them");
+                        if !interrupt::requested() {
+                            warn!("workers did not leave after shutdown; stopping them");
+                        }
                         sup.stop_all(Duration::from_secs(3));
                     }
                     return Ok(());
