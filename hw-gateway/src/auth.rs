@@ -57,15 +57,25 @@ impl Key {
         self.0.iter().map(|b| format!("{b:02x}")).collect()
     }
 
-    fn from_hex(s: &str) -> Option<Self> {
-        if s.len() != 2 * KEY_LEN || !s.is_ascii() {
-            return None;
+    /// 64 hex digits, nothing else (`u8::from_str_radix` alone would take `+f` for `0f`).
+    fn from_hex(s: &str) -> Result<Self, String> {
+        if let Some((i, c)) = s.char_indices().find(|(_, c)| !c.is_ascii_hexdigit()) {
+            return Err(format!(
+                "{c:?} at column {} is not a hex digit: expected 64 hex digits (a 32-byte key)",
+                i + 1
+            ));
         }
-        let mut k = [0u8; KEY_LEN];
-        for (i, b) in k.iter_mut().enumerate() {
-            *b = u8::from_str_radix(&s[2 * i..2 * i + 2], 16).ok()?;
+        if s.len() != 2 * KEY_LEN {
+            return Err(format!(
+                "{} characters, expected 64 hex digits (a 32-byte key)",
+                s.len()
+            ));
         }
-        Some(Self(k))
+        let digit = |b: u8| (b as char).to_digit(16).expect("a hex digit") as u8;
+        let b = s.as_bytes();
+        Ok(Self(std::array::from_fn(|i| {
+            digit(b[2 * i]) << 4 | digit(b[2 * i + 1])
+        })))
     }
 }
 
@@ -88,13 +98,7 @@ pub fn parse_keys(bytes: &[u8]) -> Result<Vec<Key>, String> {
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let key = Key::from_hex(line).ok_or_else(|| {
-            format!(
-                "line {}: {} characters, expected 64 hex digits (a 32-byte key)",
-                n + 1,
-                line.len()
-            )
-        })?;
+        let key = Key::from_hex(line).map_err(|e| format!("line {}: {e}", n + 1))?;
         keys.push(key);
     }
     match keys.len() {
@@ -106,9 +110,28 @@ pub fn parse_keys(bytes: &[u8]) -> Result<Vec<Key>, String> {
     }
 }
 
-/// Reads a key file, refusing one that group or others may read or write.
+/// A key file is a few lines: anything longer is not one.
+const MAX_KEY_FILE_LEN: u64 = 4096;
+
+/// Reads a key file, refusing one that group or others may read or write, and anything but a
+/// regular file (a FIFO or a device would block the read, or never end).
 pub fn load_keys(path: &Path) -> Result<Vec<Key>> {
     let meta = std::fs::metadata(path).with_context(|| format!("key file {}", path.display()))?;
+    if !meta.is_file() {
+        bail!(
+            "key file {}: not a regular file ({}); give the file `tt4-cluster keygen` wrote",
+            path.display(),
+            describe_type(&meta.file_type())
+        );
+    }
+    if meta.len() > MAX_KEY_FILE_LEN {
+        bail!(
+            "key file {}: {} bytes; a key file holds one or two keys (32 raw bytes, or lines \
+             of 64 hex digits)",
+            path.display(),
+            meta.len()
+        );
+    }
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
@@ -126,6 +149,27 @@ pub fn load_keys(path: &Path) -> Result<Vec<Key>> {
     let _ = meta;
     let bytes = std::fs::read(path).with_context(|| format!("key file {}", path.display()))?;
     parse_keys(&bytes).map_err(|e| anyhow::anyhow!("key file {}: {e}", path.display()))
+}
+
+fn describe_type(t: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+        if t.is_char_device() || t.is_block_device() {
+            return "a device";
+        }
+    }
+    if t.is_dir() {
+        "a directory"
+    } else {
+        "not a file"
+    }
 }
 
 /// Writes a new random key to `path` (hex, mode 600); refuses to overwrite a file.
@@ -302,6 +346,13 @@ mod tests {
         assert!(short.contains("64 hex digits"), "{short}");
         let not_hex = parse_keys("zz".repeat(32).as_bytes()).unwrap_err();
         assert!(not_hex.contains("line 1"), "{not_hex}");
+        // Signs are not hex digits, though `u8::from_str_radix` takes "+f".
+        for signed in ["+f".repeat(32), format!("+{}", &"0f".repeat(32)[1..])] {
+            let e = parse_keys(signed.as_bytes()).unwrap_err();
+            assert!(e.contains("'+' at column 1 is not a hex digit"), "{e}");
+        }
+        let e = parse_keys(format!("{}-1\n", &k.to_hex()[..62]).as_bytes()).unwrap_err();
+        assert!(e.contains("'-' at column 63"), "{e}");
         let three = format!("{0}\n{0}\n{0}\n", k.to_hex());
         assert!(
             parse_keys(three.as_bytes())
@@ -331,6 +382,38 @@ mod tests {
         }
         let missing = format!("{:#}", load_keys(&dir.path().join("none")).unwrap_err());
         assert!(missing.contains("none"), "{missing}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_key_file_that_is_not_a_regular_file_is_refused_without_reading_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("robot.key");
+        let made = std::process::Command::new("mkfifo")
+            .args(["-m", "600"])
+            .arg(&fifo)
+            .status()
+            .unwrap();
+        assert!(made.success());
+        // A read would block for a writer that never comes: the refusal must come first.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let path = fifo.clone();
+        std::thread::spawn(move || tx.send(format!("{:#}", load_keys(&path).unwrap_err())));
+        let e = rx
+            .recv_timeout(std::time::Duration::from_secs(5))
+            .expect("load_keys blocked on a FIFO");
+        assert!(
+            e.contains("robot.key") && e.contains("not a regular file (a FIFO)"),
+            "{e}"
+        );
+        let e = format!("{:#}", load_keys(dir.path()).unwrap_err());
+        assert!(e.contains("a directory"), "{e}");
+        let big = dir.path().join("big.key");
+        std::fs::write(&big, vec![b'#'; 5000]).unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&big, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let e = format!("{:#}", load_keys(&big).unwrap_err());
+        assert!(e.contains("5000 bytes"), "{e}");
     }
 
     #[test]
