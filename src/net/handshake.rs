@@ -101,8 +101,9 @@ pub fn check(request: &JoinRequest, run: &RunManifest) -> Result<(), String> {
     if let Some(id) = request.run_id
         && id != run.run_id
     {
+        // In hex, as `up` prints it for `join --run-id`.
         return Err(format!(
-            "run id {id} asked for, but this is run {}",
+            "run id {id:016x} asked for, but this is run {:016x}",
             run.run_id
         ));
     }
@@ -161,7 +162,10 @@ mod tests {
                 |r| r.version = "tt4-cluster 0.0.9 (wire 1)".into(),
                 "binary version",
             ),
-            (|r| r.run_id = Some(7), "run id 7"),
+            (
+                |r| r.run_id = Some(0xab),
+                "run id 00000000000000ab asked for, but this is run 000000000000002a",
+            ),
             (
                 |r| r.config_hash = Some("00ff".into()),
                 "configuration hash 00ff",

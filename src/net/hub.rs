@@ -200,7 +200,7 @@ pub(super) fn relay_in(
             || header.horizon as usize != config.horizon
             || header.dim_o as usize != dim_o
         {
-            warn!(key = %sample.key_expr(), run_id = header.run_id, "trajectory of another run or shape dropped");
+            warn!(key = %sample.key_expr(), run_id = %format!("{:016x}", header.run_id), "trajectory of another run or shape dropped");
             continue;
         }
         let mut loan = publisher.loan(header)?;
