@@ -331,9 +331,10 @@ impl TrainConfig {
     /// with `[sim.robot] rod_mass_kg = 0.5` keeps the hardware window of the default robot.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<Self, ConfigError> {
         let path = origin.to_path_buf();
+        // The parser quotes the line it failed on and the value again: abridged.
         let parse_error = |e: toml::de::Error| ConfigError::Parse {
             path: path.clone(),
-            message: e.to_string(),
+            message: crate::quote::abridge_message(&e.to_string()),
         };
         // Read on its own first: unknown fields and wrong types are reported with their line.
         toml::from_str::<TrainConfig>(text).map_err(parse_error)?;

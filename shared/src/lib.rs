@@ -26,6 +26,7 @@
 //! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
+//! - [`quote`]: what an error quotes of a value (never megabytes of it).
 pub mod assignment;
 pub mod calibration;
 pub mod config;
@@ -38,6 +39,7 @@ pub mod linear_gaussian;
 pub mod mlp;
 pub mod obs;
 pub mod params;
+pub mod quote;
 pub mod randomization;
 pub mod rollout;
 pub mod run;

@@ -132,7 +132,8 @@ impl ObservationSpace {
                     "observation space",
                     name,
                     &format!(
-                        "unknown part {part:?}; known: {} (combine with +)",
+                        "unknown part {:?}; known: {} (combine with +)",
+                        crate::quote::abridge(part),
                         OBS_NAMES.join(", ")
                     ),
                 )

@@ -192,7 +192,8 @@ pub struct SimConfig {
     pub sim: SimParams,
 }
 
-/// A parameter that is out of range or unknown, naming the field and the value.
+/// A parameter that is out of range or unknown, naming the field and the value (abridged,
+/// [`crate::quote::abridge`]: a value of megabytes is quoted by its start and its size).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("{field} = {value}: {why}")]
 pub struct ParamError {
@@ -205,7 +206,7 @@ impl ParamError {
     pub fn new(field: &str, value: impl std::fmt::Display, why: &str) -> Self {
         Self {
             field: field.into(),
-            value: value.to_string(),
+            value: crate::quote::abridge(&value.to_string()).into_owned(),
             why: why.into(),
         }
     }
@@ -303,7 +304,8 @@ impl SimConfig {
 
     /// Parses TOML text; unknown fields and impossible values are errors.
     pub fn from_toml_str(text: &str) -> Result<Self, String> {
-        let cfg: SimConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        let cfg: SimConfig =
+            toml::from_str(text).map_err(|e| crate::quote::abridge_message(&e.to_string()))?;
         cfg.validate().map_err(|e| e.to_string())?;
         Ok(cfg)
     }

@@ -39,7 +39,8 @@ pub struct RobotFile {
 impl RobotFile {
     /// Parses and validates TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, String> {
-        let f: RobotFile = toml::from_str(text).map_err(|e| e.to_string())?;
+        let f: RobotFile =
+            toml::from_str(text).map_err(|e| tt4_shared::quote::abridge_message(&e.to_string()))?;
         f.sim.validate().map_err(|e| format!("sim.{e}"))?;
         f.randomization.validate().map_err(|e| e.to_string())?;
         Ok(f)

@@ -123,3 +123,19 @@ fn errors_name_the_file_the_field_and_the_value() {
         .to_string();
     assert!(e.contains("/nonexistent/train.toml"), "{e}");
 }
+
+#[test]
+fn an_error_quotes_a_huge_value_by_its_start_and_its_size() {
+    let huge = "x".repeat(10 << 20);
+    for (text, field) in [
+        (format!("algorithm = \"{huge}\"\n"), "algorithm"),
+        (format!("obs_space = \"{huge}\"\n"), "obs_space"),
+        (format!("[sim.sim.terrain]\nkind = \"{huge}\"\n"), "kind"),
+        (format!("{huge} = 1\n"), "xxxx"),
+    ] {
+        let e = parse(&text).unwrap_err().to_string();
+        assert!(e.len() < 4000, "{} bytes: {}…", e.len(), &e[..200]);
+        assert!(e.starts_with("train.toml") && e.contains(field), "{e}");
+        assert!(e.contains("… (10485760 bytes)"), "{e}");
+    }
+}

@@ -63,9 +63,10 @@ pub(super) fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
         config.seed = s;
     }
     if let Some(a) = &args.algorithm {
-        config.algorithm = toml::Value::String(a.clone())
-            .try_into()
-            .map_err(|_| anyhow::anyhow!("--algorithm = {a}: known algorithms: mdgps, pigps"))?;
+        config.algorithm = toml::Value::String(a.clone()).try_into().map_err(|_| {
+            let a = tt4_shared::quote::abridge(a);
+            anyhow::anyhow!("--algorithm = {a}: known algorithms: mdgps, pigps")
+        })?;
     }
     if let Some(t) = &args.terrain {
         config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
