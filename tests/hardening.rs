@@ -193,6 +193,7 @@ fn a_bad_link_key_is_refused_before_anything_starts_or_is_written() {
     let private = std::os::unix::fs::PermissionsExt::from_mode(0o600);
     std::fs::set_permissions(&key, private).unwrap();
     let listen = format!("tcp/127.0.0.1:{}", common::free_udp_port());
+    let key_arg = key.display().to_string();
     let args = [
         "--workers",
         "1",
@@ -200,8 +201,9 @@ fn a_bad_link_key_is_refused_before_anything_starts_or_is_written() {
         "--listen",
         &listen,
         "--link-key",
+        &key_arg,
     ];
-    let out = up_with(&cfg, &run, &args).arg(&key).output().unwrap();
+    let out = up_with(&cfg, &run, &args).output().unwrap();
     let stderr = stderr_of(&out);
     assert!(!out.status.success(), "{stderr}");
     assert!(
