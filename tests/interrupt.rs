@@ -1,6 +1,7 @@
-//! Ctrl-C and SIGTERM stop every phase of `up`: here the final evaluation, where nothing but
-//! `up` itself runs. It must exit at once, non-zero, say so, and leave no process, no shared
-//! memory and no results of an evaluation that did not finish.
+//! Ctrl-C and SIGTERM stop every phase of `up`. In the final evaluation, where nothing but `up`
+//! itself runs, it must exit at once, non-zero, say so, and leave no process, no shared memory
+//! and no results of an evaluation that did not finish; during training, a second Ctrl-C exits
+//! at once and still leaves nothing behind.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Stdio};
@@ -100,4 +101,41 @@ fn ctrl_c_during_the_final_evaluation_stops_up_at_once() {
 #[test]
 fn sigterm_during_the_final_evaluation_stops_up_at_once() {
     signal_during_the_evaluation(libc::SIGTERM);
+}
+
+/// A second Ctrl-C while the first stops the cluster exits at once; the children still stop
+/// (their parent-death signal) and remove their shared memory.
+#[test]
+fn a_second_ctrl_c_during_training_exits_at_once_and_leaves_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let cfg = tiny_config(tmp.path(), 10_000, "");
+    let mut child = up_with(&cfg, &run, &["--workers", "2", "--no-eval"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while std::fs::read_to_string(run.join("metrics.jsonl")).map_or(true, |t| t.is_empty()) {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no iteration");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    for _ in 0..2 {
+        // SAFETY: kill(2) on the child this test spawned.
+        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let t0 = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed() > Duration::from_secs(3) {
+            let _ = child.kill();
+            panic!("up still running {:?} after two Ctrl-C", t0.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert_nothing_left(&run);
 }
