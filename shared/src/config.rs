@@ -347,9 +347,10 @@ impl TrainConfig {
         base: &TrainConfig,
     ) -> Result<Self, ConfigError> {
         let path = origin.to_path_buf();
+        // The parser quotes the line it failed on and the value again: abridged.
         let parse_error = |e: toml::de::Error| ConfigError::Parse {
             path: path.clone(),
-            message: e.to_string(),
+            message: crate::quote::abridge_message(&e.to_string()),
         };
         // Read on its own first: unknown fields and wrong types are reported with their line.
         toml::from_str::<TrainConfig>(text).map_err(parse_error)?;

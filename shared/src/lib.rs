@@ -29,6 +29,7 @@
 //! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
+//! - [`quote`]: what an error quotes of a value (never megabytes of it).
 pub mod assignment;
 pub mod calibration;
 pub mod certificate;
@@ -42,6 +43,7 @@ pub mod linear_gaussian;
 pub mod mlp;
 pub mod obs;
 pub mod params;
+pub mod quote;
 pub mod randomization;
 pub mod rollout;
 pub mod run;

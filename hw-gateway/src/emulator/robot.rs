@@ -45,8 +45,9 @@ impl RobotFile {
     /// [`RobotFile::from_toml_str`] with `sim` in place of the default robot: what the text does
     /// not set keeps `sim`'s value (the robot a policy was trained for, `emulate-robot --robot-of`).
     pub fn from_toml_str_over(text: &str, sim: &SimConfig) -> Result<Self, String> {
-        toml::from_str::<RobotFile>(text).map_err(|e| e.to_string())?;
-        let written: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
+        let abridged = |e: toml::de::Error| tt4_shared::quote::abridge_message(&e.to_string());
+        toml::from_str::<RobotFile>(text).map_err(abridged)?;
+        let written: toml::Table = toml::from_str(text).map_err(abridged)?;
         let base = RobotFile {
             sim: sim.clone(),
             randomization: RandomizationConfig::default(),
@@ -57,7 +58,7 @@ impl RobotFile {
         if let Some(p) = merged.remove("perturbation") {
             merged.insert("randomization".into(), p);
         }
-        let f: RobotFile = merged.try_into().map_err(|e| e.to_string())?;
+        let f: RobotFile = merged.try_into().map_err(abridged)?;
         f.sim.validate().map_err(|e| format!("sim.{e}"))?;
         f.randomization.validate().map_err(|e| e.to_string())?;
         Ok(f)
