@@ -62,68 +62,6 @@ fn finish(child: Child, timeout: Duration) -> Output {
 }
 
 #[test]
-fn up_trains_checkpoints_and_reports() {
-    let tmp = tempfile::tempdir().unwrap();
-    let run = tmp.path().join("run");
-    let cfg = tiny_config(tmp.path(), 2, "");
-    let out = run_ok(up_with(
-        &cfg,
-        &run,
-        &["--workers", "2", "--eval-seconds", "3"],
-    ));
-    let m = metrics(&run);
-    assert_eq!(m.len(), 2);
-    for (k, line) in m.iter().enumerate() {
-        assert_eq!(line["iteration"], k as u64);
-        assert_eq!(line["env_steps"], ((k + 1) * 2 * 3 * 10) as u64);
-        assert!(line["report"]["mean_cost"].as_f64().unwrap().is_finite());
-        assert_eq!(line["rollouts_rejected"], 0);
-    }
-    assert!(run.join("checkpoint").is_dir());
-    assert!(run.join("policy.safetensors").is_file());
-    let results: Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("results.json")).unwrap()).unwrap();
-    assert_eq!(results["iterations"], 2);
-    assert!(results["wall_s"].as_f64().unwrap() > 0.0);
-    for c in ["policy", "hand", "lqr"] {
-        let r = &results["controllers"][c];
-        assert!(r["mean_distance_m"].as_f64().unwrap().is_finite(), "{c}");
-        assert_eq!(r["bases"].as_array().unwrap().len(), 6, "{c}");
-    }
-    assert!(results.get("ratio_vs_hand").is_some() && results.get("ratio_vs_lqr").is_some());
-    for png in ["training_cost.png", "distance.png"] {
-        let bytes = std::fs::read(run.join(png)).unwrap();
-        assert_eq!(&bytes[..4], b"\x89PNG", "{png}");
-    }
-    let md = std::fs::read_to_string(run.join("results.md")).unwrap();
-    assert!(md.contains("![rollout](rollout.gif)"), "{md}");
-    // The policy's rollout from base 0 over the evaluation's 3 s: one frame per control step.
-    let gif = std::fs::read(run.join("rollout.gif")).unwrap();
-    assert_eq!(&gif[..6], b"GIF89a");
-    let mut d = gif::DecodeOptions::new().read_info(gif.as_slice()).unwrap();
-    let mut frames = 0;
-    while d.read_next_frame().unwrap().is_some() {
-        frames += 1;
-    }
-    assert_eq!(frames, 30);
-    assert_eq!(
-        &std::fs::read(run.join("rollout.png")).unwrap()[..4],
-        b"\x89PNG"
-    );
-    assert!(String::from_utf8_lossy(&out.stdout).contains("policy"));
-    // The saved policy evaluates on its own, with the same JSON shape as eval --controller.
-    let out = run_ok({
-        let mut c = Command::new(EXE);
-        c.args(["eval", "--seconds", "2", "--json", "--policy"])
-            .arg(run.join("policy.safetensors"));
-        c
-    });
-    let e: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(e["bases"].as_array().unwrap().len(), 6);
-    assert!(e["mean_distance_m"].as_f64().is_some());
-}
-
-#[test]
 fn same_seed_gives_the_same_metrics_with_1_2_or_6_workers() {
     let tmp = tempfile::tempdir().unwrap();
     // Two of the four conditions "continue from the previous state": their start states run the

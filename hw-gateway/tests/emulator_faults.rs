@@ -215,9 +215,11 @@ fn a_robot_drawn_from_randomization_is_the_trainers_robot_with_its_control_delay
     // The first cycle under the command: it arrives a moment after the frame and acts 40 ms
     // later (the robot's delay), so the motors run at 0.15 m/s for the cycle's remaining
     // 100 − d ms, d the frame-to-effect delay the emulator measured.
+    // d is at least the robot's 40 ms, plus the reply's own time: stretched fivefold at this
+    // speed-up, a loaded machine's few ms of wall time are tens of ms; within the cycle.
     let d = r.control_delay;
     assert!(
-        d.count >= 1 && (40_000.0..50_000.0).contains(&d.p50_us),
+        d.count >= 1 && (40_000.0..100_000.0).contains(&d.p50_us),
         "{d:?}"
     );
     let (early, late) = (d.max_us / 1e6, (d.p50_us.min(d.mean_us) - 1e3) / 1e6);

@@ -308,6 +308,12 @@ pub fn run(
         crash_point("after-metrics", k);
         mdgps.save(&run_dir.checkpoint())?;
         mdgps.policy().save(run_dir.policy())?;
+        let iterate = run_dir.iterate_policy(k);
+        if let Some(dir) = iterate.parent() {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("{}: cannot create", dir.display()))?;
+        }
+        mdgps.policy().save(iterate)?;
         crash_point("after-checkpoint", k);
         // The supervisor reads stdout; if it died the pipe is broken, and println! would panic.
         let mut stdout = std::io::stdout().lock();

@@ -100,6 +100,13 @@ impl RunDir {
     pub fn policy(&self) -> PathBuf {
         self.0.join("policy.safetensors")
     }
+    /// The global policy after iteration `k` (`policies/policy-KKK.safetensors`): every iterate
+    /// is kept, so that one can be chosen, certified or studied after training.
+    pub fn iterate_policy(&self, k: usize) -> PathBuf {
+        self.0
+            .join("policies")
+            .join(format!("policy-{k:03}.safetensors"))
+    }
     pub fn restarts(&self) -> PathBuf {
         self.0.join("restarts.json")
     }

@@ -8,13 +8,17 @@ use std::time::{Duration, Instant};
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
 
+/// The certificate of a tiny run: one robot per cell, 3-s runs (the real one is 60 s).
+#[allow(dead_code)] // not every test crate runs `up`
+pub const TINY_CERTIFICATE: &str = "certificate.robots_per_cell = 1\ncertificate.seconds = 3.0\n";
+
 #[allow(dead_code)] // not every test crate runs `up`
 /// 2 conditions, 3 rollouts, 1-s horizon, a small network, `iterations` iterations, plus `extra`
-/// TOML lines; written into `dir`.
+/// TOML lines (and [`TINY_CERTIFICATE`]); written into `dir`.
 pub fn tiny_config(dir: &Path, iterations: usize, extra: &str) -> PathBuf {
     let path = dir.join("tiny.toml");
     let text = format!(
-        "iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n{extra}\n"
+        "{TINY_CERTIFICATE}iterations = {iterations}\nhorizon = 10\nsamples_per_condition = 3\nconditions = [0, 5]\nwarmup_steps = []\nhidden = [32, 32]\n{extra}\n"
     );
     std::fs::write(&path, text).unwrap();
     path
