@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 
-use common::{EXE, metrics, reports, run_ok, tiny_config, up, up_with};
+use common::{EXE, kill9, metrics, pids_with, reports, run_ok, tiny_config, up, up_with};
 
 fn wait_for_metrics(run: &Path, lines: usize, timeout: Duration) {
     let t0 = Instant::now();
@@ -19,31 +19,6 @@ fn wait_for_metrics(run: &Path, lines: usize, timeout: Duration) {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-/// The pid of the child process whose command line contains all of `needles`.
-fn find_pid(needles: &[&str]) -> Option<i32> {
-    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-        if needles.iter().all(|n| cmd.contains(n)) {
-            return Some(pid);
-        }
-    }
-    None
-}
-
-fn kill9(pid: i32) {
-    let ok = Command::new("kill")
-        .args(["-9", &pid.to_string()])
-        .status()
-        .unwrap();
-    assert!(ok.success());
 }
 
 fn finish(child: Child, timeout: Duration) -> Output {
@@ -115,7 +90,9 @@ fn a_killed_worker_is_restarted_and_the_run_completes() {
     };
     wait_for_metrics(&run, 1, Duration::from_secs(120));
     let run_s = run.display().to_string();
-    let pid = find_pid(&["worker", &run_s, "--worker-id 0"]).expect("worker 0 is running");
+    let pid = *pids_with(&["worker", &run_s, "--worker-id 0"])
+        .first()
+        .expect("worker 0 is running");
     kill9(pid);
     let out = finish(child, Duration::from_secs(240));
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -151,7 +128,9 @@ fn a_killed_learner_resumes_from_its_checkpoint() {
     };
     wait_for_metrics(&run, 1, Duration::from_secs(120));
     let run_s = run.display().to_string();
-    let pid = find_pid(&["learner", &run_s]).expect("the learner is running");
+    let pid = *pids_with(&["learner", &run_s])
+        .first()
+        .expect("the learner is running");
     kill9(pid);
     let out = finish(child, Duration::from_secs(60));
     assert!(!out.status.success(), "up must fail when its learner dies");

@@ -99,6 +99,7 @@ pub fn study(a: SeedsArgs) -> Result<()> {
             out: dir,
             resume: a.resume,
             cells: a.cells.clone(),
+            policy_file: Default::default(),
         };
         let report = robustness::study_on(&args, &policy, &c.sim)?;
         rows.push(row(seed, &report, train_s));

@@ -28,7 +28,7 @@ mod robot;
 pub use report::{
     EmulatorControl, EmulatorReport, LinkEvent, LinkEventKind, MotorMode, RobotRejects,
 };
-pub use robot::RobotFile;
+pub use robot::{RobotFile, read_sensors};
 
 use crate::auth::Auth;
 use crate::faults::{DelayLine, FaultConfig};
@@ -52,7 +52,7 @@ use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{RandomizationConfig, SensorModel};
 use tt4_shared::sim::Simulator;
 use tt4_shared::sim::start::HEADING;
-use tt4_shared::state::{ACTION_DIM, RODS};
+use tt4_shared::state::ACTION_DIM;
 
 /// Silence (cycles) after which another gateway may pair.
 pub const REPAIR_SILENCE_CYCLES: u64 = 10;
@@ -482,23 +482,4 @@ impl Emulator {
             battery_v: battery as f32,
         }
     }
-}
-
-/// The IMU readings (`acc6` of `acc6_space`, m/s²) and encoder positions (m) of `sim`, before
-/// any sensor bias or noise (the simulator reports encoder positions: a perturbed robot's
-/// physical rest lengths differ from them by its offsets).
-pub fn read_sensors(
-    sim: &Simulator,
-    acc6_space: &ObservationSpace,
-) -> ([f32; RODS], [f32; ACTION_DIM]) {
-    assert_eq!(
-        acc6_space.name(),
-        "acc6",
-        "the robot's IMUs are the acc6 space"
-    );
-    let mut acc = [0.0; RODS];
-    acc6_space.observe(sim, &mut acc);
-    let rest = sim.rest_lengths();
-    let encoders = std::array::from_fn(|i| rest[i] as f32);
-    (acc.map(|a| a as f32), encoders)
 }

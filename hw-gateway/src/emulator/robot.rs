@@ -104,6 +104,25 @@ pub fn corrupt(
     )
 }
 
+/// The IMU readings (`acc6` of `acc6_space`, m/s²) and encoder positions (m) of `sim`, before
+/// any sensor bias or noise (the simulator reports encoder positions: a perturbed robot's
+/// physical rest lengths differ from them by its offsets).
+pub fn read_sensors(
+    sim: &Simulator,
+    acc6_space: &ObservationSpace,
+) -> ([f32; RODS], [f32; ACTION_DIM]) {
+    assert_eq!(
+        acc6_space.name(),
+        "acc6",
+        "the robot's IMUs are the acc6 space"
+    );
+    let mut acc = [0.0; RODS];
+    acc6_space.observe(sim, &mut acc);
+    let rest = sim.rest_lengths();
+    let encoders = std::array::from_fn(|i| rest[i] as f32);
+    (acc.map(|a| a as f32), encoders)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,22 +7,26 @@
 //! The table reports the mean over draws, the worst draw, and both as shares of the nominal
 //! robot's distance. Results are written after every cell; `--resume` keeps cells already done.
 
-use crate::plots;
+mod grid;
+mod report;
+
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use grid::{BAR, grid, selected};
 use rayon::prelude::*;
+pub(crate) use report::acting;
+use report::{bar_lowest, table, write_outputs};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tt4_shared::calibration::{Calibration, Calibrator};
-use tt4_shared::certificate::Certificate;
 use tt4_shared::evaluation::{Deployment, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
 use tt4_shared::rollout::RolloutSummary;
-use tt4_shared::run::{RunDir, write_atomic};
+use tt4_shared::run::RunDir;
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::state::RODS;
 
@@ -75,111 +79,8 @@ pub struct RobustnessArgs {
     /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
     #[arg(long, value_delimiter = ',')]
     pub(crate) cells: Vec<String>,
-}
-
-/// The cells of the sim-to-real bar: ≥ 70 % of nominal on the worst draw of each.
-const BAR: [&str; 4] = ["lat100", "spread20", "asym5", "three"];
-
-/// The keys `--cells` selects, or an error naming the unknown one.
-fn selected(cells: &[String]) -> Result<Option<Vec<&'static str>>> {
-    if cells.is_empty() {
-        return Ok(None);
-    }
-    let keys: Vec<&'static str> = grid().iter().map(|c| c.0).collect();
-    let mut chosen = vec!["nominal"];
-    for c in cells {
-        let add: Vec<&'static str> = match c.as_str() {
-            "bar" => BAR.to_vec(),
-            k => match keys.iter().find(|&&key| key == k) {
-                Some(&key) => vec![key],
-                None => bail!(
-                    "--cells: unknown cell {k:?}; the keys are {}, bar",
-                    keys.join(", ")
-                ),
-            },
-        };
-        for k in add {
-            if !chosen.contains(&k) {
-                chosen.push(k);
-            }
-        }
-    }
-    Ok(Some(chosen))
-}
-
-/// The cells of the grid: a key, a name and the ranges its robots are drawn from.
-fn grid() -> Vec<(&'static str, &'static str, RandomizationConfig)> {
-    let off = RandomizationConfig::default;
-    let latency = |ms: f64| RandomizationConfig {
-        latency_ms: [ms, ms],
-        ..off()
-    };
-    let spread = |s: f64| RandomizationConfig {
-        motor_spread: s,
-        ..off()
-    };
-    let asymmetry = |a: f64| RandomizationConfig {
-        asymmetry: a,
-        ..off()
-    };
-    let three = RandomizationConfig {
-        latency_ms: [100.0, 100.0],
-        motor_spread: 0.2,
-        asymmetry: 0.05,
-        ..off()
-    };
-    let worst = RandomizationConfig {
-        latency_ms: [200.0, 200.0],
-        motor_spread: 0.2,
-        asymmetry: 0.05,
-        rod_mass: 0.1,
-        friction: Some([0.5, 0.5]),
-        ..off()
-    };
-    vec![
-        ("nominal", "nominal", off()),
-        ("lat50", "latency 50 ms", latency(50.0)),
-        ("lat100", "latency 100 ms", latency(100.0)),
-        ("lat200", "latency 200 ms", latency(200.0)),
-        ("spread10", "motor spread ±10 %", spread(0.1)),
-        ("spread20", "motor spread ±20 %", spread(0.2)),
-        ("asym2", "asymmetry 2 %", asymmetry(0.02)),
-        ("asym5", "asymmetry 5 %", asymmetry(0.05)),
-        (
-            "mass10",
-            "rod mass ±10 %",
-            RandomizationConfig {
-                rod_mass: 0.1,
-                ..off()
-            },
-        ),
-        (
-            "mu05",
-            "friction 0.5",
-            RandomizationConfig {
-                friction: Some([0.5, 0.5]),
-                ..off()
-            },
-        ),
-        ("three", "100 ms + ±20 % + 5 %", three),
-        ("worst", "worst: 200 ms + ±20 % + 5 % + mass + μ 0.5", worst),
-        // Near-nominal: cables off by at most 3 mm. How far this already moves the distance is
-        // how much of every share above is the nominal robot's luck rather than robustness.
-        // Appended after the cells above, as every new cell is, because a cell's draws are
-        // seeded by its place in the grid: the cells before it keep their robots.
-        ("asym05", "asymmetry 0.5 %", asymmetry(0.005)),
-        // Accelerometer zero offsets: ±0.3 m/s² (≈ 30 mg) is within the initial tolerance of
-        // common MEMS parts (MPU-6050 product specification: ±50 mg on X and Y). They tilt
-        // every reading the policy and the calibration see.
-        (
-            "imu03",
-            "IMU bias ±0.3 m/s²",
-            RandomizationConfig {
-                sensor_bias: 0.3,
-                ..off()
-            },
-        ),
-    ]
+    #[command(flatten)]
+    pub(crate) policy_file: super::policy_file::PolicyFileArgs,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -282,7 +183,7 @@ fn sha256_hex(bytes: &[u8]) -> String {
 fn inputs(a: &RobustnessArgs) -> Result<(PathBuf, SimConfig)> {
     match (&a.policy, &a.run) {
         (Some(p), None) => {
-            let policy = MlpPolicy::load_saved(p)?;
+            let policy = a.policy_file.load(p)?;
             Ok((
                 p.clone(),
                 super::policy_file::sim_for_policy(&policy, p, None)?,
@@ -326,7 +227,7 @@ pub(crate) fn study_on(
     }
     let only = selected(&a.cells)?;
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let policy = MlpPolicy::load_saved(path)?;
+    let policy = a.policy_file.load(path)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let json_path = a.out.join("study-robustness.json");
@@ -525,144 +426,6 @@ fn per_draw<T>(summaries: &[RolloutSummary], f: impl Fn(&RolloutSummary) -> T) -
         .chunks(BELT.len())
         .map(|d| d.iter().map(&f).collect())
         .collect()
-}
-
-/// How the policy acted, in words.
-pub(crate) fn acting(
-    action_noise: f64,
-    calibration_noise: Option<f64>,
-    imu_bias_fitted: bool,
-) -> String {
-    let mut words = if action_noise > 0.0 {
-        format!("The policy samples its actions: white noise of {action_noise} σ per step.")
-    } else {
-        "The policy acts with its mean.".into()
-    };
-    if let Some(noise) = calibration_noise {
-        words.push_str(&format!(
-            " Every robot is calibrated first (cable offsets from its readings at rest on the \
-             eight closed faces, {noise} m/s² of noise) and the commands corrected by them."
-        ));
-        if imu_bias_fitted {
-            words.push_str(
-                " The six IMU biases are fitted with the offsets and subtracted from the \
-                 readings the policy sees.",
-            );
-        }
-    }
-    words
-}
-
-fn table(r: &RobustnessReport) -> String {
-    let mut md = format!(
-        "# Robustness of {}\n\n{} robots drawn per cell (seed {}; one where the cell fixes the \
-         robot: nominal, latency, friction), {} s from each of the six belt bases; a draw's \
-         distance is its mean over the bases. {}\n\n\
-         | cell | mean (m) | share of nominal | worst draw (m) | worst share | draws below 70 % |\n\
-         |---|---|---|---|---|---|\n",
-        r.policy,
-        r.draws,
-        r.seed,
-        r.seconds,
-        acting(r.action_noise, r.calibration_noise, r.imu_bias_fitted)
-    );
-    let nominal_m = r.nominal_m();
-    for c in &r.cells {
-        // How often the bar's threshold fails, not only whether the worst draw does (no
-        // threshold when the nominal robot does not roll forward).
-        let below = if nominal_m > 0.0 {
-            format!("{} of {}", c.draws_below_bar(nominal_m), c.per_draw_m.len())
-        } else {
-            "—".into()
-        };
-        md.push_str(&format!(
-            "| {} | {:.2} | {:.0} % | {:.2} | {:.0} % | {below} |\n",
-            c.name,
-            c.mean_m,
-            100.0 * c.mean_share,
-            c.worst_m,
-            100.0 * c.worst_share,
-        ));
-    }
-    if let Some((name, share)) = bar_lowest(r) {
-        let (nominal, ratio) = (r.nominal_m(), r.hand_ratio());
-        let verdict = if r.bar_met() == Some(true) {
-            "met"
-        } else {
-            "not met"
-        };
-        md.push_str(&format!(
-            "\nBar (≥ 70 % of nominal on the worst draw at 100 ms, ±20 % spread, 5 % asymmetry and \
-             the three together; nominal ≥ 2.5× the hand gait): lowest {:.0} % ({name}); nominal \
-             {nominal:.2} m = {ratio:.2}× the hand gait ({:.2} m, in at least the nominal rest-length window); {verdict}.\n",
-            100.0 * share,
-            r.hand_gait_m
-        ));
-    }
-    if let Some(c) = run_by_run(r) {
-        md.push_str(&format!(
-            "\nRun by run, as the robot judges (each run from one base alone, against the \
-             nominal robot's mean run):\n\n{}",
-            c.table()
-        ));
-    }
-    md
-}
-
-/// The bar's cells judged run by run ([`Certificate::judge`]), once they are all done.
-fn run_by_run(r: &RobustnessReport) -> Option<Certificate> {
-    let nominal = r.cells.first()?;
-    let runs = |c: &Cell| c.per_base_m.iter().flatten().copied().collect::<Vec<f64>>();
-    let cells: Vec<(&str, Vec<f64>)> = grid()
-        .into_iter()
-        .filter(|c| BAR.contains(&c.0))
-        .filter_map(|(_, name, _)| {
-            let cell = r.cells.iter().find(|c| c.name == name)?;
-            Some((name, runs(cell)))
-        })
-        .collect();
-    (cells.len() == BAR.len()).then(|| {
-        let how = acting(r.action_noise, r.calibration_noise, r.imu_bias_fitted);
-        Certificate::judge(&runs(nominal), r.hand_gait_m, &cells, how)
-    })
-}
-
-/// The lowest worst-draw share over the bar's cells and that cell's name, once all are done.
-fn bar_lowest(r: &RobustnessReport) -> Option<(String, f64)> {
-    let names: Vec<&str> = grid()
-        .into_iter()
-        .filter(|c| BAR.contains(&c.0))
-        .map(|c| c.1)
-        .collect();
-    let cells: Vec<&Cell> = r
-        .cells
-        .iter()
-        .filter(|c| names.contains(&c.name.as_str()))
-        .collect();
-    (cells.len() == BAR.len()).then(|| {
-        let low = cells
-            .iter()
-            .min_by(|a, b| a.worst_share.total_cmp(&b.worst_share))
-            .expect("four cells");
-        (low.name.clone(), low.worst_share)
-    })
-}
-
-fn write_outputs(out: &Path, r: &RobustnessReport) -> Result<()> {
-    let json = serde_json::to_string_pretty(r)?;
-    write_atomic(&out.join("study-robustness.json"), json.as_bytes())?;
-    write_atomic(&out.join("study-robustness.md"), table(r).as_bytes())?;
-    let rows: Vec<(String, [f64; 2])> = r
-        .cells
-        .iter()
-        .map(|c| (c.name.clone(), [c.mean_share, c.worst_share]))
-        .collect();
-    plots::share_heat_map(
-        &out.join("study-robustness.png"),
-        &format!("Share of the nominal distance in {} s", r.seconds),
-        &["mean over draws", "worst draw"],
-        &rows,
-    )
 }
 
 #[cfg(test)]
