@@ -64,7 +64,7 @@ pub fn evaluate_and_write(
         eval_seconds: seconds,
         ratio_vs_hand: ratio(policy.mean_distance_m, hand.mean_distance_m),
         ratio_vs_lqr: ratio(policy.mean_distance_m, lqr.mean_distance_m),
-        certificate: certify(run_dir, config, &spec, hand.mean_distance_m)?,
+        certificate: certify(config, &spec, hand.mean_distance_m)?,
         controllers: Controllers { policy, hand, lqr },
     };
     let json = serde_json::to_string_pretty(&results)?;
@@ -195,10 +195,9 @@ fn rollout_pictures(run_dir: &RunDir, config: &TrainConfig, seconds: f64) -> Str
     }
 }
 
-/// The certificate of the run's policy (`[certificate]`), written into `policy.safetensors`
-/// beside its weights; `None` when switched off.
+/// The certificate of the run's policy (`[certificate]`), written into its file
+/// (`policy.safetensors`) beside its weights; `None` when switched off.
 fn certify(
-    run_dir: &RunDir,
     config: &TrainConfig,
     spec: &ControllerSpec,
     hand_gait_m: f64,
@@ -220,7 +219,6 @@ fn certify(
     let mut certified = (**policy).clone();
     certified.certificate = Some(c.clone());
     certified.save(path)?;
-    debug_assert_eq!(path, &run_dir.policy());
     Ok(Some(c))
 }
 
