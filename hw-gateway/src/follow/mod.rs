@@ -8,15 +8,17 @@
 //! latest-wins slot. That thread's node does not handle signals; the control loop owns Ctrl-C.
 //!
 //! # Hardware trajectories
-//! Published on a channel of their own ([`TrajectoryStream::Hardware`]), with `worker_id` =
-//! [`GATEWAY_WORKER_ID`] and `condition` = [`HARDWARE_CONDITION`]. The robot does not measure
+//! Published on a channel of their own ([`tt4_shared::ipc::TrajectoryStream::Hardware`], by the
+//! IPC thread of `ipc`), with `worker_id` = [`GATEWAY_WORKER_ID`] and `condition` = [`HARDWARE_CONDITION`]. The robot does not measure
 //! the 96-d state, so they never reach the C-step or S-step: the learner does not subscribe to
 //! them. Rows are fresh-frame cycles of one policy version; a trajectory ends when it reaches the
 //! horizon (valid), when the policy changes (valid), when the link is lost or the gateway stops
-//! ([`Invalid::Aborted`]).
+//! ([`tt4_shared::sim::Invalid::Aborted`]).
 //! - O: the observation the policy saw; U: the command sent (after the clamp); cost: NaN.
 //! - X: node positions and velocities are not observed (NaN), except that the first columns carry
 //!   the cycle's timing ([`x_col`]); `x[72..96]` are the encoder rest lengths (m), as in the state.
+
+mod ipc;
 
 use crate::auth::KeySource;
 use crate::calibrate::CalibratedPilot;
@@ -26,22 +28,18 @@ use crate::gateway::{
 use crate::pilot::{Pilot, PolicyPilot};
 use crate::signal::StopSignal;
 use anyhow::{Result, bail};
+use ipc::Ipc;
 use serde::Serialize;
 use std::ffi::OsString;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
 use tt4_shared::evaluation::Deployment;
-use tt4_shared::ipc::{
-    IpcConfig, IpcNode, PolicySubscriber, RunDomain, TrajectoryHeader, TrajectoryPublisher,
-    TrajectoryStream, now_unix_ns,
-};
+use tt4_shared::ipc::{IpcConfig, RunDomain, now_unix_ns};
 use tt4_shared::run::{RunDir, RunManifest};
-use tt4_shared::sim::Invalid;
-use tt4_shared::state::{ACTION_DIM, REST_OFFSET, STATE_DIM};
+use tt4_shared::state::ACTION_DIM;
 
 /// `worker_id` of trajectories recorded on the robot.
 pub const GATEWAY_WORKER_ID: u32 = u32::MAX;
@@ -318,132 +316,6 @@ impl CycleHook for Follower {
                 self.status.rows_dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
-    }
-}
-
-/// The IPC thread's ports and the trajectory being assembled. Ports drop before the node.
-struct Ipc {
-    policy: PolicySubscriber,
-    trajectories: TrajectoryPublisher,
-    _node: IpcNode,
-    horizon: usize,
-    dim_o: usize,
-    rows: Vec<Row>,
-    sample: u32,
-}
-
-impl Ipc {
-    fn open(domain: &RunDomain, dim_o: usize, horizon: usize) -> Result<Self> {
-        let node = domain.create_node("tt4-gateway")?;
-        let policy = PolicySubscriber::new(&node, domain)?;
-        let trajectories =
-            TrajectoryPublisher::on(&node, domain, TrajectoryStream::Hardware, horizon, dim_o)?;
-        Ok(Self {
-            policy,
-            trajectories,
-            _node: node,
-            horizon,
-            dim_o,
-            rows: Vec::with_capacity(horizon),
-            sample: 0,
-        })
-    }
-
-    fn serve(
-        &mut self,
-        rows: Receiver<Row>,
-        slot: &Mutex<Option<PolicySlot>>,
-        stop: &AtomicBool,
-        status: &FollowStatus,
-    ) -> Result<()> {
-        loop {
-            let stopping = stop.load(Ordering::Relaxed);
-            // Sleeps on the policy event, so rows wait at most this long.
-            if let Some(p) = self
-                .policy
-                .receive_latest_timeout(Duration::from_millis(20))?
-            {
-                let update = PolicySlot {
-                    version: p.version(),
-                    iteration: p.header().iteration,
-                    params: p.params().to_vec(),
-                };
-                *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(update);
-                status.policies_received.fetch_add(1, Ordering::Relaxed);
-            }
-            while let Ok(row) = rows.try_recv() {
-                self.push(row, status);
-            }
-            if stopping {
-                self.flush(Some(Invalid::Aborted), status);
-                return Ok(());
-            }
-        }
-    }
-
-    fn push(&mut self, row: Row, status: &FollowStatus) {
-        match row.kind {
-            CycleKind::Command | CycleKind::PilotRelax => {
-                if self
-                    .rows
-                    .last()
-                    .is_some_and(|last| last.policy_version != row.policy_version)
-                {
-                    self.flush(None, status);
-                }
-                self.rows.push(row);
-                if self.rows.len() == self.horizon {
-                    self.flush(None, status);
-                }
-            }
-            // A hold repeats a command without a new measurement: not a row.
-            CycleKind::Hold => {}
-            CycleKind::LinkLost => self.flush(Some(Invalid::Aborted), status),
-        }
-    }
-
-    /// Publishes the rows held as one trajectory; failures are logged, never fatal.
-    fn flush(&mut self, invalid: Option<Invalid>, status: &FollowStatus) {
-        let Some(first) = self.rows.first() else {
-            return;
-        };
-        let header = TrajectoryHeader {
-            policy_version: first.policy_version,
-            iteration: first.iteration,
-            condition: HARDWARE_CONDITION,
-            sample: self.sample,
-            worker_id: GATEWAY_WORKER_ID,
-            horizon: self.rows.len() as u32,
-            ..TrajectoryHeader::default()
-        };
-        let sent = self.trajectories.loan(header).and_then(|mut loan| {
-            loan.set_validity(invalid);
-            let v = loan.buffers();
-            let d = self.dim_o;
-            for (t, row) in self.rows.iter().enumerate() {
-                let x = &mut v.x[t * STATE_DIM..(t + 1) * STATE_DIM];
-                x[..row.timing.len()].copy_from_slice(&row.timing);
-                for (xi, &e) in x[REST_OFFSET..].iter_mut().zip(&row.encoders) {
-                    *xi = e as f64;
-                }
-                for (ui, &c) in v.u[t * ACTION_DIM..(t + 1) * ACTION_DIM]
-                    .iter_mut()
-                    .zip(&row.u)
-                {
-                    *ui = c as f64;
-                }
-                v.o[t * d..(t + 1) * d].copy_from_slice(&row.obs[..d]);
-            }
-            loan.send()
-        });
-        match sent {
-            Ok(_) => {
-                status.trajectories_sent.fetch_add(1, Ordering::Relaxed);
-            }
-            Err(e) => tracing::warn!("publishing a hardware trajectory: {e}"),
-        }
-        self.sample = self.sample.wrapping_add(1);
-        self.rows.clear();
     }
 }
 
