@@ -365,15 +365,9 @@ pub fn emulate_robot(a: EmulateArgs) -> Result<()> {
                     ..RobotFile::default()
                 },
             };
-            let contradictions = profile.contradictions(&robot.sim);
-            if let (false, Some(path)) = (contradictions.is_empty(), config) {
-                bail!(
-                    "{}: {} contradicts the policy {}, trained for {}",
-                    path.display(),
-                    contradictions.join(", "),
-                    policy_path.display(),
-                    profile.describe()
-                );
+            if let Some(path) = config {
+                let contradictions = profile.contradictions(&robot.sim);
+                policy_file::refuse_contradictions(&contradictions, path, policy_path, profile)?;
             }
             robot
         }

@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use std::path::Path;
 use tt4_shared::config::TrainConfig;
-use tt4_shared::mlp::{Integrity, MlpPolicy, Undigested};
+use tt4_shared::mlp::{Integrity, MlpPolicy, RobotProfile, Undigested};
 use tt4_shared::params::SimConfig;
 
 /// The flag of the commands that load a policy file.
@@ -77,17 +77,29 @@ pub fn sim_for_policy(policy: &MlpPolicy, path: &Path, file: Option<&Path>) -> R
             policy.obs_space()
         ));
     }
-    if !contradictions.is_empty() {
-        bail!(
-            "{}: {} contradicts the policy {}, trained for {}; drop the setting or run a policy \
-             trained for that robot",
-            file.display(),
-            contradictions.join(", "),
-            path.display(),
-            profile.describe()
-        );
-    }
+    refuse_contradictions(&contradictions, file, path, profile)?;
     Ok(config.sim)
+}
+
+/// `Err` naming `file`, what of it contradicts the profile of the policy at `path`, and that
+/// profile, unless `contradictions` is empty.
+pub fn refuse_contradictions(
+    contradictions: &[String],
+    file: &Path,
+    path: &Path,
+    profile: &RobotProfile,
+) -> Result<()> {
+    if contradictions.is_empty() {
+        return Ok(());
+    }
+    bail!(
+        "{}: {} contradicts the policy {}, trained for {}; drop the setting or run a policy \
+         trained for that robot",
+        file.display(),
+        contradictions.join(", "),
+        path.display(),
+        profile.describe()
+    )
 }
 
 /// What the gateway says of a policy before it drives a robot with it: the robot it was trained

@@ -4,17 +4,17 @@
 //! `[randomization]` says so.
 //!
 //! Every cycle (`period` of wall time; the simulator always advances `sim.control_period_s`), the
-//! robot steps the simulator and sends a sensor frame to its gateway. A command takes effect
-//! when it arrives, at the physics step its arrival time falls on (wall time within the cycle,
-//! scaled to the control period), not at the next cycle boundary: the physics steps up to it
-//! are taken then, the rest at the boundary. A loop latency L on the link is therefore a control
-//! delay L, exactly as `[randomization] latency_ms = L` on the robot itself, which is how
-//! training models it ([`tt4_shared::sim::link`]). The frame holds the six rod-axis IMU readings exactly as [`tt4_shared::obs`] defines
-//! `acc6`, the encoders, status and battery. Every frame is sealed and checked with the
-//! configured [`Auth`]. The robot pairs with a gateway whose authenticated frame answers its own
-//! session and obeys only that one ([`pairing`]); a gateway that does not know the session yet
-//! is sent it, in a copy of the next sensor frame answering its own, and nothing more. Another
-//! address takes over once the paired gateway has been silent for [`REPAIR_SILENCE_CYCLES`]
+//! robot steps the simulator and sends a sensor frame to its gateway. A command takes effect when
+//! it arrives, at the physics step its arrival time falls on (wall time within the cycle, scaled to
+//! the control period), not at the next cycle boundary: the physics steps up to it are taken then,
+//! the rest at the boundary. A loop latency L on the link is therefore a control delay L, exactly
+//! as `[randomization] latency_ms = L` on the robot itself, which is how training models it
+//! ([`tt4_shared::sim::link`]). The frame holds the six rod-axis IMU readings exactly as
+//! [`tt4_shared::obs`] defines `acc6`, the encoders, status and battery. Every frame is sealed and
+//! checked with the configured [`Auth`]. The robot pairs with a gateway whose authenticated frame
+//! answers its own session and obeys only that one ([`pairing`]); a gateway that does not know the
+//! session yet is sent it, in a copy of the next sensor frame answering its own, and nothing more.
+//! Another address takes over once the paired gateway has been silent for [`REPAIR_SILENCE_CYCLES`]
 //! cycles (a restarted gateway). Like the gateway, it drops malformed, bad-CRC, wrong-version,
 //! unauthenticated, wrong-session and replayed frames and counts them.
 //!

@@ -8,12 +8,12 @@
 //! latest-wins slot. That thread's node does not handle signals; the control loop owns Ctrl-C.
 //!
 //! # Hardware trajectories
-//! Published on a channel of their own ([`tt4_shared::ipc::TrajectoryStream::Hardware`], by the
-//! IPC thread of `ipc`), with `worker_id` = [`GATEWAY_WORKER_ID`] and `condition` = [`HARDWARE_CONDITION`]. The robot does not measure
-//! the 96-d state, so they never reach the C-step or S-step: the learner does not subscribe to
-//! them. Rows are fresh-frame cycles of one policy version; a trajectory ends when it reaches the
-//! horizon (valid), when the policy changes (valid), when the link is lost or the gateway stops
-//! ([`tt4_shared::sim::Invalid::Aborted`]).
+//! Published on a channel of their own ([`tt4_shared::ipc::TrajectoryStream::Hardware`], by the IPC
+//! thread of `ipc`), with `worker_id` = [`GATEWAY_WORKER_ID`] and `condition` =
+//! [`HARDWARE_CONDITION`]. The robot does not measure the 96-d state, so they never reach the
+//! C-step or S-step: the learner does not subscribe to them. Rows are fresh-frame cycles of one
+//! policy version; a trajectory ends when it reaches the horizon (valid), when the policy changes
+//! (valid), when the link is lost or the gateway stops ([`tt4_shared::sim::Invalid::Aborted`]).
 //! - O: the observation the policy saw; U: the command sent (after the clamp); cost: NaN.
 //! - X: node positions and velocities are not observed (NaN), except that the first columns carry
 //!   the cycle's timing ([`x_col`]); `x[72..96]` are the encoder rest lengths (m), as in the state.

@@ -101,26 +101,26 @@ impl CertificateConfig {
     }
 
     /// How the runs are made, in words (the certificate's `how`).
-    pub fn describe(&self, cells: usize) -> String {
+    pub fn describe(&self) -> String {
+        let calibration = if self.calibrate {
+            format!(
+                ", each robot calibrated first (offsets and IMU biases, readings with {} m/s² of \
+                 noise)",
+                self.calibration_noise_m_per_s2
+            )
+        } else {
+            String::new()
+        };
         format!(
-            "{} robots per cell × {} bases × {} run(s), {} s each; the policy samples at {} σ{}; \
-             robots drawn from the run seed on a stream training never draws from; link jitter \
-             on every latency",
+            "{} robots per cell × {} bases × {} run(s), {} s each; the policy samples at {} σ\
+             {calibration}; robots drawn from the run seed on a stream training never draws \
+             from; link jitter on every latency",
             self.robots_per_cell,
             BELT.len(),
             self.runs_per_robot,
             self.seconds,
             self.action_noise,
-            if self.calibrate {
-                format!(
-                    ", each robot calibrated first (offsets and IMU biases, readings with \
-                     {} m/s² of noise)",
-                    self.calibration_noise_m_per_s2
-                )
-            } else {
-                String::new()
-            }
-        ) + &format!("; {cells} cells")
+        )
     }
 }
 
@@ -206,7 +206,7 @@ pub fn certify(
         &of_cell(None),
         hand_gait_m,
         &named,
-        settings.describe(cells.len()),
+        settings.describe(),
     ))
 }
 

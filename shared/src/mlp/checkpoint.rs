@@ -6,8 +6,8 @@
 //! `hidden` (e.g. `[128,128,128]`), `activation` = `relu`, `obs_mean`, `obs_std`, `variance`
 //! (JSON arrays of f32 written in shortest round-trip form, so loading is bit-exact),
 //! `normalisation_fitted` (`true`/`false`), `iteration`, the robot `profile` the policy was
-//! trained for and the `certificate` `up` measured (JSON, when known) and the `digest` of all of it ([`super::profile`]), which every
-//! load verifies.
+//! trained for and the `certificate` `up` measured (JSON, when known), and the `digest` of all
+//! of it ([`super::profile`]), which every load verifies.
 //!
 //! Writes go to a temporary file in the same directory, which is synced and then renamed over the
 //! target, so a reader never sees a half-written checkpoint.

@@ -52,11 +52,6 @@ impl Simulator {
         }
     }
 
-    /// Physics steps taken in the current control step.
-    pub fn substep(&self) -> usize {
-        self.substep
-    }
-
     /// Ends a control step begun with [`Simulator::begin_control_step`] once its physics steps
     /// are taken: updates the accelerometer estimates over it. Returns the invalid reason, if
     /// the state blew up.

@@ -48,17 +48,6 @@ impl JitterModel {
     pub fn is_none(&self) -> bool {
         self.mean_ms == 0.0 && (self.spike == 0.0 || self.spike_ms == [0.0, 0.0])
     }
-
-    /// The longest extra delay it can draw is unbounded (exponential); this is the delay below
-    /// which all but one command in a million falls (ms).
-    pub fn p999999_ms(&self) -> f64 {
-        self.mean_ms * 1e6f64.ln()
-            + if self.spike > 0.0 {
-                self.spike_ms[1]
-            } else {
-                0.0
-            }
-    }
 }
 
 /// A jitter stream: the model and the generator of one rollout's draws.

@@ -74,7 +74,7 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
     let c = certificate::certify(&sim, &policy, &settings, a.seed, hand.mean_distance_m)?;
     println!("{}", c.table());
     if a.real_path {
-        real_path(&a, &sim, &policy, &settings)?;
+        real_path(&a, &sim, &policy, &settings, c.nominal_m)?;
     }
     if !a.dry_run {
         policy.certificate = Some(c);
@@ -91,6 +91,7 @@ fn real_path(
     sim: &tt4_shared::params::SimConfig,
     policy: &tt4_shared::mlp::MlpPolicy,
     settings: &CertificateConfig,
+    nominal_m: f64,
 ) -> Result<()> {
     for &b in &a.real_bases {
         if !tt4_shared::geometry::BELT.contains(&b) {
@@ -102,17 +103,6 @@ fn real_path(
     }
     std::fs::create_dir_all(&a.out)?;
     let t0 = std::time::Instant::now();
-    let nominal = certificate::measure_runs(
-        sim,
-        policy,
-        &CertificateConfig {
-            robots_per_cell: 0,
-            ..settings.clone()
-        },
-        a.seed,
-        &tt4_shared::geometry::BELT,
-    )?;
-    let nominal_m = nominal.iter().map(|r| r.distance_m).sum::<f64>() / nominal.len() as f64;
     let robots = CertificateConfig {
         robots_per_cell: a.real_robots,
         runs_per_robot: 1,
