@@ -14,7 +14,7 @@
 //! bases, 3 × 128 ReLU) except where it or a field's doc says why it differs (20 samples per
 //! condition rather than 15, domain randomization, the hardware's sensors and window).
 
-use crate::certificate::CertificateConfig;
+use crate::certificate::{CertificateConfig, ValidationConfig};
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
 use crate::obs::ObservationSpace;
@@ -86,6 +86,9 @@ pub struct TrainConfig {
     pub pi2: Pi2Params,
     /// How `up` certifies the policy it hands over ([`crate::certificate`]).
     pub certificate: CertificateConfig,
+    /// Which iterate `up` hands over: each from `from_iteration` on run on a validation set by
+    /// the workers while the learner computes ([`crate::certificate::validation`]).
+    pub validation: ValidationConfig,
 }
 
 impl Default for TrainConfig {
@@ -160,6 +163,7 @@ impl Default for TrainConfig {
             s_step: SStepParams::default(),
             pi2: Pi2Params::default(),
             certificate: CertificateConfig::default(),
+            validation: ValidationConfig::default(),
         }
     }
 }
@@ -304,7 +308,8 @@ impl TrainConfig {
         positive("pi2.min_temperature", p.min_temperature)?;
         non_negative("pi2.covariance_damping", p.covariance_damping)?;
         non_negative("pi2.variance_floor", p.variance_floor)?;
-        self.certificate.validate()
+        self.certificate.validate()?;
+        self.validation.validate()
     }
 
     fn validate_c_step(&self) -> Result<(), ParamError> {

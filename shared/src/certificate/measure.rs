@@ -5,21 +5,20 @@
 //! ([`JitterModel::MEASURED`]).
 //!
 //! Robot k of cell c is the one `emulate-robot --seed S` draws for S = [`robot_seed`]`(run seed,
-//! c, k)` (`Perturbation::draw(ranges, perturbation_seed(S))`), from a stream no training
+//! c, k)` (`Perturbation::draw(ranges, perturbation_seed(S))`, [`super::robots`]), from a stream no training
 //! rollout, study cell or evaluation draws from: the certificate is measured on robots the
 //! policy was never trained or chosen on, and `certify --real-path` drives the same robots
 //! through the real gateway and emulator. Run r of a robot from base b takes its action noise
 //! from `rollout_seed(…, c, k, 1 + r)` and its jitter from the robot's r-th jitter stream
-//! ([`Perturbation::run`]).
+//! ([`crate::randomization::Perturbation::run`]).
 
 use super::Certificate;
-use crate::calibration::Calibrator;
-use crate::evaluation::{DEFAULT_ACTION_NOISE, Deployment, policy_on_robot};
+use super::robots::{RobotSet, stream_robot_seed};
+use crate::evaluation::DEFAULT_ACTION_NOISE;
 use crate::geometry::BELT;
 use crate::mlp::MlpPolicy;
 use crate::params::{ParamError, SimConfig};
-use crate::randomization::{Perturbation, RandomizationConfig};
-use crate::seed::{perturbation_seed, rollout_seed};
+use crate::randomization::RandomizationConfig;
 use crate::sim::link::JitterModel;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -167,7 +166,7 @@ pub fn bar_cells() -> [(&'static str, &'static str, RandomizationConfig); 4] {
 /// The `emulate-robot --seed` of the certificate's robot `k` of cell `cell` (0-based, in
 /// [`bar_cells`] order) for a run seeded `run_seed`.
 pub fn robot_seed(run_seed: u64, cell: usize, k: usize) -> u64 {
-    rollout_seed(run_seed ^ CERTIFICATE_STREAM, 1 + cell as u64, k as u64, 0)
+    stream_robot_seed(CERTIFICATE_STREAM, run_seed, cell, k)
 }
 
 /// One run of a certificate: cell (`None`: the nominal robot), robot, base, repeat, distance.
@@ -219,42 +218,20 @@ pub fn measure_runs(
     run_seed: u64,
     bases: &[usize],
 ) -> Result<Vec<RunRecord>, ParamError> {
-    settings.validate()?;
-    let seed = run_seed ^ CERTIFICATE_STREAM;
-    let calibrator = settings
-        .calibrate
-        .then(|| Calibrator::new(sim, sim.robot.nominal_rest_length_m()))
-        .transpose()?;
-    // Cell 0 is the nominal robot, run uncalibrated (it is the model).
-    let cells = bar_cells();
-    let mut robots: Vec<(usize, usize, Perturbation)> = vec![(0, 0, Perturbation::none())];
-    for (c, (_, _, ranges)) in cells.iter().enumerate() {
-        for k in 0..settings.robots_per_cell {
-            let draw = perturbation_seed(robot_seed(run_seed, c, k));
-            robots.push((1 + c, k, Perturbation::draw(ranges, draw)));
-        }
-    }
-    let deployments = robots
-        .par_iter()
-        .map(|(c, k, robot)| {
-            let calibration = match (&calibrator, *c) {
-                (Some(cal), c) if c > 0 => {
-                    let noise_seed = rollout_seed(seed, c as u64, *k as u64, u64::MAX);
-                    let noise = settings.calibration_noise_m_per_s2;
-                    let readings = cal.measure(robot, noise, noise_seed)?;
-                    Some(cal.estimate_with_imu_bias(&readings)?)
-                }
-                _ => None,
-            };
-            Ok(Deployment {
-                action_noise: settings.action_noise,
-                calibration,
-            })
-        })
-        .collect::<Result<Vec<_>, ParamError>>()?;
+    let set = RobotSet::draw(
+        sim,
+        settings,
+        run_seed,
+        CERTIFICATE_STREAM,
+        settings.robots_per_cell,
+    )?;
+    // The calibrations first, in parallel: each robot's is measured once for all its runs.
+    (0..set.robots().len())
+        .into_par_iter()
+        .try_for_each(|i| set.deployment(i).map(|_| ()))?;
     let runs = settings.runs_per_robot;
     // The nominal robot gets two runs per base at least: its mean is every cell's yardstick.
-    let jobs: Vec<(usize, usize, u64)> = (0..robots.len())
+    let jobs: Vec<(usize, usize, u64)> = (0..set.robots().len())
         .flat_map(|i| {
             let n = if i == 0 { runs.max(2) } else { runs };
             bases
@@ -264,24 +241,13 @@ pub fn measure_runs(
         .collect();
     jobs.par_iter()
         .map(|&(i, base, r)| {
-            let (c, k, robot) = &robots[i];
-            let noise_seed = rollout_seed(seed, *c as u64, *k as u64, 1 + r);
-            let on = robot.run(r);
-            policy_on_robot(
-                sim,
-                policy,
-                base,
-                settings.seconds,
-                noise_seed,
-                &on,
-                &deployments[i],
-            )
-            .map(|s| RunRecord {
-                cell: c.checked_sub(1),
-                robot: *k,
+            let robot = &set.robots()[i];
+            set.run(policy, i, base, r).map(|distance_m| RunRecord {
+                cell: robot.cell,
+                robot: robot.k,
                 base,
                 run: r,
-                distance_m: s.distance_m,
+                distance_m,
             })
         })
         .collect()

@@ -8,11 +8,17 @@
 //! the nominal mean must be at least [`BAR_HAND_RATIO`] times the hand-engineered gait's.
 //! [`Certificate::judge`] turns the runs' distances into that verdict; [`measure`] makes the
 //! runs as the gateway runs a policy (calibrated, sampling at its default noise, on a jittered
-//! link), on robots drawn from the run seed on a stream that training never draws from.
+//! link), on robots drawn from the run seed on a stream that training never draws from
+//! ([`robots`] draws and runs them). [`validation`] runs the same kind of runs on another stream
+//! for every iterate of a training run, and chooses the iterate `up` hands over.
 
 mod measure;
+mod robots;
+pub mod validation;
 
 pub use measure::{CertificateConfig, RunRecord, bar_cells, certify, measure_runs, robot_seed};
+pub use robots::{DrawnRobot, RobotSet};
+pub use validation::{Selection, ValidationConfig, ValidationSet, ValidationSummary};
 
 use serde::{Deserialize, Serialize};
 
