@@ -17,6 +17,8 @@
 //! - [`metrics`]: `metrics.jsonl`, one typed line per iteration, crash-safe across resumes.
 //! - [`process`]: the learner process (collect over iceoryx2, iterate, checkpoint, metrics).
 //! - [`roster`]: the workers each round is dealt to, joined hosts included, and who left.
+//! - [`validation`]: each iterate's validation runs (made by the workers while the learner
+//!   computes), and the choice of the iterate handed over.
 //! - [`inprocess`]: training in one process on [`tt4_shared::sampling`] (tests, tuning, studies).
 //! - [`bench`](mod@bench): benchmarks of the numerics, reported by `tt4-cluster bench learner`.
 pub mod bench;
@@ -37,3 +39,4 @@ pub mod process;
 pub mod roster;
 pub mod samples;
 pub mod sstep;
+pub mod validation;

@@ -34,6 +34,11 @@ pub struct MetricsLine {
     #[serde(default)]
     pub rollouts_reassigned: usize,
     pub report: IterationReport,
+    /// The validation figures of the policy this iteration sampled (the policy after the
+    /// iteration before; [`crate::validation`]), when it was validated. Not a training figure:
+    /// training is the same with validation on or off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<tt4_shared::certificate::ValidationSummary>,
 }
 
 /// Reads every line of a metrics file; an unreadable line is an error naming file and line.

@@ -11,6 +11,7 @@ use crate::mdgps::Mdgps;
 use crate::metrics::{MetricsLine, MetricsLog};
 use crate::roster::Members;
 use crate::samples::SampleStore;
+use crate::validation::{Asking, Validations, select_and_write};
 use anyhow::{Context, Result, bail};
 use std::io::Write;
 use std::time::{Duration, Instant};
@@ -18,7 +19,7 @@ use tracing::{info, warn};
 use tt4_shared::assignment::Roster;
 use tt4_shared::ipc::{
     Command, CommandPublisher, ControllerPublisher, EventWaiter, PolicyPublisher, SamplingMode,
-    StatusSubscriber, TrajectorySubscriber, Wake,
+    StatusSubscriber, TrajectorySubscriber, ValidationRunSubscriber, Wake,
 };
 use tt4_shared::run::RunDir;
 use tt4_shared::sampling::sample_in_rounds;
@@ -89,6 +90,8 @@ pub fn run(
     let policies = PolicyPublisher::new(&node, &domain, mdgps.policy().flat_len())?;
     let controllers = ControllerPublisher::new(&node, &domain, horizon)?;
     let mut members = Members::new(&node, &domain, manifest.local_workers())?;
+    let validation_runs = ValidationRunSubscriber::new(&node, &domain)?;
+    let mut validations = Validations::new(config, validation_runs, manifest.local_workers())?;
     let waiter = EventWaiter::new(&domain)?;
     let waited = Instant::now();
     while members.roster().len() < wait_for_workers {
@@ -133,6 +136,17 @@ pub fn run(
         let mut rejected = 0;
         let mut reassigned = 0;
         let need = mdgps.min_valid_samples();
+        // The policy this iteration samples goes to the validation set too, once rolled out.
+        let validate = match validations.as_mut() {
+            Some(v) if Validations::asks(config, k) => {
+                v.expect(plan.policy_version);
+                Some(plan.policy_version)
+            }
+            _ => None,
+        };
+        let validation_roster = validations
+            .as_ref()
+            .map_or_else(Default::default, |v| v.roster());
         let rounds = sample_in_rounds::<anyhow::Error>(k, conditions, samples, need, |req| {
             if req.round > 0 {
                 warn!(iteration = k, conditions = ?req.conditions, round = req.round, "replacement rollouts");
@@ -146,7 +160,8 @@ pub fn run(
                     samples as u32,
                 )
                 .with_first_sample(req.samples.start as u32)
-                .with_roster(roster);
+                .with_roster(roster)
+                .with_validation(validate.unwrap_or(0), validation_roster);
                 for &m in owed {
                     for w in roster.owners(m, conditions) {
                         cmd.assign(w, m)?;
@@ -175,10 +190,16 @@ pub fn run(
             let mut deadline = Instant::now() + iteration_timeout;
             let mut filled = 0;
             while filled < expected {
-                let wake = waiter.wait(
-                    &[&trajectories, &status, &members],
-                    Duration::from_millis(500),
-                )?;
+                let wake = match &validations {
+                    Some(v) => waiter.wait(
+                        &[&trajectories, &status, &members, v],
+                        Duration::from_millis(500),
+                    )?,
+                    None => waiter.wait(
+                        &[&trajectories, &status, &members],
+                        Duration::from_millis(500),
+                    )?,
+                };
                 match wake {
                     Wake::Stop => return Err(anyhow::Error::new(Stopped)),
                     Wake::TimedOut | Wake::Events(_) => {}
@@ -219,6 +240,9 @@ pub fn run(
                     filled += 1;
                 }
                 while status.receive()?.is_some() {}
+                if let Some(v) = validations.as_mut() {
+                    v.receive()?;
+                }
                 members.update()?;
                 let lost = members.lost_since(roster);
                 if !lost.is_empty() {
@@ -289,6 +313,22 @@ pub fn run(
         let mean_distance = dists.iter().sum::<f64>() / dists.len().max(1) as f64;
         let t_learn = Instant::now();
         let report = mdgps.iterate(&stores, rejected)?;
+        let asking = Asking {
+            waiter: &waiter,
+            commands: &commands,
+            timeout: iteration_timeout,
+        };
+        let validation = match (validations.as_mut(), validate) {
+            (Some(v), Some(version)) => match v.wait_for(version, &asking, &mut seq) {
+                Ok(s) => Some(s),
+                Err(e) if e.is::<crate::validation::Stopped>() => {
+                    info!("stopping on signal");
+                    return Ok(());
+                }
+                Err(e) => return Err(e),
+            },
+            _ => None,
+        };
         let line = MetricsLine {
             iteration: k,
             wall_s: log.wall_offset_s + started.elapsed().as_secs_f64(),
@@ -302,6 +342,7 @@ pub fn run(
             hosts_lost: members.hosts_lost(),
             rollouts_reassigned: reassigned,
             report,
+            validation,
         };
         // The line before the checkpoint: see `metrics` for why this order is crash-safe.
         let text = log.append(&line)?;
@@ -320,6 +361,35 @@ pub fn run(
         writeln!(stdout, "{text}")
             .and_then(|()| stdout.flush())
             .context("reporting to the supervisor (gone?) on stdout")?;
+    }
+    // The last policy validated too; then the iterate handed over is chosen.
+    let last = config.iterations as u64;
+    policies.publish(last, last as u32, mdgps.policy().flat_params())?;
+    let earlier = crate::metrics::read(&run_dir.metrics())?
+        .into_iter()
+        .filter_map(|l| l.validation)
+        .collect();
+    let asking = Asking {
+        waiter: &waiter,
+        commands: &commands,
+        timeout: iteration_timeout,
+    };
+    let chosen = select_and_write(
+        validations.as_mut(),
+        config,
+        run_dir,
+        mdgps.policy(),
+        earlier,
+        &asking,
+        &mut seq,
+    );
+    match chosen {
+        Ok(()) => {}
+        Err(e) if e.is::<crate::validation::Stopped>() => {
+            info!("stopping on signal");
+            return Ok(());
+        }
+        Err(e) => return Err(e),
     }
     seq += 1;
     commands.send(&Command::shutdown(seq))?;

@@ -56,6 +56,17 @@ impl Roster {
         Self((first..first + count).fold(0, |bits, w| bits | 1 << w))
     }
 
+    /// Worker `w`'s share of jobs 0..n: the members in id order take consecutive blocks of
+    /// as equal sizes as can be (neighbouring jobs, such as one robot's runs, stay together);
+    /// none if `w` is not a member.
+    pub fn share(&self, w: usize, n: usize) -> Vec<usize> {
+        let Some(rank) = self.ids().iter().position(|&m| m == w) else {
+            return Vec::new();
+        };
+        let len = self.len();
+        (rank * n / len..(rank + 1) * n / len).collect()
+    }
+
     /// The members, ascending.
     pub fn ids(&self) -> Vec<usize> {
         (0..64).filter(|w| self.0 >> w & 1 == 1).collect()
@@ -110,6 +121,18 @@ impl Roster {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_share_deals_consecutive_blocks_of_jobs_over_the_members() {
+        let r = Roster(0b110_0001); // workers 0, 5, 6
+        assert_eq!(r.share(0, 7), [0, 1]);
+        assert_eq!(r.share(5, 7), [2, 3]);
+        assert_eq!(r.share(6, 7), [4, 5, 6]);
+        assert!(r.share(1, 7).is_empty());
+        let mut all: Vec<usize> = r.ids().iter().flat_map(|&w| r.share(w, 7)).collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..7).collect::<Vec<_>>());
+    }
 
     #[test]
     fn a_roster_splits_like_the_same_number_of_local_workers() {

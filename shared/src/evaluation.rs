@@ -133,6 +133,31 @@ pub fn controller_on_robot(
     ))
 }
 
+/// The hand-engineered gait's mean distance (m) over `seconds` from each belt base, in the
+/// rest-length window where it can roll ([`SimConfig::for_baselines`]), in parallel.
+pub fn hand_gait_mean_m(config: &SimConfig, seconds: f64, seed: u64) -> Result<f64, ParamError> {
+    use rayon::prelude::*;
+    let baselines = config.for_baselines();
+    let obs = ObservationSpace::parse("acc6")?;
+    let runs = crate::geometry::BELT
+        .par_iter()
+        .map(|&base| {
+            let mut hand = crate::controller::hand::HandEngineered::new(&baselines);
+            from_base(
+                &baselines,
+                base,
+                seconds,
+                seed,
+                &mut hand,
+                &obs,
+                &mut |_, _| {},
+            )
+            .map(|s| s.distance_m)
+        })
+        .collect::<Result<Vec<f64>, ParamError>>()?;
+    Ok(runs.iter().sum::<f64>() / runs.len() as f64)
+}
+
 /// `policy`'s mean action for `seconds` from each of `bases`, in parallel.
 pub fn policy_from_bases(
     config: &SimConfig,

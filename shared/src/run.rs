@@ -100,6 +100,14 @@ impl RunDir {
     pub fn policy(&self) -> PathBuf {
         self.0.join("policy.safetensors")
     }
+    /// The last iterate when `policy.safetensors` is the one selection chose.
+    pub fn last_policy(&self) -> PathBuf {
+        self.0.join("policy-last.safetensors")
+    }
+    /// Which iterate `policy.safetensors` is, and the validation figures it was chosen on.
+    pub fn selection(&self) -> PathBuf {
+        self.0.join("selection.json")
+    }
     /// The global policy after iteration `k` (`policies/policy-KKK.safetensors`): every iterate
     /// is kept, so that one can be chosen, certified or studied after training.
     pub fn iterate_policy(&self, k: usize) -> PathBuf {

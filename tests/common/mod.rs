@@ -8,9 +8,10 @@ use std::time::{Duration, Instant};
 
 pub const EXE: &str = env!("CARGO_BIN_EXE_tt4-cluster");
 
-/// The certificate of a tiny run: one robot per cell, 3-s runs (the real one is 60 s).
+/// The certificate and validation set of a tiny run: one robot per cell, 3-s and 2-s runs (the
+/// real ones are 60 s).
 #[allow(dead_code)] // not every test crate runs `up`
-pub const TINY_CERTIFICATE: &str = "certificate.robots_per_cell = 1\ncertificate.seconds = 3.0\n";
+pub const TINY_CERTIFICATE: &str = "certificate.robots_per_cell = 1\ncertificate.seconds = 3.0\nvalidation.robots_per_cell = 1\nvalidation.runs_per_robot = 1\nvalidation.seconds = 2.0\n";
 
 #[allow(dead_code)] // not every test crate runs `up`
 /// 2 conditions, 3 rollouts, 1-s horizon, a small network, `iterations` iterations, plus `extra`

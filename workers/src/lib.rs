@@ -2,7 +2,9 @@
 //! the learner's command, takes the current global policy or its conditions' local controllers,
 //! and writes every rollout straight into a loaned iceoryx2 sample.
 //!
-//! Module: [`worker`] (the process loop). What a rollout is — start states, controllers, noise,
+//! Modules: [`worker`] (the process loop), [`validation`] (the validation runs it owes, made
+//! while the learner computes). What a rollout is — start states, controllers, noise,
 //! seeds — is `tt4_shared::sampling`, shared with the in-process trainer; who samples what is
 //! `tt4_shared::assignment`.
+pub mod validation;
 pub mod worker;

@@ -5,14 +5,16 @@
 //! [`EventWaiter`] on the command channel with a heartbeat timeout, and between rollouts it checks
 //! for SIGTERM (captured from node creation on) and for its supervisor having died.
 
+use crate::validation::Validation;
 use anyhow::{Context, Result, bail};
 use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
+use tt4_shared::ipc::IpcNode;
 use tt4_shared::ipc::{
     Command, CommandKind, CommandSubscriber, ControllerSubscriber, EventWaiter, PolicySubscriber,
-    SamplingMode, StatusPublisher, TrajectoryHeader, TrajectoryPublisher, Wake, WorkerState,
-    WorkerStatus, termination_requested,
+    SamplingMode, StatusPublisher, TrajectoryHeader, TrajectoryPublisher, ValidationRunPublisher,
+    Wake, WorkerState, WorkerStatus, termination_requested,
 };
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpPolicy;
@@ -52,6 +54,8 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     let dim_o = sampler.observation_space().dim();
     let trajectories = TrajectoryPublisher::new(&node, &domain, config.horizon, dim_o)?;
     let status = StatusPublisher::new(&node, &domain)?;
+    let validation_runs = ValidationRunPublisher::new(&node, &domain)?;
+    let mut validation = Validation::new(config, worker_id)?;
     let waiter = EventWaiter::new(&domain)?;
     let mut policy = MlpPolicy::new(
         config.obs_space.clone(),
@@ -75,7 +79,13 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     info!(worker_id, pid = std::process::id(), "worker up");
     loop {
         status.send(&heartbeat)?;
-        match waiter.wait(&[&commands], HEARTBEAT)? {
+        // Owed validation runs go one at a time between looks at the command channel.
+        let timeout = if validation.is_busy() {
+            Duration::ZERO
+        } else {
+            HEARTBEAT
+        };
+        match waiter.wait(&[&commands], timeout)? {
             Wake::Stop => break,
             Wake::TimedOut | Wake::Events(_) => {}
         }
@@ -88,12 +98,22 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
             latest = Some(c);
         }
         let Some(cmd) = latest.filter(|c| c.seq != last_seq) else {
+            validation.run_one(&validation_runs)?;
             continue;
         };
         last_seq = cmd.seq;
         match cmd.kind() {
             Some(CommandKind::Shutdown) => break,
             Some(CommandKind::StartIteration) => {}
+            Some(CommandKind::Validate) => {
+                if let Some((version, roster)) = cmd.validation()
+                    && roster.contains(worker_id)
+                {
+                    await_policy(&node, &policies, &mut policy, &mut policy_version, version)?;
+                    validation.owe(version, &policy, roster, true);
+                }
+                continue;
+            }
             None => {
                 warn!(kind = cmd.kind, "unknown command kind ignored");
                 continue;
@@ -138,20 +158,14 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
             policy_version: cmd.policy_version,
             noise_scale: config.policy_noise_scale,
         };
-        if plan.needs_policy() && policy_version != Some(cmd.policy_version) {
-            let deadline = Instant::now() + INPUT_TIMEOUT;
-            loop {
-                if let Some(p) = policies.receive_latest_timeout(Duration::from_millis(200))?
-                    && p.version() == cmd.policy_version
-                {
-                    policy.load_flat(p.params())?;
-                    policy_version = Some(p.version());
-                    break;
-                }
-                if Instant::now() > deadline || termination_requested(&node) {
-                    bail!("policy version {} never arrived", cmd.policy_version);
-                }
-            }
+        if plan.needs_policy() {
+            await_policy(
+                &node,
+                &policies,
+                &mut policy,
+                &mut policy_version,
+                cmd.policy_version,
+            )?;
         }
         match mode {
             SamplingMode::OnPolicy => {}
@@ -220,9 +234,46 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
             status.send(&heartbeat)?;
         }
         heartbeat.state = WorkerState::Idle as u32;
+        // The policy this iteration sampled, validated once the rollouts are delivered.
+        if let Some((version, roster)) = cmd.validation() {
+            if policy_version == Some(version) {
+                validation.owe(version, &policy, roster, false);
+            } else {
+                warn!(
+                    worker_id,
+                    version, "asked to validate a policy it does not hold"
+                );
+            }
+        }
     }
     heartbeat.state = WorkerState::Stopping as u32;
     let _ = status.send(&heartbeat);
     info!(worker_id, "worker down");
     Ok(())
+}
+
+/// Takes policy `version` from the policy channel into `policy` unless it holds it already.
+fn await_policy(
+    node: &IpcNode,
+    policies: &PolicySubscriber,
+    policy: &mut MlpPolicy,
+    held: &mut Option<u64>,
+    version: u64,
+) -> Result<()> {
+    if *held == Some(version) {
+        return Ok(());
+    }
+    let deadline = Instant::now() + INPUT_TIMEOUT;
+    loop {
+        if let Some(p) = policies.receive_latest_timeout(Duration::from_millis(200))?
+            && p.version() == version
+        {
+            policy.load_flat(p.params())?;
+            *held = Some(p.version());
+            return Ok(());
+        }
+        if Instant::now() > deadline || termination_requested(node) {
+            bail!("policy version {version} never arrived");
+        }
+    }
 }

@@ -24,6 +24,9 @@ pub enum CommandKind {
     StartIteration = 1,
     /// Finish the current rollout, send nothing more, exit.
     Shutdown = 2,
+    /// Sample nothing; validate the policy of `validate_version` (the end of a run, or the
+    /// validation runs of a worker lost before it delivered them).
+    Validate = 3,
 }
 
 /// Which controller generates the rollouts of an iteration.
@@ -36,7 +39,7 @@ pub enum SamplingMode {
     LocalController = 1,
 }
 
-/// A learner → workers command. `#[repr(C)]`, 560 bytes.
+/// A learner → workers command. `#[repr(C)]`, 576 bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("tt4::ipc::Command")]
@@ -61,6 +64,11 @@ pub struct Command {
     /// The workers of this round (bit w: worker w), over which every condition's samples are
     /// split ([`crate::assignment::Roster`]).
     pub roster: u64,
+    /// The policy version to run on the validation set once the rollouts are done, 0 for
+    /// none ([`crate::certificate::validation`]).
+    pub validate_version: u64,
+    /// The workers the validation runs are split over (bit w: worker w): this host's.
+    pub validation_roster: u64,
     /// Bit m of word w: worker w samples condition m.
     pub condition_mask: [u64; MAX_WORKERS],
 }
@@ -84,6 +92,8 @@ impl Command {
             first_sample: 0,
             reserved: 0,
             roster: 0,
+            validate_version: 0,
+            validation_roster: 0,
             condition_mask: [0; MAX_WORKERS],
         }
     }
@@ -108,6 +118,33 @@ impl Command {
         self
     }
 
+    /// The same command, also asking for the validation runs of policy `version` over the
+    /// workers of `roster`.
+    pub fn with_validation(mut self, version: u64, roster: crate::assignment::Roster) -> Self {
+        self.validate_version = version;
+        self.validation_roster = roster.0;
+        self
+    }
+
+    /// "Validate policy `version` over `roster`", nothing to sample.
+    pub fn validate(seq: u64, version: u64, roster: crate::assignment::Roster) -> Self {
+        Self {
+            kind: CommandKind::Validate as u32,
+            ..Self::start_iteration(seq, 0, version, SamplingMode::OnPolicy, 0)
+        }
+        .with_validation(version, roster)
+    }
+
+    /// The policy version to validate and the workers to split its runs over, if any.
+    pub fn validation(&self) -> Option<(u64, crate::assignment::Roster)> {
+        (self.validate_version != 0).then(|| {
+            (
+                self.validate_version,
+                crate::assignment::Roster(self.validation_roster),
+            )
+        })
+    }
+
     /// The workers of this round.
     pub fn roster(&self) -> crate::assignment::Roster {
         crate::assignment::Roster(self.roster)
@@ -126,6 +163,7 @@ impl Command {
         match self.kind {
             1 => Some(CommandKind::StartIteration),
             2 => Some(CommandKind::Shutdown),
+            3 => Some(CommandKind::Validate),
             _ => None,
         }
     }
@@ -194,13 +232,13 @@ impl WorkerStatus {
 
 /// A publisher of small copied messages plus the notifier that wakes the other side.
 #[derive(Debug)]
-struct CopySender<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> {
+pub(super) struct CopySender<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> {
     publisher: Publisher<IpcService, T, ()>,
     notifier: Notifier<IpcService>,
 }
 
 impl<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> CopySender<T> {
-    fn send(&self, value: T) -> Result<usize, IpcError> {
+    pub(super) fn send(&self, value: T) -> Result<usize, IpcError> {
         let delivered = self
             .publisher
             .send_copy(value)
@@ -214,13 +252,13 @@ impl<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> CopySender<T> {
 
 /// The matching receiver.
 #[derive(Debug)]
-struct CopyReceiver<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> {
+pub(super) struct CopyReceiver<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> {
     subscriber: Subscriber<IpcService, T, ()>,
-    listener: Listener<IpcService>,
+    pub(super) listener: Listener<IpcService>,
 }
 
 impl<T: Copy + core::fmt::Debug + ZeroCopySend + 'static> CopyReceiver<T> {
-    fn receive(&self) -> Result<Option<T>, IpcError> {
+    pub(super) fn receive(&self) -> Result<Option<T>, IpcError> {
         let sample = self
             .subscriber
             .receive()
@@ -233,18 +271,29 @@ type CopyFactory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<IpcService, T, ()>;
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<IpcService>;
 
-/// Opens the service `name` for `T` with the QoS of `to_workers` (commands) or not (status).
+/// Which way a channel of small copied messages runs, which fixes its QoS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Flow {
+    /// To every worker, latest wins (commands, membership).
+    ToWorkers,
+    /// Worker heartbeats to the learner: the latest matter, old ones may be dropped.
+    Heartbeat,
+    /// Worker results to the learner, each one needed: a deep queue.
+    Results,
+}
+
+/// Opens the service `name` for `T` with the QoS of `flow`.
 fn open_copy_service<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
     node: &IpcNode,
     domain: &RunDomain,
     name: &str,
-    to_workers: bool,
+    flow: Flow,
 ) -> Result<(CopyFactory<T>, EventFactory), IpcError> {
     let ipc = domain.ipc();
-    let (qos, events) = if to_workers {
-        (ipc.broadcast_qos(4, 2), ipc.workers_events())
-    } else {
-        (ipc.status_qos(), ipc.learner_events())
+    let (qos, events) = match flow {
+        Flow::ToWorkers => (ipc.broadcast_qos(4, 2), ipc.workers_events()),
+        Flow::Heartbeat => (ipc.status_qos(), ipc.learner_events()),
+        Flow::Results => (ipc.results_qos(), ipc.learner_events()),
     };
     let service = qos
         .apply(
@@ -256,13 +305,13 @@ fn open_copy_service<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
     Ok((service, open_event(node, name, events)?))
 }
 
-fn sender<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
+pub(super) fn sender<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
     node: &IpcNode,
     domain: &RunDomain,
     name: &str,
-    to_workers: bool,
+    flow: Flow,
 ) -> Result<CopySender<T>, IpcError> {
-    let (service, events) = open_copy_service::<T>(node, domain, name, to_workers)?;
+    let (service, events) = open_copy_service::<T>(node, domain, name, flow)?;
     Ok(CopySender {
         publisher: service
             .publisher_builder()
@@ -277,13 +326,13 @@ fn sender<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
     })
 }
 
-fn receiver<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
+pub(super) fn receiver<T: Copy + core::fmt::Debug + ZeroCopySend + 'static>(
     node: &IpcNode,
     domain: &RunDomain,
     name: &str,
-    to_workers: bool,
+    flow: Flow,
 ) -> Result<CopyReceiver<T>, IpcError> {
-    let (service, events) = open_copy_service::<T>(node, domain, name, to_workers)?;
+    let (service, events) = open_copy_service::<T>(node, domain, name, flow)?;
     Ok(CopyReceiver {
         subscriber: service
             .subscriber_builder()
@@ -303,7 +352,7 @@ pub struct CommandPublisher(CopySender<Command>);
 impl CommandPublisher {
     /// Opens the command channel of the domain.
     pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
-        sender(node, domain, COMMAND, true).map(Self)
+        sender(node, domain, COMMAND, Flow::ToWorkers).map(Self)
     }
 
     /// Sends `command` to all workers; returns the number of receivers.
@@ -327,7 +376,7 @@ pub struct CommandSubscriber(CopyReceiver<Command>);
 impl CommandSubscriber {
     /// Opens the command channel of the domain.
     pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
-        receiver(node, domain, COMMAND, true).map(Self)
+        receiver(node, domain, COMMAND, Flow::ToWorkers).map(Self)
     }
 
     /// The next queued command, oldest first.
@@ -354,7 +403,7 @@ pub struct StatusPublisher(CopySender<WorkerStatus>);
 impl StatusPublisher {
     /// Opens the status channel of the domain.
     pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
-        sender(node, domain, STATUS, false).map(Self)
+        sender(node, domain, STATUS, Flow::Heartbeat).map(Self)
     }
 
     /// Sends `status` stamped with the current time (and this process id if `pid` is 0).
@@ -375,7 +424,7 @@ pub struct StatusSubscriber(CopyReceiver<WorkerStatus>);
 impl StatusSubscriber {
     /// Opens the status channel of the domain.
     pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
-        receiver(node, domain, STATUS, false).map(Self)
+        receiver(node, domain, STATUS, Flow::Heartbeat).map(Self)
     }
 
     /// The next queued status, oldest first per worker.
@@ -422,7 +471,7 @@ pub struct MembershipPublisher(CopySender<Membership>);
 
 impl MembershipPublisher {
     pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
-        sender(node, domain, MEMBERSHIP, true).map(Self)
+        sender(node, domain, MEMBERSHIP, Flow::ToWorkers).map(Self)
     }
 
     pub fn send(&self, membership: &Membership) -> Result<usize, IpcError> {
@@ -444,7 +493,7 @@ pub struct MembershipSubscriber(CopyReceiver<Membership>);
 
 impl MembershipSubscriber {
     pub fn new(node: &IpcNode, domain: &RunDomain) -> Result<Self, IpcError> {
-        receiver(node, domain, MEMBERSHIP, true).map(Self)
+        receiver(node, domain, MEMBERSHIP, Flow::ToWorkers).map(Self)
     }
 
     /// The oldest membership not yet received, if any: every change in order (the learner
@@ -479,7 +528,7 @@ mod tests {
         assert_eq!(c.kind(), Some(CommandKind::StartIteration));
         assert_eq!(c.sampling_mode(), Some(SamplingMode::LocalController));
         assert_eq!(Command::shutdown(8).kind(), Some(CommandKind::Shutdown));
-        assert_eq!(std::mem::size_of::<Command>(), 560);
+        assert_eq!(std::mem::size_of::<Command>(), 576);
         assert_eq!(std::mem::size_of::<WorkerStatus>(), 32);
         assert_eq!(std::mem::size_of::<Membership>(), 32);
     }

@@ -16,12 +16,13 @@
 //! | [`names::POLICY`] | learner → workers | [`PolicyHeader`] + `[f32]` | latest wins, history 1 |
 //! | [`names::COMMAND`] | learner → workers | [`Command`] | history 1 |
 //! | [`names::STATUS`] | worker → learner | [`WorkerStatus`] (heartbeat) | safe overflow |
+//! | [`names::VALIDATION`] | worker → learner | [`ValidationRun`] | deep queue (256 per worker) |
 //! | [`names::MEMBERSHIP`] | host bridge → learner | [`Membership`] (joined hosts' workers) | history 1 |
 //!
 //! Ports of [`IpcService`] are `!Send`: create endpoints in the thread that uses them.
 //!
 //! Submodules: [`names`] (domain, service names, QoS), [`cleanup`] (releasing a run's resources), [`trajectory`],
-//! [`controller`], [`policy`], [`control`] (commands and heartbeats), [`events`] (waiting) and
+//! [`controller`], [`policy`], [`control`] (commands and heartbeats), [`validation`] (validation runs), [`events`] (waiting) and
 //! [`mod@bench`] (`tt4-cluster bench ipc`).
 
 pub mod bench;
@@ -32,6 +33,7 @@ pub mod events;
 pub mod names;
 pub mod policy;
 pub mod trajectory;
+pub mod validation;
 
 pub use cleanup::clean_stale_nodes;
 pub use control::{
@@ -50,6 +52,7 @@ pub use trajectory::{
     TrajectoryHeader, TrajectoryLayout, TrajectoryLoan, TrajectoryPublisher, TrajectorySample,
     TrajectoryStream, TrajectorySubscriber,
 };
+pub use validation::{ValidationRun, ValidationRunPublisher, ValidationRunSubscriber};
 
 use iceoryx2::port::event_id::EventId;
 

@@ -32,6 +32,8 @@ pub const POLICY: &str = "tt4/policy";
 pub const COMMAND: &str = "tt4/command";
 /// Worker status and heartbeats, worker → learner.
 pub const STATUS: &str = "tt4/status";
+/// Validation runs, worker → learner.
+pub const VALIDATION: &str = "tt4/validation";
 /// Which joined hosts' workers take part, host bridge → learner (multi-host runs).
 pub const MEMBERSHIP: &str = "tt4/membership";
 /// Event service announcing new controller updates (any condition), learner → workers.
@@ -146,6 +148,15 @@ impl IpcConfig {
             borrowed: 2,
             history: 0,
             safe_overflow: true,
+        }
+    }
+
+    /// Worker → learner results that must all arrive: a queue deep enough for every run a
+    /// worker can finish while the learner computes, however long that takes.
+    pub(crate) fn results_qos(&self) -> PubSubQos {
+        PubSubQos {
+            buffer: 256,
+            ..self.status_qos()
         }
     }
 
