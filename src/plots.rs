@@ -24,6 +24,12 @@ const PALETTE: [RGBColor; 8] = [
 
 /// Training cost per iteration: one line per curve, with a ±std band when std > 0.
 pub fn cost_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
+    iteration_curves(path, title, "mean cost of a rollout", curves)
+}
+
+/// Any figure per iteration (`y_desc` names it): one line per curve over the iterations the
+/// curves cover, with a ±std band when std > 0.
+pub fn iteration_curves(path: &Path, title: &str, y_desc: &str, curves: &[Curve]) -> Result<()> {
     let tmp = tmp_path(path);
     {
         let root = BitMapBackend::new(&tmp, (900, 520)).into_drawing_area();
@@ -38,18 +44,20 @@ pub fn cost_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
             (0.0, 1.0)
         };
         let pad = 0.05 * (hi - lo);
-        let n = curves.iter().map(|c| c.1.len()).max().unwrap_or(0).max(2);
+        let xs = curves.iter().flat_map(|c| c.1.iter().map(|p| p.0));
+        let first = xs.clone().min().unwrap_or(0);
+        let last = xs.max().unwrap_or(1).max(first + 1);
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 24))
             .margin(16)
             .x_label_area_size(40)
             .y_label_area_size(70)
-            .build_cartesian_2d(0usize..n - 1, (lo - pad)..(hi + pad))
+            .build_cartesian_2d(first..last, (lo - pad)..(hi + pad))
             .map_err(|e| anyhow!("{e}"))?;
         chart
             .configure_mesh()
             .x_desc("iteration")
-            .y_desc("mean cost of a rollout")
+            .y_desc(y_desc)
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
         for (i, (name, points)) in curves.iter().enumerate() {

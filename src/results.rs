@@ -7,7 +7,7 @@ use crate::plots;
 use crate::render::{self, RenderOptions, camera::CameraMode};
 use anyhow::{Context, Result};
 use serde::Serialize;
-use tt4_shared::certificate::{self, Certificate};
+use tt4_shared::certificate::{self, Certificate, Selection};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::params::SimConfig;
 use tt4_shared::run::{RunDir, write_atomic};
@@ -31,6 +31,9 @@ pub struct Results {
     pub ratio_vs_lqr: Option<f64>,
     /// Whether the policy is safe to deploy (`[certificate]`; null when switched off).
     pub certificate: Option<Certificate>,
+    /// Which iterate the policy is and the validation figures it was chosen on (`selection.json`;
+    /// null when `[validation]` is off and the policy is the last iterate).
+    pub selection: Option<Selection>,
 }
 
 fn ratio(a: f64, b: f64) -> Option<f64> {
@@ -65,6 +68,7 @@ pub fn evaluate_and_write(
         ratio_vs_hand: ratio(policy.mean_distance_m, hand.mean_distance_m),
         ratio_vs_lqr: ratio(policy.mean_distance_m, lqr.mean_distance_m),
         certificate: certify(config, &spec, hand.mean_distance_m)?,
+        selection: read_selection(run_dir)?,
         controllers: Controllers { policy, hand, lqr },
     };
     let json = serde_json::to_string_pretty(&results)?;
@@ -150,6 +154,7 @@ pub fn evaluate_and_write(
     );
     md += &rollout_pictures(run_dir, config, seconds);
     md += &deployable(results.certificate.as_ref());
+    md += &selection_section(run_dir, results.selection.as_ref())?;
     let path = run_dir.path().join("results.md");
     write_atomic(&path, md.as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))?;
@@ -157,8 +162,18 @@ pub fn evaluate_and_write(
         "not certified ([certificate] robots_per_cell = 0)".into(),
         Certificate::verdict,
     );
+    let handed_over =
+        results
+            .selection
+            .as_ref()
+            .map_or("the last iterate ([validation] off)".into(), |s| {
+                format!(
+                    "the policy after iteration {} of {}, chosen on the validation set",
+                    s.chosen, s.last
+                )
+            });
     Ok(format!(
-        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\ndeployable: {verdict}\nwrote {}/results.{{md,json}}, training_cost.png, distance.png, rollout.{{gif,png}}",
+        "policy {:.2} m · hand {:.2} m · LQR {:.2} m in {seconds} s → {} the hand gait, {} LQR\nhanded over: {handed_over}\ndeployable: {verdict}\nwrote {}/results.{{md,json}}, training_cost.png, distance.png, rollout.{{gif,png}}",
         c.policy.mean_distance_m,
         c.hand.mean_distance_m,
         c.lqr.mean_distance_m,
@@ -233,4 +248,84 @@ fn deployable(c: Option<&Certificate>) -> String {
             c.table()
         ),
     }
+}
+
+/// The run's `selection.json`, if validation chose its policy.
+fn read_selection(run_dir: &RunDir) -> Result<Option<Selection>> {
+    let path = run_dir.selection();
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text)
+            .map(Some)
+            .with_context(|| format!("{}: not a selection", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("{}: cannot read", path.display())),
+    }
+}
+
+/// The "Which iterate?" section of `results.md`, with `validation.png`: each bar cell's share
+/// of validation runs below 70 % per iterate.
+fn selection_section(run_dir: &RunDir, selection: Option<&Selection>) -> Result<String> {
+    let Some(s) = selection else {
+        return Ok(
+            "\n## Which iterate?\n\nThe last (`[validation] robots_per_cell = 0`).\n".into(),
+        );
+    };
+    let mut md = format!(
+        "\n## Which iterate?\n\n`policy.safetensors` is the policy after iteration {} \
+         (`policy-last.safetensors` the last, {}). Rule: {}. Hand gait {:.2} m a run{}.\n\n\
+         | iterate | nominal (m) | shortfall |",
+        s.chosen,
+        s.last,
+        s.rule,
+        s.hand_gait_m,
+        if s.eligible {
+            ""
+        } else {
+            "; no iterate was eligible, so the last is handed over"
+        }
+    );
+    let cells: Vec<&str> = s
+        .candidates
+        .first()
+        .map(|c| c.cells.iter().map(|v| v.name.as_str()).collect())
+        .unwrap_or_default();
+    for name in &cells {
+        md += &format!(" {name}: below 70 % |");
+    }
+    md += &format!("\n|---|---|---|{}\n", "---|".repeat(cells.len()));
+    for c in &s.candidates {
+        let mark = if c.policy_iteration == s.chosen {
+            " **chosen**"
+        } else {
+            ""
+        };
+        md += &format!(
+            "| {}{mark} | {:.2} | {:.3} |",
+            c.policy_iteration, c.nominal_m, c.shortfall
+        );
+        for v in &c.cells {
+            md += &format!(" {} of {} |", v.runs_below, v.runs);
+        }
+        md += "\n";
+    }
+    let curves: Vec<plots::Curve> = cells
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let points = s
+                .candidates
+                .iter()
+                .map(|c| (c.policy_iteration, 100.0 * c.cells[i].share_below, 0.0))
+                .collect();
+            (name.to_string(), points)
+        })
+        .collect();
+    plots::iteration_curves(
+        &run_dir.path().join("validation.png"),
+        "Validation runs below 70 % of the nominal mean run",
+        "share of the cell's runs (%)",
+        &curves,
+    )?;
+    md += "\n![validation](validation.png)\n";
+    Ok(md)
 }

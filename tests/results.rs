@@ -59,7 +59,12 @@ fn up_trains_checkpoints_and_reports() {
             .contains("\"robot\":\"tt4\"")
     );
     assert!(meta["digest"].as_str().unwrap().starts_with("sha256:"));
-    for png in ["training_cost.png", "distance.png"] {
+    // The iterate handed over: the tiny run validates its last (iteration 1) alone.
+    let selection = &results["selection"];
+    assert_eq!(selection["chosen"], 1, "{selection}");
+    assert_eq!(selection["candidates"].as_array().unwrap().len(), 1);
+    assert!(run.join("policy-last.safetensors").is_file());
+    for png in ["training_cost.png", "distance.png", "validation.png"] {
         let bytes = std::fs::read(run.join(png)).unwrap();
         assert_eq!(&bytes[..4], b"\x89PNG", "{png}");
     }
@@ -67,6 +72,10 @@ fn up_trains_checkpoints_and_reports() {
     assert!(md.contains("![rollout](rollout.gif)"), "{md}");
     assert!(
         md.contains("## Deployable?") && md.contains("Verdict: **"),
+        "{md}"
+    );
+    assert!(
+        md.contains("## Which iterate?") && md.contains("| 1 **chosen** |"),
         "{md}"
     );
     // The policy's rollout from base 0 over the evaluation's 3 s: one frame per control step.
