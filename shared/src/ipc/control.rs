@@ -137,12 +137,10 @@ impl Command {
 
     /// The policy version to validate and the workers to split its runs over, if any.
     pub fn validation(&self) -> Option<(u64, crate::assignment::Roster)> {
-        (self.validate_version != 0).then(|| {
-            (
-                self.validate_version,
-                crate::assignment::Roster(self.validation_roster),
-            )
-        })
+        (self.validate_version != 0).then_some((
+            self.validate_version,
+            crate::assignment::Roster(self.validation_roster),
+        ))
     }
 
     /// The workers of this round.
