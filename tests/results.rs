@@ -92,6 +92,16 @@ fn up_trains_checkpoints_and_reports() {
         b"\x89PNG"
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("policy"));
+    // Every process's log is plain text: no colour escapes in a file.
+    for entry in std::fs::read_dir(run.join("logs")).unwrap() {
+        let path = entry.unwrap().path();
+        let log = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            !log.is_empty() && !log.contains('\x1b'),
+            "{}",
+            path.display()
+        );
+    }
     // The saved policy evaluates on its own, with the same JSON shape as eval --controller.
     let out = run_ok({
         let mut c = Command::new(EXE);

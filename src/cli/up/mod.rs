@@ -24,9 +24,11 @@ pub struct UpArgs {
     /// Worker processes.
     #[arg(long, default_value_t = 6)]
     workers: usize,
-    /// Training configuration overrides (TOML); the embedded defaults follow the paper.
+    /// Training configuration overrides (TOML) over the embedded defaults (`up --print-config`
+    /// prints them; docs/RESULTS.md says where they depart from the paper and why).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// GPS iterations (`iterations`; default 15).
     #[arg(long)]
     iterations: Option<usize>,
     /// Where the run writes everything (default: `runs/<UTC time>`).
@@ -35,6 +37,7 @@ pub struct UpArgs {
     /// Continue the run in DIR from its last checkpoint.
     #[arg(long, conflicts_with_all = ["config", "run_dir"])]
     resume: Option<PathBuf>,
+    /// The run seed every random draw derives from (`seed`; default 1).
     #[arg(long)]
     seed: Option<u64>,
     /// mdgps or pigps.
@@ -70,7 +73,7 @@ pub struct UpArgs {
     /// --listen: authenticate the hosts with this pre-shared key file (`tt4-cluster keygen`).
     #[arg(long, requires = "listen")]
     link_key: Option<PathBuf>,
-    /// Skip the final evaluation against the baselines.
+    /// Skip the final evaluation against the baselines and the certificate.
     #[arg(long)]
     no_eval: bool,
     /// Seconds of the final evaluation rollouts.
