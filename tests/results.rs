@@ -14,11 +14,9 @@ fn up_trains_checkpoints_and_reports() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
     let cfg = tiny_config(tmp.path(), 2, "");
-    let out = run_ok(up_with(
-        &cfg,
-        &run,
-        &["--workers", "2", "--eval-seconds", "3"],
-    ));
+    let mut up = up_with(&cfg, &run, &["--workers", "2", "--eval-seconds", "3"]);
+    up.env("RUST_LOG", "info");
+    let out = run_ok(up);
     let m = metrics(&run);
     assert_eq!(m.len(), 2);
     for (k, line) in m.iter().enumerate() {
