@@ -168,7 +168,7 @@ pub fn evaluate_and_write(
             .as_ref()
             .map_or("the last iterate ([validation] off)".into(), |s| {
                 format!(
-                    "the policy after iteration {} of {}, chosen on the validation set",
+                    "iterate {} (the last is {}), chosen on the validation set",
                     s.chosen, s.last
                 )
             });
@@ -271,8 +271,9 @@ fn selection_section(run_dir: &RunDir, selection: Option<&Selection>) -> Result<
         );
     };
     let mut md = format!(
-        "\n## Which iterate?\n\n`policy.safetensors` is the policy after iteration {} \
-         (`policy-last.safetensors` the last, {}). Rule: {}. Hand gait {:.2} m a run{}.\n\n\
+        "\n## Which iterate?\n\n`policy.safetensors` is iterate {} (the policy after iteration {0}, \
+         counted from 0: `policies/policy-{0:03}.safetensors`); `policy-last.safetensors` is the \
+         last, iterate {}. Rule: {}. Hand gait {:.2} m a run{}.\n\n\
          | iterate | nominal (m) | shortfall |",
         s.chosen,
         s.last,

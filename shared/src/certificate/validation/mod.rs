@@ -56,9 +56,10 @@ impl Default for ValidationConfig {
             robots_per_cell: 2,
             runs_per_robot: 2,
             seconds: 60.0,
-            // Earlier iterates are not worth their runs: over seeds 0–4 the rule chose iterates
-            // 9–14 (docs/RESULTS.md, "Selection: the iterate chosen on a validation set").
-            from_iteration: 8,
+            // Earlier iterates are not worth their runs: validated from iteration 8, seeds 0–4
+            // chose iterates 9–14 (docs/RESULTS.md, "Selection: the iterate chosen on a
+            // validation set"), and each validated iterate adds about 4 % to `up`'s wall time.
+            from_iteration: 9,
         }
     }
 }

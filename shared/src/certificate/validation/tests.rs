@@ -45,7 +45,7 @@ fn the_default_set_runs_the_nominal_robot_from_every_base_and_each_cell_from_eve
 fn every_iterate_from_the_first_validated_and_always_the_last() {
     let v = ValidationConfig::default();
     let validated: Vec<usize> = (0..15).filter(|&k| v.validates(k, 15)).collect();
-    assert_eq!(validated, (8..15).collect::<Vec<_>>());
+    assert_eq!(validated, (9..15).collect::<Vec<_>>());
     assert_eq!(
         (0..5).filter(|&k| v.validates(k, 5)).collect::<Vec<_>>(),
         [4]
