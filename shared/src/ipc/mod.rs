@@ -22,7 +22,8 @@
 //! Ports of [`IpcService`] are `!Send`: create endpoints in the thread that uses them.
 //!
 //! Submodules: [`names`] (domain, service names, QoS), [`cleanup`] (releasing a run's resources), [`trajectory`],
-//! [`controller`], [`policy`], [`control`] (commands and heartbeats), [`validation`] (validation runs), [`events`] (waiting) and
+//! [`controller`], [`policy`], [`control`] (commands and heartbeats), [`membership`] (joined hosts' workers),
+//! [`validation`] (validation runs), [`events`] (waiting) and
 //! [`mod@bench`] (`tt4-cluster bench ipc`).
 
 pub mod bench;
@@ -30,6 +31,7 @@ pub mod cleanup;
 pub mod control;
 pub mod controller;
 pub mod events;
+pub mod membership;
 pub mod names;
 pub mod policy;
 pub mod trajectory;
@@ -37,15 +39,15 @@ pub mod validation;
 
 pub use cleanup::clean_stale_nodes;
 pub use control::{
-    Command, CommandKind, CommandPublisher, CommandSubscriber, Membership, MembershipPublisher,
-    MembershipSubscriber, SamplingMode, StatusPublisher, StatusSubscriber, WorkerState,
-    WorkerStatus,
+    Command, CommandKind, CommandPublisher, CommandSubscriber, SamplingMode, StatusPublisher,
+    StatusSubscriber, WorkerState, WorkerStatus,
 };
 pub use controller::{
     ControllerHeader, ControllerLoan, ControllerPublisher, ControllerSample, ControllerSubscriber,
     controller_flat_len,
 };
 pub use events::{EventWaiter, Wake, WakeSet, Wakeable, termination_requested};
+pub use membership::{Membership, MembershipPublisher, MembershipSubscriber};
 pub use names::{IpcConfig, RunDomain};
 pub use policy::{PolicyHeader, PolicyLoan, PolicyPublisher, PolicySample, PolicySubscriber};
 pub use trajectory::{
