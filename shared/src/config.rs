@@ -72,6 +72,11 @@ pub struct TrainConfig {
     /// training cost: (a(x_t) · h₀)², a the belt axis, h₀ the belt's heading at the first state
     /// (cost per unit; sin² of the turn for an upright axis); 0 by default.
     pub yaw_weight: f64,
+    /// A speed limit along the heading (m/s) added to the training cost:
+    /// `speed_limit_weight`·max(0, v_com · h − `speed_limit_m_s`)²; 0 (off) by default.
+    pub speed_limit_m_s: f64,
+    /// Weight of the squared excess over `speed_limit_m_s` (cost per (m/s)²).
+    pub speed_limit_weight: f64,
     pub sim: SimConfig,
     /// Domain randomization of the training rollouts (`shared::randomization`): each rollout's
     /// robot is drawn from these ranges with the rollout's own seed. `RandomizationConfig`'s
@@ -120,6 +125,8 @@ impl Default for TrainConfig {
             // its 60-s distance along +x (docs/RESULTS.md, "Straight rolling"). 0 is the paper's.
             lateral_velocity_weight: 2.0,
             yaw_weight: 0.0,
+            speed_limit_m_s: 0.0,
+            speed_limit_weight: 10.0,
             // … inside what its motors reach (the "TT-4 hardware" rest-length window).
             sim: SimConfig {
                 robot: crate::params::RobotParams::tt4_hardware(),
@@ -269,6 +276,8 @@ impl TrainConfig {
         non_negative("cost.action_weight", self.cost.action_weight)?;
         non_negative("lateral_velocity_weight", self.lateral_velocity_weight)?;
         non_negative("yaw_weight", self.yaw_weight)?;
+        non_negative("speed_limit_m_s", self.speed_limit_m_s)?;
+        non_negative("speed_limit_weight", self.speed_limit_weight)?;
         // SimConfig names its fields from its own root (`sim.dt_s`); here it sits under `sim`.
         self.sim.validate().map_err(|e| ParamError {
             field: format!("sim.{}", e.field),

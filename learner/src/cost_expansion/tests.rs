@@ -7,8 +7,9 @@ use crate::kl::tests::{
 use crate::lqg::forward;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use tt4_shared::config::TrainConfig;
 use tt4_shared::cost::{CostParams, HeadingRule};
-use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+use tt4_shared::state::{ACTION_DIM, STATE_DIM, VEL_OFFSET};
 
 /// A non-quadratic cost, to check the expansion formula itself: l = x0² x1 + u0 x0 + sin(u1).
 struct Cubic;
@@ -226,6 +227,73 @@ fn the_yaw_term_is_zero_at_the_start_grows_with_the_turn_and_has_exact_gradients
                     );
                 }
             }
+        }
+    }
+}
+
+#[test]
+fn the_speed_limit_charges_only_the_excess_speed_along_the_heading_and_is_exactly_quadratic_there()
+{
+    use tt4_shared::state::{ACTION_DIM as DU, NODES, STATE_DIM as DX};
+    let mut config = crate::inprocess::tests::tiny_config();
+    config.lateral_velocity_weight = 0.0;
+    config.speed_limit_m_s = 0.3;
+    config.speed_limit_weight = 10.0;
+    let cost = TrainingCost::new(&config);
+    let plain = TrainingCost::new(&TrainConfig {
+        speed_limit_m_s: 0.0,
+        ..config.clone()
+    });
+    let u: Vec<f64> = (0..DU).map(|i| 0.5 + 0.01 * i as f64).collect();
+    let x0: Vec<f64> = (0..DX).map(|i| (i as f64 * 1.3).cos()).collect();
+    // Every node moving at v along +x (the heading) and 0.7 m/s sideways, which the limit ignores.
+    let moving = |v: f64| {
+        let mut x = x0.clone();
+        for i in 0..NODES {
+            x[VEL_OFFSET + 3 * i] = v;
+            x[VEL_OFFSET + 3 * i + 1] = 0.7;
+            x[VEL_OFFSET + 3 * i + 2] = -0.2;
+        }
+        x
+    };
+    let limit = |x: &[f64]| {
+        let mut d = PointDerivatives::zeros(DX, DU);
+        let mut e = PointDerivatives::zeros(DX, DU);
+        let extra = cost.expand_sample_at(&x0, 7, x, &u, &mut d)
+            - plain.expand_sample_at(&x0, 7, x, &u, &mut e);
+        (
+            extra,
+            (&d.lx - &e.lx).norm_max(),
+            (&d.lxx - &e.lxx).norm_max(),
+        )
+    };
+    assert_eq!(
+        limit(&moving(0.25)),
+        (0.0, 0.0, 0.0),
+        "below the limit: no term"
+    );
+    let (over, _, _) = limit(&moving(0.5));
+    assert!((over - 10.0 * 0.2f64.powi(2)).abs() < 1e-12, "{over}");
+    // Where it is active, the expansion is the function: gradient and Hessian exact.
+    let x = moving(0.5);
+    let mut d = PointDerivatives::zeros(DX, DU);
+    cost.expand_sample_at(&x0, 7, &x, &u, &mut d);
+    let h = 1e-6;
+    for i in 0..DX {
+        let (mut xp, mut xm) = (x.clone(), x.clone());
+        xp[i] += h;
+        xm[i] -= h;
+        let (mut dp, mut dm) = (
+            PointDerivatives::zeros(DX, DU),
+            PointDerivatives::zeros(DX, DU),
+        );
+        let fd = (cost.expand_sample_at(&x0, 7, &xp, &u, &mut dp)
+            - cost.expand_sample_at(&x0, 7, &xm, &u, &mut dm))
+            / (2.0 * h);
+        assert!((fd - d.lx[i]).abs() < 1e-6, "lx[{i}]: {fd} vs {}", d.lx[i]);
+        for j in 0..DX {
+            let fd2 = (dp.lx[j] - dm.lx[j]) / (2.0 * h);
+            assert!((fd2 - d.lxx[(j, i)]).abs() < 1e-4, "lxx[{j},{i}]");
         }
     }
 }

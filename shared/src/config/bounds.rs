@@ -29,8 +29,11 @@ pub const MAX_HIDDEN_LAYERS: usize = 8;
 /// Every entry of `hidden` (units; 128 by default).
 pub const MAX_HIDDEN_WIDTH: usize = 1024;
 /// |`cost.velocity_weight`| (cost per m/s), `cost.action_weight` (cost per m²) and
-/// `lateral_velocity_weight` (cost per (m/s)²), `yaw_weight`; 1, 0, 2, 0 by default.
+/// `lateral_velocity_weight` (cost per (m/s)²), `yaw_weight`, `speed_limit_weight`; 1, 0, 2,
+/// 0, 10 by default.
 pub const MAX_COST_WEIGHT: f64 = 1e3;
+/// `speed_limit_m_s` (m/s; off by default): the TT-4's policies roll about 0.4 m/s.
+pub const MAX_SPEED_LIMIT_M_S: f64 = 10.0;
 /// `policy_noise_scale` (times the policy's std; 1 by default).
 pub const MAX_POLICY_NOISE_SCALE: f64 = 100.0;
 /// `obs_noise_std` (observation units: m/s² for accelerometers, 1 for rod directions; 0).
@@ -134,6 +137,8 @@ impl TrainConfig {
             ("cost.action_weight",      self.cost.action_weight,      w,                      "(cost per m²)"),
             ("lateral_velocity_weight", self.lateral_velocity_weight, w,                      "(cost per (m/s)²)"),
             ("yaw_weight",              self.yaw_weight,              w,                      ""),
+            ("speed_limit_m_s",         self.speed_limit_m_s,         MAX_SPEED_LIMIT_M_S,    "m/s"),
+            ("speed_limit_weight",      self.speed_limit_weight,      w,                      "(cost per (m/s)²)"),
             ("policy_noise_scale",      self.policy_noise_scale,      MAX_POLICY_NOISE_SCALE, ""),
             ("obs_noise_std",           self.obs_noise_std,           MAX_OBS_NOISE_STD,      ""),
             ("init.variance_m2",        self.init.variance_m2,        var,                    "m²"),
@@ -203,6 +208,8 @@ mod tests {
         ("obs_noise_std = 1e9", "obs_noise_std"),
         ("lateral_velocity_weight = 1e308", "lateral_velocity_weight"),
         ("yaw_weight = 1e308", "yaw_weight"),
+        ("speed_limit_m_s = 11.0", "speed_limit_m_s"),
+        ("speed_limit_weight = 1e308", "speed_limit_weight"),
         ("[init]\nvariance_m2 = 2.0", "init.variance_m2"),
         ("[cost]\nvelocity_weight = 1e308", "cost.velocity_weight"),
         ("[cost]\nvelocity_weight = -1e308", "cost.velocity_weight"),

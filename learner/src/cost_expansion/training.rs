@@ -1,0 +1,174 @@
+//! The training cost: the paper's per-step cost plus the terms that shape a deployable gait —
+//! straight rolling (lateral velocity, yaw) and a speed limit.
+
+use super::{LocalCost, PointDerivatives};
+use tt4_shared::config::TrainConfig;
+use tt4_shared::cost::StepCost;
+use tt4_shared::geometry::{
+    BELT_AXIS_FACE, FACES_NODES, belt_heading, dot, face_normal, face_plane_normal,
+};
+use tt4_shared::sampling::step_cost;
+use tt4_shared::state::{NODES, POS_OFFSET, VEL_OFFSET, node_positions};
+
+/// The training cost: the paper's [`StepCost`] plus `lateral_velocity_weight`·(v_com · ŝ)², a
+/// penalty on CoM velocity across the heading (ŝ = ẑ × h: world y for the paper's heading) that
+/// favours straight rolling: the global policy cannot observe its heading, so it can only keep
+/// it by not turning. Under [`tt4_shared::cost::HeadingRule::Belt`] h is each sample's own.
+///
+/// Optionally `yaw_weight`·(a(x) · h₀)², a the belt axis (the outward normal of
+/// [`BELT_AXIS_FACE`]) and h₀ the belt's heading at the sample's first state, which is
+/// perpendicular to the axis there: the turn the robot has made since its start. Unlike a
+/// velocity, it accumulates, so a slow drift that the rolling zig-zag hides from the lateral
+/// velocity still grows along the rollout. h₀ is the sample's own start under either heading
+/// rule: the term asks the robot not to turn, which a policy without heading can do, rather
+/// than to face +x again after a warm-up that turned it. Expanded to second order in
+/// Gauss–Newton form (lxx = 2w JJᵀ), J by central differences over the axis face's three nodes.
+#[derive(Clone, Debug)]
+pub struct TrainingCost {
+    pub step: StepCost,
+    /// Weight of the squared lateral CoM velocity (cost per (m/s)²).
+    pub lateral_weight: f64,
+    /// Weight of the squared turn of the belt axis since the first state.
+    pub yaw_weight: f64,
+    /// The speed limit along the heading (m/s; 0: off) and the weight of the squared excess
+    /// over it (cost per (m/s)²).
+    pub speed_limit_m_s: f64,
+    pub speed_limit_weight: f64,
+}
+
+impl TrainingCost {
+    pub fn new(config: &TrainConfig) -> Self {
+        Self {
+            step: step_cost(config),
+            lateral_weight: config.lateral_velocity_weight,
+            yaw_weight: config.yaw_weight,
+            speed_limit_m_s: config.speed_limit_m_s,
+            speed_limit_weight: config.speed_limit_weight,
+        }
+    }
+}
+
+impl TrainingCost {
+    /// The cost with heading h = `step.heading` at (x, u), for a sample whose first state is
+    /// `x0` (none: a settled start, heading +x).
+    fn expand_along(
+        &self,
+        step: &StepCost,
+        x0: Option<&[f64]>,
+        x: &[f64],
+        u: &[f64],
+        d: &mut PointDerivatives,
+    ) -> f64 {
+        let l = step.expand_at(0, x, u, d)
+            + self.add_yaw(x0, x, d)
+            + self.add_speed_limit(step.heading, x, d);
+        if self.lateral_weight == 0.0 {
+            return l;
+        }
+        // v_s = v_com · ŝ is linear in x: e_k = ŝ_k / 12 on every node's velocity component k.
+        let h = step.heading;
+        let side = [-h[1], h[0], 0.0];
+        let v = StepCost::com_velocity(x);
+        let vs = v[0] * side[0] + v[1] * side[1];
+        let e = side.map(|c| c / NODES as f64);
+        let w = self.lateral_weight;
+        for i in 0..NODES {
+            for k in 0..2 {
+                let a = VEL_OFFSET + 3 * i + k;
+                d.lx[a] += 2.0 * w * vs * e[k];
+                for j in 0..NODES {
+                    for m in 0..2 {
+                        d.lxx[(a, VEL_OFFSET + 3 * j + m)] += 2.0 * w * e[k] * e[m];
+                    }
+                }
+            }
+        }
+        l + w * vs * vs
+    }
+}
+
+impl TrainingCost {
+    /// Adds the yaw term's derivatives to `d` and returns its value.
+    fn add_yaw(&self, x0: Option<&[f64]>, x: &[f64], d: &mut PointDerivatives) -> f64 {
+        if self.yaw_weight == 0.0 {
+            return 0.0;
+        }
+        let h0 = x0.map_or([1.0, 0.0, 0.0], |x0| belt_heading(&node_positions(x0)));
+        let mut nodes = node_positions(x);
+        // The plane's normal with the outward sign of the unperturbed robot, so that a
+        // difference step never flips it.
+        let plane = |n: &[[f64; 3]; NODES]| face_plane_normal(n, BELT_AXIS_FACE);
+        let sign = dot(plane(&nodes), face_normal(&nodes, BELT_AXIS_FACE)).signum();
+        let turn = |n: &[[f64; 3]; NODES]| sign * dot(plane(n), h0);
+        let r = turn(&nodes);
+        // The axis depends on its face's three nodes (the others only orient it).
+        const STEP_M: f64 = 1e-6;
+        let mut jac = [(0usize, 0.0f64); 9];
+        for (j, &node) in FACES_NODES[BELT_AXIS_FACE].iter().enumerate() {
+            for k in 0..3 {
+                let p = nodes[node][k];
+                nodes[node][k] = p + STEP_M;
+                let up = turn(&nodes);
+                nodes[node][k] = p - STEP_M;
+                let down = turn(&nodes);
+                nodes[node][k] = p;
+                jac[3 * j + k] = (POS_OFFSET + 3 * node + k, (up - down) / (2.0 * STEP_M));
+            }
+        }
+        let w = self.yaw_weight;
+        for &(a, ja) in &jac {
+            d.lx[a] += 2.0 * w * r * ja;
+            for &(b, jb) in &jac {
+                d.lxx[(a, b)] += 2.0 * w * ja * jb;
+            }
+        }
+        w * r * r
+    }
+}
+
+impl TrainingCost {
+    /// Adds the speed limit's derivatives to `d` and returns its value: w·max(0, v_h − v*)², v_h
+    /// the CoM velocity along `heading`. v_h is linear in x, so where the limit is exceeded the
+    /// term is exactly quadratic; below it the term and its derivatives are zero.
+    fn add_speed_limit(&self, heading: [f64; 3], x: &[f64], d: &mut PointDerivatives) -> f64 {
+        if self.speed_limit_m_s == 0.0 || self.speed_limit_weight == 0.0 {
+            return 0.0;
+        }
+        let v = StepCost::com_velocity(x);
+        let excess = dot(v, heading) - self.speed_limit_m_s;
+        if excess <= 0.0 {
+            return 0.0;
+        }
+        let w = self.speed_limit_weight;
+        let e = heading.map(|c| c / NODES as f64);
+        for i in 0..NODES {
+            for k in 0..3 {
+                let a = VEL_OFFSET + 3 * i + k;
+                d.lx[a] += 2.0 * w * excess * e[k];
+                for j in 0..NODES {
+                    for m in 0..3 {
+                        d.lxx[(a, VEL_OFFSET + 3 * j + m)] += 2.0 * w * e[k] * e[m];
+                    }
+                }
+            }
+        }
+        w * excess * excess
+    }
+}
+
+impl LocalCost for TrainingCost {
+    fn expand_at(&self, _t: usize, x: &[f64], u: &[f64], d: &mut PointDerivatives) -> f64 {
+        self.expand_along(&self.step, None, x, u, d)
+    }
+
+    fn expand_sample_at(
+        &self,
+        x0: &[f64],
+        _t: usize,
+        x: &[f64],
+        u: &[f64],
+        d: &mut PointDerivatives,
+    ) -> f64 {
+        self.expand_along(&self.step.at_start(x0), Some(x0), x, u, d)
+    }
+}
