@@ -66,6 +66,8 @@ pub struct RolloutSummary {
     pub steps: usize,
     /// CoM displacement along the heading (m).
     pub distance_m: f64,
+    /// CoM displacement across it (m, to the left: ẑ × heading).
+    pub lateral_m: f64,
     /// Closed faces stood on, in order, without repeats in a row (the start face first).
     pub faces: Vec<usize>,
     /// Final CoM (m, world).
@@ -219,6 +221,7 @@ fn run_with(
     RolloutSummary {
         steps,
         distance_m: geometry::dot(geometry::sub(end, start), HEADING),
+        lateral_m: geometry::dot(geometry::sub(end, start), [-HEADING[1], HEADING[0], 0.0]),
         faces,
         final_com: end,
         invalid,

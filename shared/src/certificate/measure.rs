@@ -169,7 +169,8 @@ pub fn robot_seed(run_seed: u64, cell: usize, k: usize) -> u64 {
     stream_robot_seed(CERTIFICATE_STREAM, run_seed, cell, k)
 }
 
-/// One run of a certificate: cell (`None`: the nominal robot), robot, base, repeat, distance.
+/// One run of a certificate: cell (`None`: the nominal robot), robot, base, repeat, distance,
+/// and how it rolled: the closed faces it rolled over and where it ended across the heading.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunRecord {
     pub cell: Option<usize>,
@@ -177,6 +178,12 @@ pub struct RunRecord {
     pub base: usize,
     pub run: u64,
     pub distance_m: f64,
+    /// Closed-face transitions in the run.
+    #[serde(default)]
+    pub faces: usize,
+    /// CoM displacement across the heading (m, to the left).
+    #[serde(default)]
+    pub lateral_m: f64,
 }
 
 /// The certificate of `policy` on `sim` (its training robot), with the hand gait's mean run
@@ -201,12 +208,10 @@ pub fn certify(
         .enumerate()
         .map(|(c, (_, name, _))| (*name, of_cell(Some(c))))
         .collect();
-    Ok(Certificate::judge(
-        &of_cell(None),
-        hand_gait_m,
-        &named,
-        settings.describe(),
-    ))
+    let mut certificate =
+        Certificate::judge(&of_cell(None), hand_gait_m, &named, settings.describe());
+    certificate.explain_low_runs(&runs);
+    Ok(certificate)
 }
 
 /// Every run of the certificate from `bases`, in a fixed order (nominal first, then cell by
@@ -242,12 +247,14 @@ pub fn measure_runs(
     jobs.par_iter()
         .map(|&(i, base, r)| {
             let robot = &set.robots()[i];
-            set.run(policy, i, base, r).map(|distance_m| RunRecord {
+            set.run_summary(policy, i, base, r).map(|s| RunRecord {
                 cell: robot.cell,
                 robot: robot.k,
                 base,
                 run: r,
-                distance_m,
+                distance_m: s.distance_m,
+                faces: s.transitions(),
+                lateral_m: s.lateral_m,
             })
         })
         .collect()

@@ -46,6 +46,12 @@ pub struct CellVerdict {
     /// The median run over the nominal mean run.
     pub median_fraction: f64,
     pub passed: bool,
+    /// Of the runs below the bar, how many rolled over at least [`BAR_FRACTION`] of the nominal
+    /// robot's mean number of faces: they kept rolling and lost their distance to the heading
+    /// (a turn), not to rolling (the others stalled or slowed). `None` where the runs' faces
+    /// were not recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turned: Option<usize>,
 }
 
 /// The verdict on a policy.
@@ -102,6 +108,7 @@ impl CellVerdict {
                 && nominal_m > 0.0
                 && share_below <= BAR_SHARE_BELOW
                 && worst_fraction >= FLOOR_FRACTION,
+            turned: None,
         }
     }
 }
@@ -137,6 +144,26 @@ impl Certificate {
         }
     }
 
+    /// Sets every cell's [`CellVerdict::turned`] from the runs the verdict was judged on
+    /// (cell `c` of the records is the `c`-th cell; `None` the nominal robot).
+    pub fn explain_low_runs(&mut self, runs: &[RunRecord]) {
+        let nominal: Vec<f64> = runs
+            .iter()
+            .filter(|r| r.cell.is_none())
+            .map(|r| r.faces as f64)
+            .collect();
+        let faces_bar = BAR_FRACTION * mean(&nominal);
+        let distance_bar = BAR_FRACTION * self.nominal_m;
+        for (c, cell) in self.cells.iter_mut().enumerate() {
+            let turned = runs
+                .iter()
+                .filter(|r| r.cell == Some(c) && r.distance_m < distance_bar)
+                .filter(|r| r.faces as f64 >= faces_bar)
+                .count();
+            cell.turned = Some(turned);
+        }
+    }
+
     /// "passed" or "FAILED", with the cells that failed.
     pub fn verdict(&self) -> String {
         if self.passed {
@@ -147,8 +174,12 @@ impl Certificate {
             .iter()
             .filter(|c| !c.passed)
             .map(|c| {
+                let turned = match c.turned {
+                    Some(n) if c.runs_below > 0 => format!(" ({n} rolled on and turned)"),
+                    _ => String::new(),
+                };
                 format!(
-                    "{}: {} of {} runs below {:.0} %, worst {:.0} %",
+                    "{}: {} of {} runs below {:.0} %{turned}, worst {:.0} %",
                     c.name,
                     c.runs_below,
                     c.runs,
@@ -180,12 +211,15 @@ impl Certificate {
     /// A Markdown table of the cells, then the verdict.
     pub fn table(&self) -> String {
         let mut md = String::from(
-            "| cell | runs | below 70 % | worst run (m) | worst | median | passed |\n\
-             |---|---|---|---|---|---|---|\n",
+            "| cell | runs | below 70 % | worst run (m) | worst | median | passed | below 70 %: turned / short |\n\
+             |---|---|---|---|---|---|---|---|\n",
         );
         for c in &self.cells {
+            let how = c.turned.map_or("–".into(), |n| {
+                format!("{n} / {}", c.runs_below.saturating_sub(n))
+            });
             md.push_str(&format!(
-                "| {} | {} | {} ({:.1} %) | {:.2} | {:.0} % | {:.0} % | {} |\n",
+                "| {} | {} | {} ({:.1} %) | {:.2} | {:.0} % | {:.0} % | {} | {how} |\n",
                 c.name,
                 c.runs,
                 c.runs_below,
@@ -198,13 +232,19 @@ impl Certificate {
         }
         md.push_str(&format!(
             "\nNominal robot {:.2} m a run (mean of {}), {:.2}× the hand gait ({:.2} m). Bar: {}. \
-             Verdict: **{}**.\n",
+             Verdict: **{}**.{}\n",
             self.nominal_m,
             self.nominal_runs,
             self.hand_ratio,
             self.hand_gait_m,
             Self::rule(),
-            self.verdict()
+            self.verdict(),
+            if self.cells.iter().any(|c| c.turned.is_some()) {
+                " A run below 70 % turned if it rolled over ≥ 70 % of the nominal robot's faces \
+                 (it kept rolling, off the line), short if fewer (it stalled or slowed)."
+            } else {
+                ""
+            }
         ));
         md
     }
@@ -259,6 +299,44 @@ mod tests {
                 .contains("| floor | 40 | 1 (2.5 %) | 7.90 | 40 % |"),
             "{}",
             c.table()
+        );
+    }
+
+    #[test]
+    fn low_runs_are_told_apart_by_the_faces_they_rolled_over() {
+        let run = |cell, distance_m, faces| RunRecord {
+            cell,
+            robot: 0,
+            base: 0,
+            run: 0,
+            distance_m,
+            faces,
+            lateral_m: 0.0,
+        };
+        // The nominal robot: 20 m over 50 faces a run; the bars are 14 m and 35 faces.
+        let runs = [
+            run(None, 20.0, 50),
+            run(None, 20.0, 50),
+            run(Some(0), 19.0, 48),
+            run(Some(0), 10.0, 35), // low, rolled on: turned
+            run(Some(0), 13.9, 34), // low, few faces: short
+            run(Some(0), 3.0, 6),   // low, stalled: short
+        ];
+        let of = |c| -> Vec<f64> {
+            runs.iter()
+                .filter(|r| r.cell == c)
+                .map(|r| r.distance_m)
+                .collect()
+        };
+        let mut c = Certificate::judge(&of(None), 5.0, &[("c", of(Some(0)))], "test".into());
+        assert_eq!(c.cells[0].turned, None);
+        assert!(!c.table().contains("turned if"), "no faces, no explanation");
+        c.explain_low_runs(&runs);
+        assert_eq!((c.cells[0].runs_below, c.cells[0].turned), (3, Some(1)));
+        assert!(c.table().contains("| 1 / 2 |"), "{}", c.table());
+        assert!(
+            c.verdict()
+                .contains("3 of 4 runs below 70 % (1 rolled on and turned)")
         );
     }
 

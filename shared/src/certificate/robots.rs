@@ -14,6 +14,7 @@ use crate::evaluation::{Deployment, policy_on_robot};
 use crate::mlp::MlpPolicy;
 use crate::params::{ParamError, SimConfig};
 use crate::randomization::Perturbation;
+use crate::rollout::RolloutSummary;
 use crate::seed::{perturbation_seed, rollout_seed};
 use std::sync::OnceLock;
 
@@ -125,12 +126,23 @@ impl RobotSet {
         base: usize,
         run: u64,
     ) -> Result<f64, ParamError> {
+        self.run_summary(policy, i, base, run).map(|s| s.distance_m)
+    }
+
+    /// [`RobotSet::run`] with the whole summary: the faces rolled over and where it ended.
+    pub fn run_summary(
+        &self,
+        policy: &MlpPolicy,
+        i: usize,
+        base: usize,
+        run: u64,
+    ) -> Result<RolloutSummary, ParamError> {
         let r = &self.robots[i];
         let c = r.cell.map_or(0, |c| 1 + c as u64);
         let noise_seed = rollout_seed(self.stream_seed, c, r.k as u64, 1 + run);
         let deployment = self.deployment(i)?;
         let on = r.robot.run(run);
-        let s = policy_on_robot(
+        policy_on_robot(
             &self.sim,
             policy,
             base,
@@ -138,7 +150,6 @@ impl RobotSet {
             noise_seed,
             &on,
             deployment,
-        )?;
-        Ok(s.distance_m)
+        )
     }
 }
