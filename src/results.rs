@@ -67,7 +67,7 @@ pub fn evaluate_and_write(
         eval_seconds: seconds,
         ratio_vs_hand: ratio(policy.mean_distance_m, hand.mean_distance_m),
         ratio_vs_lqr: ratio(policy.mean_distance_m, lqr.mean_distance_m),
-        certificate: certify(config, &spec, hand.mean_distance_m)?,
+        certificate: certify(run_dir, config, &spec, hand.mean_distance_m)?,
         selection: read_selection(run_dir)?,
         controllers: Controllers { policy, hand, lqr },
     };
@@ -211,8 +211,10 @@ fn rollout_pictures(run_dir: &RunDir, config: &TrainConfig, seconds: f64) -> Str
 }
 
 /// The certificate of the run's policy (`[certificate]`), written into its file
-/// (`policy.safetensors`) beside its weights; `None` when switched off.
+/// (`policy.safetensors`) beside its weights and onto the last line of `metrics.jsonl`; `None`
+/// when switched off.
 fn certify(
+    run_dir: &RunDir,
     config: &TrainConfig,
     spec: &ControllerSpec,
     hand_gait_m: f64,
@@ -234,6 +236,7 @@ fn certify(
     let mut certified = (**policy).clone();
     certified.certificate = Some(c.clone());
     certified.save(path)?;
+    tt4_learner::metrics::certify_last(&run_dir.metrics(), &c)?;
     Ok(Some(c))
 }
 

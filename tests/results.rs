@@ -50,6 +50,11 @@ fn up_trains_checkpoints_and_reports() {
     let meta = &header["__metadata__"];
     let in_file: Value = serde_json::from_str(meta["certificate"].as_str().unwrap()).unwrap();
     assert_eq!(&in_file, cert);
+    // … and on the last line of metrics.jsonl, with how the low runs went.
+    let m = metrics(&run);
+    assert_eq!(&m[1]["certificate"], cert);
+    assert!(m[0].get("certificate").is_none(), "{}", m[0]);
+    assert!(cells.iter().all(|c| c["turned"].is_u64()), "{cert}");
     assert!(
         meta["profile"]
             .as_str()

@@ -39,6 +39,10 @@ pub struct MetricsLine {
     /// training is the same with validation on or off.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation: Option<tt4_shared::certificate::ValidationSummary>,
+    /// On the last line only: the certificate of the policy the run hands over, set by `up`
+    /// once it has measured it ([`certify_last`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certificate: Option<tt4_shared::certificate::Certificate>,
 }
 
 /// Reads every line of a metrics file; an unreadable line is an error naming file and line.
@@ -55,6 +59,23 @@ pub fn read(path: &Path) -> Result<Vec<MetricsLine>> {
             serde_json::from_str(l).with_context(|| format!("{}: line {}", path.display(), i + 1))
         })
         .collect()
+}
+
+/// Sets the certificate of the run's last line (the log rewritten atomically; every other line
+/// as it was). An empty log is left alone.
+pub fn certify_last(path: &Path, certificate: &tt4_shared::certificate::Certificate) -> Result<()> {
+    let mut lines = read(path)?;
+    let Some(last) = lines.last_mut() else {
+        return Ok(());
+    };
+    last.certificate = Some(certificate.clone());
+    let mut text = String::new();
+    for l in &lines {
+        text.push_str(&serde_json::to_string(l)?);
+        text.push('\n');
+    }
+    tt4_shared::run::write_atomic(path, text.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// The learner's handle on `metrics.jsonl`.

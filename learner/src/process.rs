@@ -343,6 +343,7 @@ pub fn run(
             rollouts_reassigned: reassigned,
             report,
             validation,
+            certificate: None,
         };
         // The line before the checkpoint: see `metrics` for why this order is crash-safe.
         let text = log.append(&line)?;
