@@ -104,7 +104,13 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            // The supervisor tells an unloadable checkpoint from a crash by the exit code.
+            use tt4_learner::process::{CheckpointUnloadable, EXIT_CHECKPOINT_UNLOADABLE};
+            if e.downcast_ref::<CheckpointUnloadable>().is_some() {
+                ExitCode::from(EXIT_CHECKPOINT_UNLOADABLE)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -269,6 +269,21 @@ fn resume_refuses_a_damaged_or_inconsistent_checkpoint_naming_the_file() {
         e.contains("state-000001.safetensors") && e.contains("SHA-256"),
         "{e}"
     );
+    // Damaged after `up` checked it: the learner itself says so by its exit code, which the
+    // supervisor reads to advise a restore instead of `--resume`.
+    let out = Command::new(common::EXE)
+        .args(["learner", "--resume", "--run-dir"])
+        .arg(&run)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let e = stderr_of(&out);
+    assert_eq!(
+        out.status.code(),
+        Some(tt4_learner::process::EXIT_CHECKPOINT_UNLOADABLE.into()),
+        "{e}"
+    );
+    assert!(e.contains("cannot resume") && e.contains("SHA-256"), "{e}");
 }
 
 #[test]

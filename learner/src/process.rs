@@ -45,6 +45,15 @@ fn sample_distance(x: &[f64], horizon: usize, period_s: f64) -> f64 {
         .sum()
 }
 
+/// The learner's exit code when its checkpoint would not load: resuming again would fail the same
+/// way, and the supervisor says so instead of advising `up --resume`.
+pub const EXIT_CHECKPOINT_UNLOADABLE: u8 = 3;
+
+/// The error behind [`EXIT_CHECKPOINT_UNLOADABLE`]: the checkpoint (its path) would not load.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: cannot resume", .0.display())]
+pub struct CheckpointUnloadable(pub std::path::PathBuf);
+
 /// Runs the learner of the run in `run_dir`; with `resume`, continues from its checkpoint. With
 /// `wait_for_workers`, sampling starts once that many workers (this host's and joined hosts')
 /// take part.
@@ -58,7 +67,7 @@ pub fn run(
     let config = &manifest.config;
     let mut mdgps = if resume && Mdgps::has_checkpoint(&run_dir.checkpoint()) {
         let m = Mdgps::load(&run_dir.checkpoint(), config)
-            .with_context(|| format!("{}: cannot resume", run_dir.checkpoint().display()))?;
+            .map_err(|e| e.context(CheckpointUnloadable(run_dir.checkpoint())))?;
         info!(iteration = m.iteration(), "resumed from checkpoint");
         m
     } else {

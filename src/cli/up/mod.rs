@@ -298,10 +298,9 @@ fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
                             .map(String::from)
                     })
                     .map_or(String::new(), |l| format!(": {}", &l["error: ".len()..]));
-                // The learner's own words when its checkpoint would not load (learner::process):
-                // resuming again would fail the same way.
-                let unloadable = format!("{}: cannot resume", run_dir.checkpoint().display());
-                if why.contains(&unloadable) {
+                // A checkpoint that would not load: resuming again would fail the same way.
+                let unloadable = i32::from(tt4_learner::process::EXIT_CHECKPOINT_UNLOADABLE);
+                if status.code() == Some(unloadable) {
                     bail!(
                         "the learner died ({}){why}; see {}; the checkpoint cannot be resumed \
                          from: restore it, or start a new run in another --run-dir",
