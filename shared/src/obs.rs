@@ -210,7 +210,7 @@ impl ObservationSpace {
     /// Writes the observation of the simulator's current state into `out` (length [`Self::dim`]).
     pub fn observe(&self, sim: &Simulator, out: &mut [f64]) {
         assert_eq!(out.len(), self.dim, "observation buffer of {}", self.name);
-        let frames = rod_frames(sim);
+        let frames = sensing_axes(sim);
         let g = [0.0, 0.0, -sim.config().sim.gravity_m_per_s2];
         let acc = sim.rod_accelerations();
         let specific = |r: usize, gravity: bool| -> [f64; 3] {
@@ -303,7 +303,7 @@ impl std::str::FromStr for ObservationSpace {
 
 /// The six rod-axis accelerometer readings (the `acc6` block, m/s²) of the simulator's state.
 pub fn acc6_readings(sim: &Simulator) -> [f64; RODS] {
-    let frames = rod_frames(sim);
+    let frames = sensing_axes(sim);
     let g = sim.config().sim.gravity_m_per_s2;
     let acc = sim.rod_accelerations();
     std::array::from_fn(|r| geometry::dot([acc[r][0], acc[r][1], acc[r][2] + g], frames[r].axis))
@@ -311,16 +311,16 @@ pub fn acc6_readings(sim: &Simulator) -> [f64; RODS] {
 
 /// The two sensing axes of a rod (unit vectors, world frame).
 #[derive(Clone, Copy, Debug)]
-pub struct RodFrame {
+pub struct SensingAxes {
     pub axis: [f64; 3],
     pub radial: [f64; 3],
 }
 
-/// Sensing axes of all rods.
-pub fn rod_frames(sim: &Simulator) -> [RodFrame; RODS] {
+/// The sensing axes of every rod.
+pub fn sensing_axes(sim: &Simulator) -> [SensingAxes; RODS] {
     let nodes = sim.nodes();
     let com = sim.com();
-    let mut frames = [RodFrame {
+    let mut frames = [SensingAxes {
         axis: [0.0; 3],
         radial: [0.0; 3],
     }; RODS];
@@ -329,7 +329,7 @@ pub fn rod_frames(sim: &Simulator) -> [RodFrame; RODS] {
         let centre = [0, 1, 2].map(|k| (nodes[a][k] + nodes[b][k]) / 2.0 - com[k]);
         let along = geometry::dot(centre, axis);
         let radial = geometry::normalize([0, 1, 2].map(|k| centre[k] - along * axis[k]));
-        *frame = RodFrame { axis, radial };
+        *frame = SensingAxes { axis, radial };
     }
     frames
 }
