@@ -145,17 +145,25 @@ fn range(field: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), ParamError> {
 impl RandomizationConfig {
     /// True when nothing is randomized: every draw is the nominal robot.
     pub fn is_off(&self) -> bool {
-        self.asymmetry == 0.0
-            && self.motor_spread == 0.0
-            && self.rod_mass == 0.0
-            && self.friction.is_none()
-            && self.stiffness == 0.0
-            && self.damping == 0.0
-            && self.sensor_noise_std == 0.0
-            && self.sensor_bias == 0.0
-            && self.encoder_noise_std_m == 0.0
-            && self.encoder_bias_m == 0.0
-            && self.latency_ms == [0.0, 0.0]
+        self.spreads_nothing() && self.friction.is_none() && self.latency_ms == [0.0, 0.0]
+    }
+
+    /// True when no field that draws per robot or per step has a width (the one list of them;
+    /// friction and latency, which may also be set to a fixed value, are the callers').
+    fn spreads_nothing(&self) -> bool {
+        [
+            self.asymmetry,
+            self.motor_spread,
+            self.rod_mass,
+            self.stiffness,
+            self.damping,
+            self.sensor_noise_std,
+            self.sensor_bias,
+            self.encoder_noise_std_m,
+            self.encoder_bias_m,
+        ]
+        .iter()
+        .all(|&v| v == 0.0)
             && self.jitter().is_none()
     }
 
@@ -172,18 +180,7 @@ impl RandomizationConfig {
     /// as a fixed latency or friction: one rollout per base says all there is to say.
     pub fn is_fixed(&self) -> bool {
         let fixed = |r: [f64; 2]| r[0] == r[1];
-        self.asymmetry == 0.0
-            && self.motor_spread == 0.0
-            && self.rod_mass == 0.0
-            && self.friction.is_none_or(fixed)
-            && self.stiffness == 0.0
-            && self.damping == 0.0
-            && self.sensor_noise_std == 0.0
-            && self.sensor_bias == 0.0
-            && self.encoder_noise_std_m == 0.0
-            && self.encoder_bias_m == 0.0
-            && fixed(self.latency_ms)
-            && self.jitter().is_none()
+        self.spreads_nothing() && self.friction.is_none_or(fixed) && fixed(self.latency_ms)
     }
 
     /// Checks every range; the error names the field (`randomization.…`) and the value.
