@@ -19,7 +19,9 @@
 //! the gateway must count them.
 
 use crate::auth::Auth;
-use crate::protocol::{self, DecodeError, Frame, GatewayFrame, Header, MAX_FRAME_LEN, SensorFrame};
+use crate::protocol::{
+    self, DecodeRejects, Frame, GatewayFrame, Header, MAX_FRAME_LEN, SensorFrame,
+};
 use std::io::{self, ErrorKind};
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
@@ -48,12 +50,9 @@ pub struct LinkStats {
     pub superseded: u64,
     /// Datagrams from any address other than the robot's.
     pub foreign: u64,
-    /// Too short or long, bad magic, unknown or unexpected type, reserved bits, non-finite floats.
-    pub malformed: u64,
-    pub bad_crc: u64,
-    pub wrong_version: u64,
-    /// A tag that does not verify under the key: made without it (or for another key).
-    pub unauthenticated: u64,
+    /// Refused by the decoder, or a gateway's frame type.
+    #[serde(flatten)]
+    pub decode: DecodeRejects,
     /// Authenticated, but answering another gateway session: sent before the robot heard this
     /// gateway (normal for the first frame or two), or a recording.
     pub wrong_session: u64,
@@ -72,14 +71,7 @@ pub struct LinkStats {
 impl LinkStats {
     /// Datagrams dropped for any reason.
     pub fn dropped(&self) -> u64 {
-        self.foreign
-            + self.malformed
-            + self.bad_crc
-            + self.wrong_version
-            + self.unauthenticated
-            + self.wrong_session
-            + self.replayed
-            + self.stale
+        self.foreign + self.decode.total() + self.wrong_session + self.replayed + self.stale
     }
 }
 
@@ -297,23 +289,11 @@ impl RobotLink {
         let frame = match protocol::decode(&self.recv_buf[..n], &self.auth) {
             Ok(Frame::Sensor(s)) => s,
             Ok(Frame::Gateway(_)) => {
-                self.stats.malformed += 1;
+                self.stats.decode.malformed += 1;
                 return None;
             }
-            Err(DecodeError::BadCrc) => {
-                self.stats.bad_crc += 1;
-                return None;
-            }
-            Err(DecodeError::WrongVersion(_)) => {
-                self.stats.wrong_version += 1;
-                return None;
-            }
-            Err(DecodeError::Unauthenticated) => {
-                self.stats.unauthenticated += 1;
-                return None;
-            }
-            Err(_) => {
-                self.stats.malformed += 1;
+            Err(e) => {
+                self.stats.decode.count(&e);
                 return None;
             }
         };

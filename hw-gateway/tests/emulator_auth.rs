@@ -91,7 +91,7 @@ fn an_unauthenticated_sender_can_neither_pair_with_nor_drive_the_robot() {
         attacker.received_nothing(),
         "the robot answered the attacker"
     );
-    assert_eq!(r.rejected.unauthenticated, sent, "{:?}", r.rejected);
+    assert_eq!(r.rejected.decode.unauthenticated, sent, "{:?}", r.rejected);
     // Paired once, with the gateway, and commanded only after it started.
     let paired: Vec<u64> = r
         .events
@@ -127,7 +127,13 @@ fn during_a_key_rotation_both_keys_are_accepted() {
     let g = run_gateway(config, hand(), 50).join().unwrap();
     let r = robot.finish();
     assert!(g.stats.commands > 30, "{:?} {:?}", g.stats, g.link);
-    assert_eq!((g.link.unauthenticated, r.rejected.unauthenticated), (0, 0));
+    assert_eq!(
+        (
+            g.link.decode.unauthenticated,
+            r.rejected.decode.unauthenticated
+        ),
+        (0, 0)
+    );
 }
 
 #[test]
@@ -149,5 +155,5 @@ fn the_keyless_loopback_mode_is_explicit_and_works_end_to_end() {
     // The keyless robot checks nothing, so it answered; the keyed gateway accepted none of it.
     assert!(r.sensor_frames_sent > 0, "{r:?}");
     assert_eq!(g.link.accepted, 0, "{:?}", g.link);
-    assert!(g.link.unauthenticated > 0, "{:?}", g.link);
+    assert!(g.link.decode.unauthenticated > 0, "{:?}", g.link);
 }

@@ -79,7 +79,7 @@ fn a_spoofed_high_sequence_frame_does_not_lock_the_robot_out() {
         commanded(&mut gw, &mut robot);
     }
     let link = gw.link_stats();
-    assert_eq!(link.unauthenticated, 2, "{link:?}");
+    assert_eq!(link.decode.unauthenticated, 2, "{link:?}");
     assert_eq!(
         (link.accepted, link.replayed, link.stale),
         (8, 0, 0),
@@ -145,7 +145,11 @@ fn a_robot_with_another_key_is_never_accepted() {
         assert_eq!(gw.cycle(&mut |_| {}), CycleKind::LinkLost);
     }
     let link = gw.link_stats();
-    assert_eq!((link.unauthenticated, link.accepted), (5, 0), "{link:?}");
+    assert_eq!(
+        (link.decode.unauthenticated, link.accepted),
+        (5, 0),
+        "{link:?}"
+    );
     // Nothing the gateway sent verifies under the wrong key either.
     let mut buf = [0u8; 512];
     let (n, _) = robot.socket.recv_from(&mut buf).unwrap();

@@ -237,10 +237,10 @@ fn ten_thousand_bad_datagrams_are_survived_never_accepted_and_all_counted() {
     assert_eq!(link.accepted, 1, "{link:?}");
     assert_eq!(link.dropped(), STORM as u64, "{link:?}");
     for (name, n) in [
-        ("malformed", link.malformed),
-        ("bad_crc", link.bad_crc),
-        ("wrong_version", link.wrong_version),
-        ("unauthenticated", link.unauthenticated),
+        ("malformed", link.decode.malformed),
+        ("bad_crc", link.decode.bad_crc),
+        ("wrong_version", link.decode.wrong_version),
+        ("unauthenticated", link.decode.unauthenticated),
         ("wrong_session", link.wrong_session),
         ("replayed", link.replayed),
         ("stale", link.stale),

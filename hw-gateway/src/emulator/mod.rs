@@ -33,9 +33,7 @@ pub use robot::{RobotFile, read_sensors};
 use crate::auth::Auth;
 use crate::faults::{DelayLine, FaultConfig};
 use crate::latency::{LatencyLog, LatencySummary};
-use crate::protocol::{
-    self, DecodeError, Frame, GatewayFrame, Header, MAX_FRAME_LEN, SensorFrame, status,
-};
+use crate::protocol::{self, Frame, GatewayFrame, Header, MAX_FRAME_LEN, SensorFrame, status};
 use crate::signal::StopSignal;
 use anyhow::{Context, Result};
 use pairing::{Pairing, Refusal};
@@ -286,7 +284,7 @@ impl Emulator {
     /// A datagram reached the robot's antenna: lose it, or deliver it after the latency.
     fn arrived(&mut self, bytes: &[u8], from: SocketAddr) {
         if bytes.len() > MAX_FRAME_LEN {
-            self.report.rejected.malformed += 1;
+            self.report.rejected.decode.malformed += 1;
         } else if self.lost() {
             self.report.gateway_frames_lost += 1;
         } else {
@@ -321,11 +319,8 @@ impl Emulator {
         let rejected = &mut self.report.rejected;
         let frame = match protocol::decode(bytes, &self.config.auth) {
             Ok(Frame::Gateway(g)) => g,
-            Ok(Frame::Sensor(_)) => return rejected.malformed += 1,
-            Err(DecodeError::BadCrc) => return rejected.bad_crc += 1,
-            Err(DecodeError::WrongVersion(_)) => return rejected.wrong_version += 1,
-            Err(DecodeError::Unauthenticated) => return rejected.unauthenticated += 1,
-            Err(_) => return rejected.malformed += 1,
+            Ok(Frame::Sensor(_)) => return rejected.decode.malformed += 1,
+            Err(e) => return rejected.decode.count(&e),
         };
         let header = frame.header();
         let h = (header.session, header.peer_session, header.seq);

@@ -49,11 +49,9 @@ pub enum LinkEventKind {
 /// Frames the robot rejected.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct RobotRejects {
-    pub malformed: u64,
-    pub bad_crc: u64,
-    pub wrong_version: u64,
-    /// The tag does not verify under the key.
-    pub unauthenticated: u64,
+    /// Refused by the decoder, or a robot's frame type.
+    #[serde(flatten)]
+    pub decode: crate::protocol::DecodeRejects,
     /// Authenticated, but not answering this robot session (a gateway still pairing, or a
     /// recording).
     pub wrong_session: u64,

@@ -162,6 +162,34 @@ pub fn new_session() -> u32 {
     }
 }
 
+/// Datagrams refused by [`decode`] or for being the other end's frame type, counted alike by
+/// the gateway's link and the robot.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct DecodeRejects {
+    /// Too short or long, bad magic, unknown or unexpected type, reserved bits, non-finite floats.
+    pub malformed: u64,
+    pub bad_crc: u64,
+    pub wrong_version: u64,
+    /// A tag that does not verify under the key: made without it (or for another key).
+    pub unauthenticated: u64,
+}
+
+impl DecodeRejects {
+    /// Counts one datagram that [`decode`] refused.
+    pub fn count(&mut self, e: &DecodeError) {
+        match e {
+            DecodeError::BadCrc => self.bad_crc += 1,
+            DecodeError::WrongVersion(_) => self.wrong_version += 1,
+            DecodeError::Unauthenticated => self.unauthenticated += 1,
+            _ => self.malformed += 1,
+        }
+    }
+
+    pub fn total(&self) -> u64 {
+        self.malformed + self.bad_crc + self.wrong_version + self.unauthenticated
+    }
+}
+
 /// Why a datagram is not a valid frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
