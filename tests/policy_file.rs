@@ -247,3 +247,20 @@ fn the_gateway_says_what_robot_the_policy_is_for_and_that_it_failed_its_certific
         "{e}"
     );
 }
+
+#[test]
+fn certify_refuses_an_action_noise_out_of_bounds_naming_the_flag_and_leaves_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let copy = edited(tmp.path(), "p.safetensors", |b| b);
+    let before = std::fs::read(&copy).unwrap();
+    let o = run(&[
+        "certify",
+        "--policy",
+        copy.to_str().unwrap(),
+        "--action-noise=-0.5",
+    ]);
+    let e = stderr(&o);
+    assert!(!o.status.success(), "{e}");
+    assert!(e.contains("--action-noise = -0.5"), "{e}");
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
+}

@@ -24,6 +24,11 @@ pub struct CertifyArgs {
     /// Runs of each robot from each base (`[certificate] runs_per_robot`).
     #[arg(long, default_value_t = CertificateConfig::default().runs_per_robot)]
     runs: usize,
+    /// The action noise the robots are driven with, in units of the policy's σ (`[certificate]
+    /// action_noise`): certify at the noise the gateway will run the policy with
+    /// (`gateway --action-noise`; both default to the gateway's default).
+    #[arg(long, default_value_t = CertificateConfig::default().action_noise)]
+    action_noise: f64,
     /// Seed the robots are drawn from (a run's seed: `up` certifies with its own).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -59,9 +64,17 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
     let settings = CertificateConfig {
         robots_per_cell: a.robots,
         runs_per_robot: a.runs,
+        action_noise: a.action_noise,
         ..CertificateConfig::default()
     };
-    settings.validate()?;
+    // The flags are the user's words for the settings.
+    settings.validate().map_err(|e| match e.field.as_str() {
+        "certificate.action_noise" => tt4_shared::params::ParamError {
+            field: "--action-noise".into(),
+            ..e
+        },
+        _ => e,
+    })?;
     if settings.robots_per_cell == 0 {
         anyhow::bail!("--robots = 0: a certificate needs at least one robot per cell");
     }
@@ -121,6 +134,7 @@ fn real_path(
         robots_per_cell: a.real_robots,
         bases: &a.real_bases,
         seconds: settings.seconds,
+        action_noise: settings.action_noise,
         pairs: a.pairs,
         work: &a.out,
     }

@@ -43,6 +43,8 @@ pub struct RealPath<'a> {
     pub robots_per_cell: usize,
     pub bases: &'a [usize],
     pub seconds: f64,
+    /// The gateway's `--action-noise` (units of the policy's σ), the in-process runs' own.
+    pub action_noise: f64,
     pub pairs: usize,
     pub work: &'a Path,
 }
@@ -162,6 +164,7 @@ impl RealPath<'_> {
         }
         let cycles = ((self.seconds / self.sim.sim.control_period_s).round() as u64).to_string();
         let emulator_seconds = (self.seconds + 3.0).to_string();
+        let action_noise = self.action_noise.to_string();
         let mut runs = Vec::new();
         for &base in self.bases {
             let b = base.to_string();
@@ -186,6 +189,8 @@ impl RealPath<'_> {
                 &cycles,
                 "--noise-seed",
                 &noise,
+                "--action-noise",
+                &action_noise,
             ];
             let report = self
                 .pair(key, &robot_toml, &emulator, &gateway, link_ms)
