@@ -174,29 +174,26 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
                     if local.contains_key(m) {
                         continue;
                     }
-                    let deadline = Instant::now() + INPUT_TIMEOUT;
-                    loop {
-                        if let Some(c) =
+                    let what = || {
+                        format!(
+                            "controller of condition {m}, iteration {} never arrived",
+                            cmd.iteration
+                        )
+                    };
+                    let law = until_input(&node, what, || {
+                        let Some(c) =
                             controllers.receive_latest_timeout(*m, Duration::from_millis(200))?
-                            && c.header().iteration == cmd.iteration
-                        {
-                            let h = c.header();
-                            let law = LinearGaussian::from_flat(
-                                h.horizon as usize,
-                                h.dim_x as usize,
-                                h.dim_u as usize,
-                                c.flat(),
-                            )?;
-                            local.insert(*m, law);
-                            break;
+                        else {
+                            return Ok(None);
+                        };
+                        let h = c.header();
+                        if h.iteration != cmd.iteration {
+                            return Ok(None);
                         }
-                        if Instant::now() > deadline || termination_requested(&node) {
-                            bail!(
-                                "controller of condition {m}, iteration {} never arrived",
-                                cmd.iteration
-                            );
-                        }
-                    }
+                        let (t, dx, du) = (h.horizon as usize, h.dim_x as usize, h.dim_u as usize);
+                        Ok(Some(LinearGaussian::from_flat(t, dx, du, c.flat())?))
+                    })?;
+                    local.insert(*m, law);
                 }
             }
         }
@@ -263,17 +260,34 @@ fn await_policy(
     if *held == Some(version) {
         return Ok(());
     }
+    let what = || format!("policy version {version} never arrived");
+    until_input(node, what, || {
+        match policies.receive_latest_timeout(Duration::from_millis(200))? {
+            Some(p) if p.version() == version => {
+                policy.load_flat(p.params())?;
+                Ok(Some(()))
+            }
+            _ => Ok(None),
+        }
+    })?;
+    *held = Some(version);
+    Ok(())
+}
+
+/// Polls `receive` (each call waits a little) until it yields, failing with `what` after
+/// [`INPUT_TIMEOUT`] or on a termination request: the wait for an iteration's inputs.
+fn until_input<T>(
+    node: &IpcNode,
+    what: impl Fn() -> String,
+    mut receive: impl FnMut() -> Result<Option<T>>,
+) -> Result<T> {
     let deadline = Instant::now() + INPUT_TIMEOUT;
     loop {
-        if let Some(p) = policies.receive_latest_timeout(Duration::from_millis(200))?
-            && p.version() == version
-        {
-            policy.load_flat(p.params())?;
-            *held = Some(p.version());
-            return Ok(());
+        if let Some(got) = receive()? {
+            return Ok(got);
         }
         if Instant::now() > deadline || termination_requested(node) {
-            bail!("policy version {version} never arrived");
+            bail!(what());
         }
     }
 }
