@@ -1,4 +1,7 @@
-//! The worker process loop.
+//! The worker process: a `Worker` whose loop (`serve`) waits on the command channel and acts on
+//! each new command in named steps — `sample` (its `assignment`, the iteration's inputs from
+//! `await_policy` and `await_local_controllers`, then `roll`) or `validate` —, and between
+//! commands makes one owed validation run at a time.
 //!
 //! Lifetimes: the node owns every port; ports live for the process; a loan borrows the trajectory
 //! publisher until `send()` consumes it. The worker never busy-polls: it blocks in an
@@ -10,7 +13,9 @@ use anyhow::{Context, Result, bail};
 use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
+use tt4_shared::config::TrainConfig;
 use tt4_shared::ipc::IpcNode;
+use tt4_shared::ipc::RunDomain;
 use tt4_shared::ipc::{
     Command, CommandKind, CommandSubscriber, ControllerSubscriber, EventWaiter, PolicySubscriber,
     SamplingMode, StatusPublisher, TrajectoryHeader, TrajectoryPublisher, ValidationRunPublisher,
@@ -18,7 +23,7 @@ use tt4_shared::ipc::{
 };
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::mlp::MlpPolicy;
-use tt4_shared::run::RunDir;
+use tt4_shared::run::{RunDir, RunManifest};
 use tt4_shared::sampling::{Sampler, SamplingPlan};
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
 use tt4_shared::supervision::supervisor_gone;
@@ -32,7 +37,6 @@ const INPUT_TIMEOUT: Duration = Duration::from_secs(60);
 /// process receives SIGTERM/SIGINT.
 pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     let manifest = run_dir.read_manifest().map_err(anyhow::Error::msg)?;
-    let config = &manifest.config;
     if !manifest.local_workers().contains(worker_id) {
         bail!(
             "worker id {worker_id} out of range: this host's workers are {}..{}",
@@ -47,231 +51,325 @@ pub fn run(run_dir: &RunDir, worker_id: usize) -> Result<()> {
     if termination_requested(&node) {
         return Ok(());
     }
-    let commands = CommandSubscriber::new(&node, &domain)?;
-    let policies = PolicySubscriber::new(&node, &domain)?;
-    let controllers = ControllerSubscriber::new(&node, &domain)?;
-    let mut sampler = Sampler::new(config)?;
-    let dim_o = sampler.observation_space().dim();
-    let trajectories = TrajectoryPublisher::new(&node, &domain, config.horizon, dim_o)?;
-    let status = StatusPublisher::new(&node, &domain)?;
-    let validation_runs = ValidationRunPublisher::new(&node, &domain)?;
-    let mut validation = Validation::new(config, worker_id)?;
-    let waiter = EventWaiter::new(&domain)?;
-    let mut policy = MlpPolicy::new(
-        config.obs_space.clone(),
-        dim_o,
-        &config.hidden,
-        ACTION_DIM,
-        0,
-    );
-    let mut policy_version = None;
-    let mut heartbeat = WorkerStatus {
-        worker_id: worker_id as u32,
-        state: WorkerState::Idle as u32,
-        ..Default::default()
-    };
-    let mut last_seq = 0;
-    let mut local: HashMap<usize, LinearGaussian> = HashMap::new();
-    let mut local_iteration: Option<u32> = None;
-    // What this worker already delivered in the current iteration: a command that deals a
-    // round again (a joined host left) need not have it rolled twice.
-    let mut rolled: HashSet<(usize, usize)> = HashSet::new();
+    let mut worker = Worker::open(&manifest, &node, &domain, worker_id)?;
     info!(worker_id, pid = std::process::id(), "worker up");
-    loop {
-        status.send(&heartbeat)?;
-        // Owed validation runs go one at a time between looks at the command channel.
-        let timeout = if validation.is_busy() {
-            Duration::ZERO
-        } else {
-            HEARTBEAT
-        };
-        match waiter.wait(&[&commands], timeout)? {
-            Wake::Stop => break,
-            Wake::TimedOut | Wake::Events(_) => {}
-        }
-        if supervisor_gone() {
-            warn!(worker_id, "the supervisor is gone: stopping");
-            break;
-        }
-        let mut latest: Option<Command> = None;
-        while let Some(c) = commands.receive()? {
-            latest = Some(c);
-        }
-        let Some(cmd) = latest.filter(|c| c.seq != last_seq) else {
-            validation.run_one(&validation_runs)?;
-            continue;
-        };
-        last_seq = cmd.seq;
-        match cmd.kind() {
-            Some(CommandKind::Shutdown) => break,
-            Some(CommandKind::StartIteration) => {}
-            Some(CommandKind::Validate) => {
-                if let Some((version, roster)) = cmd.validation()
-                    && roster.contains(worker_id)
-                {
-                    await_policy(&node, &policies, &mut policy, &mut policy_version, version)?;
-                    validation.owe(version, &policy, roster, true);
+    worker.serve()?;
+    worker.heartbeat.state = WorkerState::Stopping as u32;
+    let _ = worker.status.send(&worker.heartbeat);
+    info!(worker_id, "worker down");
+    Ok(())
+}
+
+/// What ended a step of the worker's loop.
+enum Flow {
+    Continue,
+    Stop,
+}
+
+/// A command's share of work for this worker: the conditions it assigns, and the (condition,
+/// sample) items of this worker among them.
+struct Assignment {
+    assigned: Vec<usize>,
+    items: Vec<(usize, usize)>,
+}
+
+/// One worker: its ports, its sampler, and what it holds of the run's current iteration.
+struct Worker<'a> {
+    id: usize,
+    run_id: u64,
+    config: &'a TrainConfig,
+    node: &'a IpcNode,
+    commands: CommandSubscriber,
+    policies: PolicySubscriber,
+    controllers: ControllerSubscriber,
+    trajectories: TrajectoryPublisher,
+    status: StatusPublisher,
+    validation_runs: ValidationRunPublisher,
+    waiter: EventWaiter,
+    sampler: Sampler,
+    dim_o: usize,
+    validation: Validation,
+    /// The global policy and the version it holds (none before the first).
+    policy: MlpPolicy,
+    policy_version: Option<u64>,
+    heartbeat: WorkerStatus,
+    /// The sequence number of the last command acted on.
+    last_seq: u64,
+    /// The local controllers of `local_iteration`, by condition.
+    local: HashMap<usize, LinearGaussian>,
+    local_iteration: Option<u32>,
+    /// What this worker already delivered in the current iteration: a command that deals a
+    /// round again (a joined host left) need not have it rolled twice.
+    rolled: HashSet<(usize, usize)>,
+}
+
+impl<'a> Worker<'a> {
+    /// Opens every port of worker `id` on `node`.
+    fn open(
+        manifest: &'a RunManifest,
+        node: &'a IpcNode,
+        domain: &RunDomain,
+        id: usize,
+    ) -> Result<Self> {
+        let config = &manifest.config;
+        let sampler = Sampler::new(config)?;
+        let dim_o = sampler.observation_space().dim();
+        Ok(Self {
+            id,
+            run_id: manifest.run_id,
+            config,
+            node,
+            commands: CommandSubscriber::new(node, domain)?,
+            policies: PolicySubscriber::new(node, domain)?,
+            controllers: ControllerSubscriber::new(node, domain)?,
+            trajectories: TrajectoryPublisher::new(node, domain, config.horizon, dim_o)?,
+            status: StatusPublisher::new(node, domain)?,
+            validation_runs: ValidationRunPublisher::new(node, domain)?,
+            waiter: EventWaiter::new(domain)?,
+            sampler,
+            dim_o,
+            validation: Validation::new(config, id)?,
+            policy: MlpPolicy::new(
+                config.obs_space.clone(),
+                dim_o,
+                &config.hidden,
+                ACTION_DIM,
+                0,
+            ),
+            policy_version: None,
+            heartbeat: WorkerStatus {
+                worker_id: id as u32,
+                state: WorkerState::Idle as u32,
+                ..Default::default()
+            },
+            last_seq: 0,
+            local: HashMap::new(),
+            local_iteration: None,
+            rolled: HashSet::new(),
+        })
+    }
+
+    /// The loop: a heartbeat, a look at the command channel, then the command's work — or, with
+    /// no new command, one owed validation run.
+    fn serve(&mut self) -> Result<()> {
+        loop {
+            self.status.send(&self.heartbeat)?;
+            // Owed validation runs go one at a time between looks at the command channel.
+            let timeout = if self.validation.is_busy() {
+                Duration::ZERO
+            } else {
+                HEARTBEAT
+            };
+            match self.waiter.wait(&[&self.commands], timeout)? {
+                Wake::Stop => return Ok(()),
+                Wake::TimedOut | Wake::Events(_) => {}
+            }
+            if supervisor_gone() {
+                warn!(worker_id = self.id, "the supervisor is gone: stopping");
+                return Ok(());
+            }
+            let mut latest: Option<Command> = None;
+            while let Some(c) = self.commands.receive()? {
+                latest = Some(c);
+            }
+            let Some(cmd) = latest.filter(|c| c.seq != self.last_seq) else {
+                self.validation.run_one(&self.validation_runs)?;
+                continue;
+            };
+            self.last_seq = cmd.seq;
+            let flow = match cmd.kind() {
+                Some(CommandKind::Shutdown) => Flow::Stop,
+                Some(CommandKind::StartIteration) => self.sample(&cmd)?,
+                Some(CommandKind::Validate) => self.validate(&cmd)?,
+                None => {
+                    warn!(kind = cmd.kind, "unknown command kind ignored");
+                    Flow::Continue
                 }
-                continue;
-            }
-            None => {
-                warn!(kind = cmd.kind, "unknown command kind ignored");
-                continue;
+            };
+            if let Flow::Stop = flow {
+                return Ok(());
             }
         }
+    }
+
+    /// A `Validate` command: owe the runs of the named policy that fall to this worker.
+    fn validate(&mut self, cmd: &Command) -> Result<Flow> {
+        if let Some((version, roster)) = cmd.validation()
+            && roster.contains(self.id)
+        {
+            self.await_policy(version)?;
+            self.validation.owe(version, &self.policy, roster, true);
+        }
+        Ok(Flow::Continue)
+    }
+
+    /// A `StartIteration` command: this worker's samples of it, then the validation it asks for.
+    fn sample(&mut self, cmd: &Command) -> Result<Flow> {
         let mode = cmd.sampling_mode().context("unknown sampling mode")?;
-        // A replacement round assigns only the conditions that still lack valid rollouts; the
-        // samples of each are split over the command's roster (this host's workers and those
-        // of joined hosts).
-        let first = cmd.first_sample as usize;
-        let roster = cmd.roster();
-        let assigned: Vec<usize> = cmd.conditions_for(worker_id).collect();
-        let items: Vec<(usize, usize)> = roster
-            .items_in(
-                worker_id,
-                config.conditions.len(),
-                first..first + cmd.samples_per_condition as usize,
-            )
-            .into_iter()
-            .filter(|(m, _)| assigned.contains(m))
-            .collect();
-        if let Some(m) = assigned.iter().find(|&&m| {
-            !roster
-                .owners(m, config.conditions.len())
-                .contains(&worker_id)
-        }) {
-            bail!(
-                "command {} assigns condition {m} to worker {worker_id}, which does not own it",
-                cmd.seq
-            );
-        }
-        // The iteration's inputs: the global policy of the named version, or local controllers
-        // (published once per iteration: a replacement round of the same iteration reuses them).
-        if local_iteration != Some(cmd.iteration) {
-            local.clear();
-            rolled.clear();
-            local_iteration = Some(cmd.iteration);
+        let Assignment { assigned, items } = self.assignment(cmd)?;
+        if self.local_iteration != Some(cmd.iteration) {
+            self.local.clear();
+            self.rolled.clear();
+            self.local_iteration = Some(cmd.iteration);
         }
         let plan = SamplingPlan {
             iteration: cmd.iteration as usize,
             on_policy: mode == SamplingMode::OnPolicy,
             policy_version: cmd.policy_version,
-            noise_scale: config.policy_noise_scale,
+            noise_scale: self.config.policy_noise_scale,
         };
+        // The iteration's inputs: the global policy of the named version, or local controllers
+        // (published once per iteration: a replacement round of the same iteration reuses them).
         if plan.needs_policy() {
-            await_policy(
-                &node,
-                &policies,
-                &mut policy,
-                &mut policy_version,
-                cmd.policy_version,
-            )?;
+            self.await_policy(cmd.policy_version)?;
         }
-        match mode {
-            SamplingMode::OnPolicy => {}
-            SamplingMode::LocalController => {
-                for (m, _) in &items {
-                    if local.contains_key(m) {
-                        continue;
-                    }
-                    let what = || {
-                        format!(
-                            "controller of condition {m}, iteration {} never arrived",
-                            cmd.iteration
-                        )
-                    };
-                    let law = until_input(&node, what, || {
-                        let Some(c) =
-                            controllers.receive_latest_timeout(*m, Duration::from_millis(200))?
-                        else {
-                            return Ok(None);
-                        };
-                        let h = c.header();
-                        if h.iteration != cmd.iteration {
-                            return Ok(None);
-                        }
-                        let (t, dx, du) = (h.horizon as usize, h.dim_x as usize, h.dim_u as usize);
-                        Ok(Some(LinearGaussian::from_flat(t, dx, du, c.flat())?))
-                    })?;
-                    local.insert(*m, law);
-                }
-            }
+        if mode == SamplingMode::LocalController {
+            self.await_local_controllers(cmd.iteration, &items)?;
         }
-        sampler.prepare(&plan, &policy, &assigned)?;
-        heartbeat.iteration = cmd.iteration;
-        heartbeat.rollouts_done = 0;
-        heartbeat.state = WorkerState::Sampling as u32;
-        for &(m, s) in &items {
-            if !rolled.insert((m, s)) {
-                continue;
-            }
-            if termination_requested(&node) || supervisor_gone() {
-                info!(worker_id, "stopping on signal or the supervisor's death");
-                return Ok(());
-            }
-            let mut controller = sampler.controller(&plan, m, &policy, local.get(&m))?;
-            let header = TrajectoryHeader {
-                run_id: manifest.run_id,
-                policy_version: cmd.policy_version,
-                iteration: cmd.iteration,
-                condition: m as u32,
-                sample: s as u32,
-                worker_id: worker_id as u32,
-                horizon: config.horizon as u32,
-                dim_x: STATE_DIM as u32,
-                dim_u: ACTION_DIM as u32,
-                dim_o: dim_o as u32,
-                ..Default::default()
-            };
-            let mut loan = trajectories.loan(header)?;
-            let summary = sampler.roll(&plan, m, s, controller.as_mut(), loan.buffers());
-            loan.set_validity(summary.invalid);
-            loan.send()?;
-            heartbeat.rollouts_done += 1;
-            status.send(&heartbeat)?;
+        self.sampler.prepare(&plan, &self.policy, &assigned)?;
+        if let Flow::Stop = self.roll(cmd, &plan, &items)? {
+            return Ok(Flow::Stop);
         }
-        heartbeat.state = WorkerState::Idle as u32;
         // The policy this iteration sampled, validated once the rollouts are delivered.
         if let Some((version, roster)) = cmd.validation() {
-            if policy_version == Some(version) {
-                validation.owe(version, &policy, roster, false);
+            if self.policy_version == Some(version) {
+                self.validation.owe(version, &self.policy, roster, false);
             } else {
                 warn!(
-                    worker_id,
+                    worker_id = self.id,
                     version, "asked to validate a policy it does not hold"
                 );
             }
         }
+        Ok(Flow::Continue)
     }
-    heartbeat.state = WorkerState::Stopping as u32;
-    let _ = status.send(&heartbeat);
-    info!(worker_id, "worker down");
-    Ok(())
-}
 
-/// Takes policy `version` from the policy channel into `policy` unless it holds it already.
-fn await_policy(
-    node: &IpcNode,
-    policies: &PolicySubscriber,
-    policy: &mut MlpPolicy,
-    held: &mut Option<u64>,
-    version: u64,
-) -> Result<()> {
-    if *held == Some(version) {
-        return Ok(());
-    }
-    let what = || format!("policy version {version} never arrived");
-    until_input(node, what, || {
-        match policies.receive_latest_timeout(Duration::from_millis(200))? {
-            Some(p) if p.version() == version => {
-                policy.load_flat(p.params())?;
-                Ok(Some(()))
-            }
-            _ => Ok(None),
+    /// The conditions `cmd` assigns this worker and its (condition, sample) items. A
+    /// replacement round assigns only the conditions that still lack valid rollouts; the
+    /// samples of each are split over the command's roster (this host's workers and those of
+    /// joined hosts).
+    fn assignment(&self, cmd: &Command) -> Result<Assignment> {
+        let conditions = self.config.conditions.len();
+        let first = cmd.first_sample as usize;
+        let roster = cmd.roster();
+        let assigned: Vec<usize> = cmd.conditions_for(self.id).collect();
+        let items: Vec<(usize, usize)> = roster
+            .items_in(
+                self.id,
+                conditions,
+                first..first + cmd.samples_per_condition as usize,
+            )
+            .into_iter()
+            .filter(|(m, _)| assigned.contains(m))
+            .collect();
+        if let Some(m) = assigned
+            .iter()
+            .find(|&&m| !roster.owners(m, conditions).contains(&self.id))
+        {
+            bail!(
+                "command {} assigns condition {m} to worker {}, which does not own it",
+                cmd.seq,
+                self.id
+            );
         }
-    })?;
-    *held = Some(version);
-    Ok(())
+        Ok(Assignment { assigned, items })
+    }
+
+    /// Rolls every item not yet delivered this iteration straight into shared memory.
+    fn roll(
+        &mut self,
+        cmd: &Command,
+        plan: &SamplingPlan,
+        items: &[(usize, usize)],
+    ) -> Result<Flow> {
+        self.heartbeat.iteration = cmd.iteration;
+        self.heartbeat.rollouts_done = 0;
+        self.heartbeat.state = WorkerState::Sampling as u32;
+        for &(m, s) in items {
+            if !self.rolled.insert((m, s)) {
+                continue;
+            }
+            if termination_requested(self.node) || supervisor_gone() {
+                info!(
+                    worker_id = self.id,
+                    "stopping on signal or the supervisor's death"
+                );
+                return Ok(Flow::Stop);
+            }
+            let mut controller =
+                self.sampler
+                    .controller(plan, m, &self.policy, self.local.get(&m))?;
+            let header = TrajectoryHeader {
+                run_id: self.run_id,
+                policy_version: cmd.policy_version,
+                iteration: cmd.iteration,
+                condition: m as u32,
+                sample: s as u32,
+                worker_id: self.id as u32,
+                horizon: self.config.horizon as u32,
+                dim_x: STATE_DIM as u32,
+                dim_u: ACTION_DIM as u32,
+                dim_o: self.dim_o as u32,
+                ..Default::default()
+            };
+            let mut loan = self.trajectories.loan(header)?;
+            let summary = self
+                .sampler
+                .roll(plan, m, s, controller.as_mut(), loan.buffers());
+            loan.set_validity(summary.invalid);
+            loan.send()?;
+            self.heartbeat.rollouts_done += 1;
+            self.status.send(&self.heartbeat)?;
+        }
+        self.heartbeat.state = WorkerState::Idle as u32;
+        Ok(Flow::Continue)
+    }
+
+    /// Takes the local controllers of `iteration` for the conditions of `items` it lacks.
+    fn await_local_controllers(&mut self, iteration: u32, items: &[(usize, usize)]) -> Result<()> {
+        for &(m, _) in items {
+            if self.local.contains_key(&m) {
+                continue;
+            }
+            let controllers = &self.controllers;
+            let what =
+                || format!("controller of condition {m}, iteration {iteration} never arrived");
+            let law = until_input(self.node, what, || {
+                let Some(c) = controllers.receive_latest_timeout(m, Duration::from_millis(200))?
+                else {
+                    return Ok(None);
+                };
+                let h = c.header();
+                if h.iteration != iteration {
+                    return Ok(None);
+                }
+                let (t, dx, du) = (h.horizon as usize, h.dim_x as usize, h.dim_u as usize);
+                Ok(Some(LinearGaussian::from_flat(t, dx, du, c.flat())?))
+            })?;
+            self.local.insert(m, law);
+        }
+        Ok(())
+    }
+
+    /// Takes policy `version` from the policy channel unless it holds it already.
+    fn await_policy(&mut self, version: u64) -> Result<()> {
+        if self.policy_version == Some(version) {
+            return Ok(());
+        }
+        let (policies, policy) = (&self.policies, &mut self.policy);
+        let what = || format!("policy version {version} never arrived");
+        until_input(self.node, what, || {
+            match policies.receive_latest_timeout(Duration::from_millis(200))? {
+                Some(p) if p.version() == version => {
+                    policy.load_flat(p.params())?;
+                    Ok(Some(()))
+                }
+                _ => Ok(None),
+            }
+        })?;
+        self.policy_version = Some(version);
+        Ok(())
+    }
 }
 
 /// Polls `receive` (each call waits a little) until it yields, failing with `what` after
