@@ -62,28 +62,10 @@ impl TrainingCost {
         let l = step.expand_at(0, x, u, d)
             + self.add_yaw(x0, x, d)
             + self.add_speed_limit(step.heading, x, d);
-        if self.lateral_weight == 0.0 {
-            return l;
-        }
-        // v_s = v_com · ŝ is linear in x: e_k = ŝ_k / 12 on every node's velocity component k.
+        // v_s = v_com · ŝ, ŝ = ẑ × h.
         let h = step.heading;
         let side = [-h[1], h[0], 0.0];
-        let v = StepCost::com_velocity(x);
-        let vs = v[0] * side[0] + v[1] * side[1];
-        let e = side.map(|c| c / NODES as f64);
-        let w = self.lateral_weight;
-        for i in 0..NODES {
-            for k in 0..2 {
-                let a = VEL_OFFSET + 3 * i + k;
-                d.lx[a] += 2.0 * w * vs * e[k];
-                for j in 0..NODES {
-                    for m in 0..2 {
-                        d.lxx[(a, VEL_OFFSET + 3 * j + m)] += 2.0 * w * e[k] * e[m];
-                    }
-                }
-            }
-        }
-        l + w * vs * vs
+        l + add_squared_velocity(self.lateral_weight, side, 0.0, false, x, d)
     }
 }
 
@@ -131,29 +113,42 @@ impl TrainingCost {
     /// the CoM velocity along `heading`. v_h is linear in x, so where the limit is exceeded the
     /// term is exactly quadratic; below it the term and its derivatives are zero.
     fn add_speed_limit(&self, heading: [f64; 3], x: &[f64], d: &mut PointDerivatives) -> f64 {
-        if self.speed_limit_m_s == 0.0 || self.speed_limit_weight == 0.0 {
+        if self.speed_limit_m_s == 0.0 {
             return 0.0;
         }
-        let v = StepCost::com_velocity(x);
-        let excess = dot(v, heading) - self.speed_limit_m_s;
-        if excess <= 0.0 {
-            return 0.0;
-        }
-        let w = self.speed_limit_weight;
-        let e = heading.map(|c| c / NODES as f64);
-        for i in 0..NODES {
-            for k in 0..3 {
-                let a = VEL_OFFSET + 3 * i + k;
-                d.lx[a] += 2.0 * w * excess * e[k];
-                for j in 0..NODES {
-                    for m in 0..3 {
-                        d.lxx[(a, VEL_OFFSET + 3 * j + m)] += 2.0 * w * e[k] * e[m];
-                    }
+        let (w, limit) = (self.speed_limit_weight, self.speed_limit_m_s);
+        add_squared_velocity(w, heading, limit, true, x, d)
+    }
+}
+
+/// Adds w·r² to `d` and returns it, r = v_com · `dir` − `offset`: linear in x (each node's
+/// velocity weighs `dir`/12), so the term is exactly quadratic; `one_sided`: zero, with its
+/// derivatives, where r ≤ 0.
+fn add_squared_velocity(
+    w: f64,
+    dir: [f64; 3],
+    offset: f64,
+    one_sided: bool,
+    x: &[f64],
+    d: &mut PointDerivatives,
+) -> f64 {
+    let r = dot(StepCost::com_velocity(x), dir) - offset;
+    if w == 0.0 || (one_sided && r <= 0.0) {
+        return 0.0;
+    }
+    let e = dir.map(|c| c / NODES as f64);
+    for i in 0..NODES {
+        for k in 0..3 {
+            let a = VEL_OFFSET + 3 * i + k;
+            d.lx[a] += 2.0 * w * r * e[k];
+            for j in 0..NODES {
+                for m in 0..3 {
+                    d.lxx[(a, VEL_OFFSET + 3 * j + m)] += 2.0 * w * e[k] * e[m];
                 }
             }
         }
-        w * excess * excess
     }
+    w * r * r
 }
 
 impl LocalCost for TrainingCost {
