@@ -34,7 +34,7 @@ fn with_overrides(base: TrainConfig, sets: &[String]) -> Result<TrainConfig> {
 /// `--trace DIR`: the saved learner's policy for 60 s from each belt base, CoM every 5 s.
 fn trace(dir: &std::path::Path, config: &TrainConfig) -> Result<()> {
     use tt4_shared::controller::policy::PolicyController;
-    use tt4_shared::rollout::{RolloutOptions, run};
+    use tt4_shared::rollout::{Rollout, RolloutOptions};
     let learner = tt4_learner::mdgps::Mdgps::load(dir, config)?;
     let obs = config.observation_space()?;
     let cost = tt4_shared::sampling::step_cost(config);
@@ -48,7 +48,7 @@ fn trace(dir: &std::path::Path, config: &TrainConfig) -> Result<()> {
                 steps: 50,
                 obs_noise_std: 0.0,
             };
-            let r = run(&mut sim, &mut c, &obs, &cost, opts, &mut rng, None);
+            let r = Rollout::new(&obs, &cost, opts).run(&mut sim, &mut c, &mut rng);
             line += &format!(
                 " ({:.1},{:.1})f{}",
                 r.final_com[0],

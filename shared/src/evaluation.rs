@@ -10,7 +10,7 @@ use crate::mlp::MlpPolicy;
 use crate::obs::ObservationSpace;
 use crate::params::{ParamError, SimConfig};
 use crate::randomization::Perturbation;
-use crate::rollout::{self, RolloutOptions, RolloutSummary};
+use crate::rollout::{Rollout, RolloutOptions, RolloutSummary};
 use crate::seed::rollout_rng;
 use crate::sim::Simulator;
 use crate::sim::start::HEADING;
@@ -52,16 +52,10 @@ pub fn from_base(
         steps,
         obs_noise_std: 0.0,
     };
-    Ok(rollout::run_observed(
-        &mut sim,
-        controller,
-        obs,
-        &heading_cost(config),
-        opts,
-        &mut rng,
-        None,
-        observe,
-    ))
+    let cost = heading_cost(config);
+    Ok(Rollout::new(obs, &cost, opts)
+        .observed(observe)
+        .run(&mut sim, controller, &mut rng))
 }
 
 /// How a policy runs on a robot, as the gateway runs it: with `action_noise` 0 it acts with its
@@ -121,16 +115,10 @@ pub fn controller_on_robot(
         steps,
         obs_noise_std: 0.0,
     };
-    Ok(rollout::run_perturbed(
-        &mut sim,
-        controller,
-        obs,
-        &heading_cost(config),
-        opts,
-        &mut rng,
-        perturbation,
-        None,
-    ))
+    let cost = heading_cost(config);
+    Ok(Rollout::new(obs, &cost, opts)
+        .on_robot(perturbation)
+        .run(&mut sim, controller, &mut rng))
 }
 
 /// The hand-engineered gait's mean distance (m) over `seconds` from each belt base, in the

@@ -5,7 +5,7 @@
 //! Convention: row t holds x_t (the state before step t), o_t, the applied action u_t (the targets
 //! after clamping to the rest-length window) and cost_t = l(x_t, u_t).
 //!
-//! Randomized rollouts ([`run_perturbed`], [`sample_into_randomized`]) run a robot made by a
+//! Randomized rollouts ([`Rollout::on_robot`], [`sample_into_randomized`]) run a robot made by a
 //! [`Perturbation`] and corrupt o_t with its [`SensorModel`] (bias, then noise from the
 //! perturbation's own stream, then the `obs_noise_std` noise of the rollout stream as always);
 //! with control delay the command u_t acts d after t. With randomization off they are the plain
@@ -91,140 +91,141 @@ pub struct RolloutOptions {
     pub obs_noise_std: f64,
 }
 
-/// Runs `controller` on `sim` for `opts.steps` control steps.
-pub fn run(
-    sim: &mut Simulator,
-    controller: &mut dyn Controller,
-    obs: &ObservationSpace,
-    cost: &StepCost,
+/// One rollout's setting: what the controller sees (`obs`, through a robot's sensor model when
+/// [`Rollout::on_robot`]), how it is scored, how long, where it records
+/// ([`Rollout::recording`]) and who watches ([`Rollout::observed`]). [`Rollout::run`] runs it:
+/// the one way every sampler, evaluation, study and picture runs a controller.
+pub struct Rollout<'a> {
+    obs: &'a ObservationSpace,
+    cost: &'a StepCost,
     opts: RolloutOptions,
-    rng: &mut impl Rng,
-    out: Option<TrajectoryBuffers<'_>>,
-) -> RolloutSummary {
-    run_observed(sim, controller, obs, cost, opts, rng, out, &mut |_, _| {})
+    sensors: Option<SensorModel>,
+    out: Option<TrajectoryBuffers<'a>>,
+    observe: Option<&'a mut Observer<'a>>,
 }
 
-/// [`run`], calling `observe(t, sim)` on the state at time t control steps: once at the start
-/// (t = 0) and after every completed step (t = 1, 2, …), so a viewer sees what the rollout saw.
-#[allow(clippy::too_many_arguments)]
-pub fn run_observed(
-    sim: &mut Simulator,
-    controller: &mut dyn Controller,
-    obs: &ObservationSpace,
-    cost: &StepCost,
-    opts: RolloutOptions,
-    rng: &mut impl Rng,
-    out: Option<TrajectoryBuffers<'_>>,
-    observe: &mut dyn FnMut(usize, &Simulator),
-) -> RolloutSummary {
-    run_with(sim, controller, obs, cost, opts, rng, None, out, observe)
-}
+/// What watches a rollout: called with (t, the simulator at time t control steps).
+pub type Observer<'a> = dyn FnMut(usize, &Simulator) + 'a;
 
-/// [`run`] on a robot already made by `perturbation` ([`Perturbation::build`]), with its sensor
-/// bias and noise on every sensed observation channel.
-#[allow(clippy::too_many_arguments)]
-pub fn run_perturbed(
-    sim: &mut Simulator,
-    controller: &mut dyn Controller,
-    obs: &ObservationSpace,
-    cost: &StepCost,
-    opts: RolloutOptions,
-    rng: &mut impl Rng,
-    perturbation: &Perturbation,
-    out: Option<TrajectoryBuffers<'_>>,
-) -> RolloutSummary {
-    let mut sensors = perturbation.sensors_of(obs);
-    let sensors = Some(&mut sensors);
-    run_with(
-        sim,
-        controller,
-        obs,
-        cost,
-        opts,
-        rng,
-        sensors,
-        out,
-        &mut |_, _| {},
-    )
-}
-
-#[allow(clippy::too_many_arguments)]
-fn run_with(
-    sim: &mut Simulator,
-    controller: &mut dyn Controller,
-    obs: &ObservationSpace,
-    cost: &StepCost,
-    opts: RolloutOptions,
-    rng: &mut impl Rng,
-    mut sensors: Option<&mut SensorModel>,
-    mut out: Option<TrajectoryBuffers<'_>>,
-    observe: &mut dyn FnMut(usize, &Simulator),
-) -> RolloutSummary {
-    let dim_o = obs.dim();
-    let mut x = [0.0; STATE_DIM];
-    let mut u = [0.0; ACTION_DIM];
-    let mut noise = [0.0; ACTION_DIM];
-    let mut o = vec![0.0; dim_o];
-    let start = sim.com();
-    let mut faces = vec![sim.ground_face()];
-    let (lo, hi) = (
-        sim.config().robot.rest_length_min_m,
-        sim.config().robot.rest_length_max_m,
-    );
-    controller.reset();
-    let mut steps = 0;
-    let mut invalid = sim.invalid();
-    if let Some(b) = out.as_mut() {
-        assert_eq!(b.x.len(), opts.steps * STATE_DIM, "x buffer");
-        assert_eq!(b.u.len(), opts.steps * ACTION_DIM, "u buffer");
-        assert_eq!(b.o.len(), opts.steps * dim_o, "o buffer");
-        assert_eq!(b.cost.len(), opts.steps, "cost buffer");
-        b.x.fill(0.0);
-        b.u.fill(0.0);
-        b.o.fill(0.0);
-        b.cost.fill(0.0);
+impl<'a> Rollout<'a> {
+    /// `opts.steps` control steps seen through `obs` and scored by `cost`, recording nothing.
+    pub fn new(obs: &'a ObservationSpace, cost: &'a StepCost, opts: RolloutOptions) -> Self {
+        Self {
+            obs,
+            cost,
+            opts,
+            sensors: None,
+            out: None,
+            observe: None,
+        }
     }
-    observe(0, sim);
-    sim.write_state(&mut x);
-    let cost = &cost.at_start(&x);
-    while steps < opts.steps && invalid.is_none() {
-        let t = steps;
-        sim.write_state(&mut x);
-        obs.observe(sim, &mut o);
-        if let Some(s) = sensors.as_mut() {
-            s.corrupt(&mut o);
-        }
-        ObservationSpace::add_noise(&mut o, opts.obs_noise_std, rng);
-        for n in noise.iter_mut() {
-            *n = rng.sample(StandardNormal);
-        }
-        controller.act(t, &x, &o, &noise, &mut u);
-        for v in u.iter_mut() {
-            *v = if v.is_finite() { v.clamp(lo, hi) } else { lo };
-        }
-        let c = cost.value(&x, &u);
+
+    /// On a robot made by `perturbation` ([`Perturbation::build`]): its sensor bias and noise
+    /// on every sensed observation channel.
+    pub fn on_robot(mut self, perturbation: &Perturbation) -> Self {
+        self.sensors = Some(perturbation.sensors_of(self.obs));
+        self
+    }
+
+    /// Writes the trajectory into `out`.
+    pub fn recording(mut self, out: TrajectoryBuffers<'a>) -> Self {
+        self.out = Some(out);
+        self
+    }
+
+    /// Calls `observe(t, sim)` on the state at time t control steps: once at the start (t = 0)
+    /// and after every completed step (t = 1, 2, …), so a viewer sees what the rollout saw.
+    pub fn observed(mut self, observe: &'a mut Observer<'a>) -> Self {
+        self.observe = Some(observe);
+        self
+    }
+
+    /// Runs `controller` on `sim`, drawing its noise from `rng`.
+    pub fn run(
+        self,
+        sim: &mut Simulator,
+        controller: &mut dyn Controller,
+        rng: &mut impl Rng,
+    ) -> RolloutSummary {
+        let Rollout {
+            obs,
+            cost,
+            opts,
+            mut sensors,
+            mut out,
+            mut observe,
+        } = self;
+        let mut observe = |t: usize, sim: &Simulator| {
+            if let Some(f) = observe.as_mut() {
+                f(t, sim);
+            }
+        };
+        let dim_o = obs.dim();
+        let mut x = [0.0; STATE_DIM];
+        let mut u = [0.0; ACTION_DIM];
+        let mut noise = [0.0; ACTION_DIM];
+        let mut o = vec![0.0; dim_o];
+        let start = sim.com();
+        let mut faces = vec![sim.ground_face()];
+        let (lo, hi) = (
+            sim.config().robot.rest_length_min_m,
+            sim.config().robot.rest_length_max_m,
+        );
+        controller.reset();
+        let mut steps = 0;
+        let mut invalid = sim.invalid();
         if let Some(b) = out.as_mut() {
-            b.x[t * STATE_DIM..(t + 1) * STATE_DIM].copy_from_slice(&x);
-            b.u[t * ACTION_DIM..(t + 1) * ACTION_DIM].copy_from_slice(&u);
-            b.o[t * dim_o..(t + 1) * dim_o].copy_from_slice(&o);
-            b.cost[t] = c;
+            assert_eq!(b.x.len(), opts.steps * STATE_DIM, "x buffer");
+            assert_eq!(b.u.len(), opts.steps * ACTION_DIM, "u buffer");
+            assert_eq!(b.o.len(), opts.steps * dim_o, "o buffer");
+            assert_eq!(b.cost.len(), opts.steps, "cost buffer");
+            b.x.fill(0.0);
+            b.u.fill(0.0);
+            b.o.fill(0.0);
+            b.cost.fill(0.0);
         }
-        invalid = sim.step_control(&u);
-        steps += 1;
-        observe(steps, sim);
-        let face = sim.ground_face();
-        if geometry::is_closed(face) && faces.last() != Some(&face) {
-            faces.push(face);
+        observe(0, sim);
+        sim.write_state(&mut x);
+        let cost = &cost.at_start(&x);
+        while steps < opts.steps && invalid.is_none() {
+            let t = steps;
+            sim.write_state(&mut x);
+            obs.observe(sim, &mut o);
+            if let Some(s) = sensors.as_mut() {
+                s.corrupt(&mut o);
+            }
+            ObservationSpace::add_noise(&mut o, opts.obs_noise_std, rng);
+            for n in noise.iter_mut() {
+                *n = rng.sample(StandardNormal);
+            }
+            controller.act(t, &x, &o, &noise, &mut u);
+            for v in u.iter_mut() {
+                *v = if v.is_finite() { v.clamp(lo, hi) } else { lo };
+            }
+            let c = cost.value(&x, &u);
+            if let Some(b) = out.as_mut() {
+                b.x[t * STATE_DIM..(t + 1) * STATE_DIM].copy_from_slice(&x);
+                b.u[t * ACTION_DIM..(t + 1) * ACTION_DIM].copy_from_slice(&u);
+                b.o[t * dim_o..(t + 1) * dim_o].copy_from_slice(&o);
+                b.cost[t] = c;
+            }
+            invalid = sim.step_control(&u);
+            steps += 1;
+            observe(steps, sim);
+            let face = sim.ground_face();
+            if geometry::is_closed(face) && faces.last() != Some(&face) {
+                faces.push(face);
+            }
         }
-    }
-    let end = sim.com();
-    RolloutSummary {
-        steps,
-        distance_m: geometry::dot(geometry::sub(end, start), HEADING),
-        lateral_m: geometry::dot(geometry::sub(end, start), [-HEADING[1], HEADING[0], 0.0]),
-        faces,
-        final_com: end,
-        invalid,
+        let end = sim.com();
+        RolloutSummary {
+            steps,
+            distance_m: geometry::dot(geometry::sub(end, start), HEADING),
+            lateral_m: geometry::dot(geometry::sub(end, start), [-HEADING[1], HEADING[0], 0.0]),
+            faces,
+            final_com: end,
+            invalid,
+        }
     }
 }
 
@@ -274,53 +275,37 @@ impl SampleId {
     }
 }
 
-/// One training sample: a copy of the settled start state `start`, driven by `controller` for
-/// `opts.steps` control steps, written into `out`.
+/// One training sample: a copy of the settled start state `start`, driven by `controller` as
+/// `rollout` says, its noise from the sample's own stream.
 pub fn sample_into(
     start: &Simulator,
     controller: &mut dyn Controller,
-    obs: &ObservationSpace,
-    cost: &StepCost,
-    opts: RolloutOptions,
+    rollout: Rollout<'_>,
     id: SampleId,
-    out: TrajectoryBuffers<'_>,
 ) -> RolloutSummary {
     let mut sim = start.clone();
     let mut rng = crate::seed::rollout_rng(id.run_seed, id.iteration, id.condition, id.sample);
-    run(&mut sim, controller, obs, cost, opts, &mut rng, Some(out))
+    rollout.run(&mut sim, controller, &mut rng)
 }
 
 /// [`sample_into`] on the robot drawn from `randomization` for this sample
 /// ([`SampleId::perturbation_seed`]), so the robot depends on the sample alone, never on which
 /// worker ran it. With randomization off this is [`sample_into`]. Returns the robot as well.
-#[allow(clippy::too_many_arguments)]
 pub fn sample_into_randomized(
     start: &Simulator,
     controller: &mut dyn Controller,
-    obs: &ObservationSpace,
-    cost: &StepCost,
-    opts: RolloutOptions,
+    rollout: Rollout<'_>,
     id: SampleId,
     randomization: &RandomizationConfig,
-    out: TrajectoryBuffers<'_>,
 ) -> (RolloutSummary, Perturbation) {
     if randomization.is_off() {
-        let summary = sample_into(start, controller, obs, cost, opts, id, out);
+        let summary = sample_into(start, controller, rollout, id);
         return (summary, Perturbation::none());
     }
     let p = Perturbation::draw(randomization, id.perturbation_seed());
     let mut sim = p.build(start);
     let mut rng = crate::seed::rollout_rng(id.run_seed, id.iteration, id.condition, id.sample);
-    let summary = run_perturbed(
-        &mut sim,
-        controller,
-        obs,
-        cost,
-        opts,
-        &mut rng,
-        &p,
-        Some(out),
-    );
+    let summary = rollout.on_robot(&p).run(&mut sim, controller, &mut rng);
     (summary, p)
 }
 

@@ -6,7 +6,7 @@ use tt4_shared::cost::{CostParams, StepCost};
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
-use tt4_shared::rollout::{self, RolloutOptions, SampleId, Trajectory};
+use tt4_shared::rollout::{self, Rollout, RolloutOptions, SampleId, Trajectory};
 use tt4_shared::sim::Simulator;
 use tt4_shared::state::CABLES;
 
@@ -42,16 +42,9 @@ fn sample(start: &Simulator, r: &RandomizationConfig, sample: u64) -> (Trajector
     let obs = ObservationSpace::parse("acc6+motors").unwrap();
     let mut t = Trajectory::zeros(STEPS, obs.dim());
     let mut hand = HandEngineered::new(&cfg);
-    let (s, p) = rollout::sample_into_randomized(
-        start,
-        &mut hand,
-        &obs,
-        &cost(&cfg),
-        opts(),
-        id(sample),
-        r,
-        t.buffers(),
-    );
+    let cost = cost(&cfg);
+    let setting = Rollout::new(&obs, &cost, opts()).recording(t.buffers());
+    let (s, p) = rollout::sample_into_randomized(start, &mut hand, setting, id(sample), r);
     assert_eq!(s.invalid, None);
     (t, p)
 }
@@ -61,15 +54,9 @@ fn nominal(start: &Simulator, sample: u64) -> Trajectory {
     let obs = ObservationSpace::parse("acc6+motors").unwrap();
     let mut t = Trajectory::zeros(STEPS, obs.dim());
     let mut hand = HandEngineered::new(&cfg);
-    rollout::sample_into(
-        start,
-        &mut hand,
-        &obs,
-        &cost(&cfg),
-        opts(),
-        id(sample),
-        t.buffers(),
-    );
+    let cost = cost(&cfg);
+    let setting = Rollout::new(&obs, &cost, opts()).recording(t.buffers());
+    rollout::sample_into(start, &mut hand, setting, id(sample));
     t
 }
 
@@ -103,16 +90,11 @@ fn with_randomization_off_a_rollout_is_the_nominal_one_to_the_bit() {
     let mut via = Trajectory::zeros(STEPS, obs.dim());
     let mut rng = tt4_shared::seed::rollout_rng(3, 1, 0, 4);
     let mut hand = HandEngineered::new(&cfg);
-    rollout::run_perturbed(
-        &mut sim,
-        &mut hand,
-        &obs,
-        &cost(&cfg),
-        opts(),
-        &mut rng,
-        &Perturbation::none(),
-        Some(via.buffers()),
-    );
+    let cost = cost(&cfg);
+    Rollout::new(&obs, &cost, opts())
+        .on_robot(&Perturbation::none())
+        .recording(via.buffers())
+        .run(&mut sim, &mut hand, &mut rng);
     assert!(same(&via, &t));
 }
 

@@ -9,7 +9,7 @@ use tt4_shared::cost::{CostParams, StepCost};
 use tt4_shared::geometry::{self, BELT, CABLES_NODES, RODS_NODES};
 use tt4_shared::obs::{OBS_NAMES, ObservationSpace};
 use tt4_shared::params::SimConfig;
-use tt4_shared::rollout::{self, RolloutOptions, Trajectory};
+use tt4_shared::rollout::{Rollout, RolloutOptions, Trajectory};
 use tt4_shared::seed::rollout_rng;
 use tt4_shared::sim::Simulator;
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
@@ -108,7 +108,8 @@ fn hand_gait_rolls_from_every_belt_base() {
             steps: 600,
             obs_noise_std: 0.0,
         };
-        let r = rollout::run(&mut sim, &mut hand, &obs, &cost(&cfg), opts, &mut rng, None);
+        let cost = cost(&cfg);
+        let r = Rollout::new(&obs, &cost, opts).run(&mut sim, &mut hand, &mut rng);
         assert_eq!(r.invalid, None);
         assert!(r.transitions() >= 6, "base {base}: faces {:?}", r.faces);
         assert!(r.distance_m > 2.0, "base {base}: {} m", r.distance_m);
@@ -243,15 +244,10 @@ fn same_seed_gives_bit_identical_rollouts() {
         let mut sim = start.clone();
         let mut traj = Trajectory::zeros(100, obs.dim());
         let mut rng = rollout_rng(seed, 1, 2, 3);
-        let s = rollout::run(
-            &mut sim,
-            &mut Jitter,
-            &obs,
-            &cost(&cfg),
-            opts,
-            &mut rng,
-            Some(traj.buffers()),
-        );
+        let cost = cost(&cfg);
+        let s = Rollout::new(&obs, &cost, opts)
+            .recording(traj.buffers())
+            .run(&mut sim, &mut Jitter, &mut rng);
         (traj, s.final_com)
     };
     let (a, ca) = run(42);
@@ -268,15 +264,10 @@ fn same_seed_gives_bit_identical_rollouts() {
     let mut sim = Simulator::settled_on(&cfg, 7).unwrap();
     let mut traj = Trajectory::zeros(100, obs.dim());
     let mut rng = rollout_rng(42, 1, 2, 3);
-    rollout::run(
-        &mut sim,
-        &mut Jitter,
-        &obs,
-        &cost(&cfg),
-        opts,
-        &mut rng,
-        Some(traj.buffers()),
-    );
+    let cost = cost(&cfg);
+    Rollout::new(&obs, &cost, opts)
+        .recording(traj.buffers())
+        .run(&mut sim, &mut Jitter, &mut rng);
     assert_eq!(bits(&traj.x), bits(&a.x));
     assert_eq!(a.x.len(), 100 * STATE_DIM);
 }
@@ -311,15 +302,8 @@ fn blow_ups_are_caught_and_named() {
         steps: 10,
         obs_noise_std: 0.0,
     };
-    let r = rollout::run(
-        &mut sim,
-        &mut Jitter,
-        &obs,
-        &cost(&cfg),
-        opts,
-        &mut rng,
-        None,
-    );
+    let cost = cost(&cfg);
+    let r = Rollout::new(&obs, &cost, opts).run(&mut sim, &mut Jitter, &mut rng);
     assert_eq!(
         r.invalid,
         Some(reason),

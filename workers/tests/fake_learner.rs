@@ -11,7 +11,7 @@ use tt4_shared::ipc::{
 };
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::obs::ObservationSpace;
-use tt4_shared::rollout::{self, RolloutOptions, SampleId, Trajectory};
+use tt4_shared::rollout::{self, Rollout, RolloutOptions, SampleId, Trajectory};
 use tt4_shared::run::{RunDir, RunManifest};
 use tt4_shared::sampling::SmoothedNoise;
 use tt4_shared::sim::Simulator;
@@ -139,16 +139,8 @@ fn worker_samples_its_assignment_into_shared_memory() {
         };
         // On the robot the configuration draws for this sample (the embedded default randomizes).
         assert!(!config.randomization.is_off());
-        rollout::sample_into_randomized(
-            &start,
-            &mut ctrl,
-            &obs,
-            &cost,
-            opts,
-            id,
-            &config.randomization,
-            expected.buffers(),
-        );
+        let setting = Rollout::new(&obs, &cost, opts).recording(expected.buffers());
+        rollout::sample_into_randomized(&start, &mut ctrl, setting, id, &config.randomization);
         assert_eq!(sample.x(), &expected.x[..], "sample {s}: X");
         assert_eq!(sample.u(), &expected.u[..], "sample {s}: U");
         assert_eq!(sample.o(), &expected.o[..], "sample {s}: O");

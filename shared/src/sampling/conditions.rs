@@ -10,7 +10,7 @@ use crate::controller::policy::PolicyController;
 use crate::cost::StepCost;
 use crate::linear_gaussian::LinearGaussian;
 use crate::mlp::MlpPolicy;
-use crate::rollout::{self, RolloutOptions, RolloutSummary, Trajectory};
+use crate::rollout::{Rollout, RolloutOptions, RolloutSummary, Trajectory};
 use crate::sim::Simulator;
 use crate::sim::start::HEADING;
 use crate::state::{ACTION_DIM as DU, STATE_DIM as DX};
@@ -59,15 +59,9 @@ fn run_open(
     // Noise-free: the stream is drawn from but never used, so any fixed seed would do.
     let mut rng = crate::seed::rollout_rng(config.seed, u64::MAX, 0, 0);
     let cost = step_cost(config);
-    let summary = rollout::run(
-        sim,
-        controller,
-        &obs,
-        &cost,
-        opts,
-        &mut rng,
-        Some(traj.buffers()),
-    );
+    let summary = Rollout::new(&obs, &cost, opts)
+        .recording(traj.buffers())
+        .run(sim, controller, &mut rng);
     Ok((summary, traj.u))
 }
 

@@ -24,7 +24,7 @@ use crate::linear_gaussian::LinearGaussian;
 use crate::mlp::MlpPolicy;
 use crate::obs::ObservationSpace;
 use crate::params::ParamError;
-use crate::rollout::{self, RolloutOptions, RolloutSummary, SampleId, TrajectoryBuffers};
+use crate::rollout::{self, Rollout, RolloutOptions, RolloutSummary, SampleId, TrajectoryBuffers};
 use crate::sim::Simulator;
 use std::collections::HashMap;
 
@@ -187,16 +187,7 @@ impl Sampler {
         // (`SampleId::perturbation_seed`), so the draw too is independent of the worker count.
         let randomization = &self.config.randomization;
         let cost = &self.cost;
-        rollout::sample_into_randomized(
-            start,
-            controller,
-            &self.obs,
-            cost,
-            self.opts,
-            id,
-            randomization,
-            out,
-        )
-        .0
+        let setting = Rollout::new(&self.obs, cost, self.opts).recording(out);
+        rollout::sample_into_randomized(start, controller, setting, id, randomization).0
     }
 }
