@@ -66,7 +66,6 @@ pub struct CStepResult {
 
 /// A backward pass that raises η on a Cholesky failure: η ← η₀ + δ, δ ← 2δ, whole pass
 /// restarted. Returns the η used and the number of passes run.
-#[allow(clippy::too_many_arguments)]
 pub fn backward_with_recovery(
     dynamics: &LinearDynamics,
     cost: &QuadraticCost,
