@@ -45,17 +45,31 @@ pub fn from_base(
     obs: &ObservationSpace,
     observe: &mut dyn FnMut(usize, &Simulator),
 ) -> Result<RolloutSummary, ParamError> {
-    let mut sim = Simulator::settled_on(config, base)?;
-    let steps = (seconds / config.sim.control_period_s).round() as usize;
-    let mut rng = rollout_rng(seed, u64::MAX, base as u64, 0);
-    let opts = RolloutOptions {
-        steps,
-        obs_noise_std: 0.0,
-    };
-    let cost = heading_cost(config);
+    let (mut sim, opts, mut rng, cost) = from_base_setting(config, base, seconds, seed)?;
     Ok(Rollout::new(obs, &cost, opts)
         .observed(observe)
         .run(&mut sim, controller, &mut rng))
+}
+
+/// What every evaluation rollout from `base` starts with: the settled robot, `seconds` of
+/// noise-free control steps, the stream (seed, iteration u64::MAX, base) and the paper's cost.
+fn from_base_setting(
+    config: &SimConfig,
+    base: usize,
+    seconds: f64,
+    seed: u64,
+) -> Result<(Simulator, RolloutOptions, impl rand::Rng, StepCost), ParamError> {
+    let sim = Simulator::settled_on(config, base)?;
+    let opts = RolloutOptions {
+        steps: (seconds / config.sim.control_period_s).round() as usize,
+        obs_noise_std: 0.0,
+    };
+    Ok((
+        sim,
+        opts,
+        rollout_rng(seed, u64::MAX, base as u64, 0),
+        heading_cost(config),
+    ))
 }
 
 /// How a policy runs on a robot, as the gateway runs it: with `action_noise` 0 it acts with its
@@ -108,14 +122,8 @@ pub fn controller_on_robot(
     seed: u64,
     perturbation: &Perturbation,
 ) -> Result<RolloutSummary, ParamError> {
-    let mut sim = perturbation.build(&Simulator::settled_on(config, base)?);
-    let steps = (seconds / config.sim.control_period_s).round() as usize;
-    let mut rng = rollout_rng(seed, u64::MAX, base as u64, 0);
-    let opts = RolloutOptions {
-        steps,
-        obs_noise_std: 0.0,
-    };
-    let cost = heading_cost(config);
+    let (settled, opts, mut rng, cost) = from_base_setting(config, base, seconds, seed)?;
+    let mut sim = perturbation.build(&settled);
     Ok(Rollout::new(obs, &cost, opts)
         .on_robot(perturbation)
         .run(&mut sim, controller, &mut rng))
