@@ -240,6 +240,33 @@ pub(crate) fn normalize(a: [f64; 3]) -> [f64; 3] {
     a.map(|v| v / n)
 }
 
+/// The rod a node belongs to.
+#[inline]
+pub fn node_rod(node: usize) -> usize {
+    // RODS_NODES: (0,1) (3,2) (4,5) (7,6) (8,11) (9,10)
+    const MAP: [usize; NODES] = [0, 0, 1, 1, 2, 2, 3, 3, 4, 5, 5, 4];
+    MAP[node]
+}
+
+/// Cable length (m) between surface anchors of radius `radius_m` at the Jessen build geometry of
+/// rod length `rod_length_m` (all 24 cables are equivalent there). With `radius_m` = 0 it is the
+/// node-to-node length √6/4 · L.
+pub fn jessen_anchor_length(rod_length_m: f64, radius_m: f64) -> f64 {
+    // Cable 0 runs from node 0 (rod 0, axis z) to node 4 (rod 2, axis y); each anchor moves by the
+    // radius along the part of the cable direction perpendicular to its own rod.
+    let nodes = jessen_nodes(rod_length_m);
+    let (a, b) = CABLES_NODES[0];
+    let end = |own: usize, other: usize| {
+        let (p, q) = RODS_NODES[node_rod(own)];
+        let axis = normalize(sub(nodes[p], nodes[q]));
+        let d = sub(nodes[other], nodes[own]);
+        let along = dot(d, axis);
+        let perp = normalize([0, 1, 2].map(|k| d[k] - along * axis[k]));
+        [0, 1, 2].map(|k| nodes[own][k] + radius_m * perp[k])
+    };
+    norm(sub(end(a, b), end(b, a)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,7 +8,7 @@ use std::path::Path;
 
 pub mod bounds;
 mod terrain;
-pub use terrain::{TerrainKind, TerrainParams};
+pub use terrain::{START_PATCH_HALF_M, TerrainKind, TerrainParams};
 
 /// Default cable anchor radius (m); the choice is explained in [`crate::sim::anchor`].
 pub const ANCHOR_RADIUS_M: f64 = 0.008;
@@ -120,7 +120,7 @@ impl RobotParams {
 
     /// Anchor-to-anchor cable length at the Jessen build geometry (m).
     pub fn build_cable_length_m(&self) -> f64 {
-        crate::sim::anchor::jessen_anchor_length(self.rod_length_m, self.cable_anchor_radius_m)
+        crate::geometry::jessen_anchor_length(self.rod_length_m, self.cable_anchor_radius_m)
     }
 
     /// Nominal rest length l0 = l_build − T0/k (m).

@@ -5,6 +5,10 @@ use super::bounds::at_most;
 use super::{ParamError, non_negative, positive};
 use serde::{Deserialize, Serialize};
 
+/// Half side of the flat square around the origin on which the start states settle (m): every
+/// terrain but `flat` keeps it flat.
+pub const START_PATCH_HALF_M: f64 = 1.0;
+
 /// Terrain kinds. Every kind but `flat` keeps a flat 2 m × 2 m patch around the start.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -217,7 +221,7 @@ impl TerrainParams {
     /// The checks that depend on the kind: features must fit beside the start patch, and their
     /// count stays bounded.
     fn validate_sizes(&self) -> Result<(), ParamError> {
-        let beyond_patch_m = self.extent_m / 2.0 - crate::sim::terrain::START_PATCH_HALF_M;
+        let beyond_patch_m = self.extent_m / 2.0 - START_PATCH_HALF_M;
         let needs_room = matches!(
             self.kind,
             TerrainKind::Steps | TerrainKind::Rubble | TerrainKind::Slope

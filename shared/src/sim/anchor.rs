@@ -17,16 +17,8 @@
 //! offset of length `anchor radius` pointing, at the build geometry, from the axis toward the cable's
 //! other end. Node positions (the state, the observations) stay on the axis.
 
-use crate::geometry::{self, CABLES_NODES, RODS_NODES};
+use crate::geometry::{self, CABLES_NODES, RODS_NODES, node_rod};
 use crate::state::{CABLES, NODES, RODS};
-
-/// The rod a node belongs to.
-#[inline]
-pub fn node_rod(node: usize) -> usize {
-    // RODS_NODES: (0,1) (3,2) (4,5) (7,6) (8,11) (9,10)
-    const MAP: [usize; NODES] = [0, 0, 1, 1, 2, 2, 3, 3, 4, 5, 5, 4];
-    MAP[node]
-}
 
 /// One cable end, fixed in its rod's frame.
 #[derive(Clone, Copy, Debug)]
@@ -100,25 +92,6 @@ pub fn build_anchors(
     })
 }
 
-/// Cable length (m) between surface anchors of radius `radius_m` at the Jessen build geometry of
-/// rod length `rod_length_m` (all 24 cables are equivalent there). With `radius_m` = 0 it is the
-/// node-to-node length √6/4 · L.
-pub fn jessen_anchor_length(rod_length_m: f64, radius_m: f64) -> f64 {
-    // Cable 0 runs from node 0 (rod 0, axis z) to node 4 (rod 2, axis y); each anchor moves by the
-    // radius along the part of the cable direction perpendicular to its own rod.
-    let nodes = geometry::jessen_nodes(rod_length_m);
-    let (a, b) = CABLES_NODES[0];
-    let end = |own: usize, other: usize| {
-        let (p, q) = RODS_NODES[node_rod(own)];
-        let axis = geometry::normalize(geometry::sub(nodes[p], nodes[q]));
-        let d = geometry::sub(nodes[other], nodes[own]);
-        let along = geometry::dot(d, axis);
-        let perp = geometry::normalize([0, 1, 2].map(|k| d[k] - along * axis[k]));
-        [0, 1, 2].map(|k| nodes[own][k] + radius_m * perp[k])
-    };
-    geometry::norm(geometry::sub(end(a, b), end(b, a)))
-}
-
 /// Signed twist (rad) of each rod against its cables: the mean, over the rod's eight anchors, of
 /// the angle about the rod axis from the anchor's radial direction to the direction of its cable
 /// (perpendicular part). Zero at the build geometry; a rod that spins winds it up. Anchors on the
@@ -148,6 +121,7 @@ pub fn rod_twist(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::jessen_anchor_length;
 
     #[test]
     fn axis_anchors_have_the_node_to_node_length() {

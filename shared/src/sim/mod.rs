@@ -27,10 +27,10 @@ pub mod perturb;
 pub mod start;
 pub mod terrain;
 
+pub use crate::geometry::node_rod;
 use crate::geometry::{self, RODS_NODES};
 use crate::params::{ParamError, SimConfig};
 use crate::state::{CABLES, NODES, POS_OFFSET, REST_OFFSET, RODS, STATE_DIM, VEL_OFFSET};
-pub use anchor::node_rod;
 use anchor::{Anchor, RodFrame};
 use cable::CableLaw;
 pub use invalid::Invalid;

@@ -17,8 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-/// Half side of the flat square around the origin on which the start states settle (m).
-pub const START_PATCH_HALF_M: f64 = 1.0;
+pub use crate::params::START_PATCH_HALF_M;
 
 /// Half thickness of the slope's slab (m): thick enough that no rod reaches under it.
 const SLAB_HALF_THICKNESS_M: f64 = 0.5;
