@@ -69,13 +69,17 @@ pub fn certify_last(path: &Path, certificate: &tt4_shared::certificate::Certific
         return Ok(());
     };
     last.certificate = Some(certificate.clone());
+    rewrite(path, &lines).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Replaces the log with `lines`, atomically.
+fn rewrite<'a>(path: &Path, lines: impl IntoIterator<Item = &'a MetricsLine>) -> Result<()> {
     let mut text = String::new();
-    for l in &lines {
+    for l in lines {
         text.push_str(&serde_json::to_string(l)?);
         text.push('\n');
     }
-    tt4_shared::run::write_atomic(path, text.as_bytes())
-        .with_context(|| format!("{}: cannot write", path.display()))
+    Ok(tt4_shared::run::write_atomic(path, text.as_bytes())?)
 }
 
 /// The learner's handle on `metrics.jsonl`.
@@ -104,12 +108,7 @@ impl MetricsLog {
         let lines = read(&path)?;
         let kept: Vec<&MetricsLine> = lines.iter().filter(|l| l.iteration < iteration).collect();
         if kept.len() != lines.len() {
-            let mut text = String::new();
-            for l in &kept {
-                text.push_str(&serde_json::to_string(l)?);
-                text.push('\n');
-            }
-            tt4_shared::run::write_atomic(&path, text.as_bytes())
+            rewrite(&path, kept.iter().copied())
                 .with_context(|| format!("{}: cannot repair", path.display()))?;
         }
         Ok(Self {
