@@ -1,6 +1,9 @@
 //! The end of `up`: the learned policy against the hand-engineered gait and LQR, 60 s from each of
 //! the six bases (the paper's Fig. 4), written to `results.json`, `results.md` and PNG plots, and a
-//! GIF of the policy's rollout from base 0 with its film strip.
+//! GIF of the policy's rollout from base 0 with its film strip; [`budget`]: where the training's
+//! time went.
+
+mod budget;
 
 use crate::eval::{self, ControllerSpec, EvalReport};
 use crate::plots;
@@ -155,6 +158,7 @@ pub fn evaluate_and_write(
     md += &rollout_pictures(run_dir, config, seconds);
     md += &deployable(results.certificate.as_ref());
     md += &selection_section(run_dir, results.selection.as_ref())?;
+    md += &budget::section(run_dir)?;
     let path = run_dir.path().join("results.md");
     write_atomic(&path, md.as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))?;

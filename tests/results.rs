@@ -24,6 +24,25 @@ fn up_trains_checkpoints_and_reports() {
         assert_eq!(line["env_steps"], ((k + 1) * 2 * 3 * 10) as u64);
         assert!(line["report"]["mean_cost"].as_f64().unwrap().is_finite());
         assert_eq!(line["rollouts_rejected"], 0);
+        // The time budget: the workers' rollouts and settles are in it, and the workers' time
+        // adds up to 2 × the interval (the checkpoint before it and the iteration).
+        let b = &line["budget"];
+        let s = |f: &str| {
+            b[f].as_f64()
+                .unwrap_or_else(|| panic!("budget.{f}: {line}"))
+        };
+        assert_eq!(b["workers"], 2, "{line}");
+        assert!(s("rollout_s") > 0.0 && s("settle_s") > 0.0, "{line}");
+        assert!(k == 0 || s("checkpoint_s") > 0.0, "{line}");
+        let interval = s("checkpoint_s") + line["iteration_s"].as_f64().unwrap();
+        assert!((s("interval_s") - interval).abs() < 1e-9, "{line}");
+        let busy = s("warmup_s") + s("settle_s") + s("rollout_s") + s("validation_s");
+        let idle = s("idle_s");
+        assert!(busy <= 2.1 * interval, "{line}");
+        assert!(
+            (busy + idle - 2.0 * interval).abs() < 1e-6 * interval || idle == 0.0,
+            "{line}"
+        );
     }
     assert!(run.join("checkpoint").is_dir());
     assert!(run.join("policy.safetensors").is_file());
@@ -79,6 +98,10 @@ fn up_trains_checkpoints_and_reports() {
     );
     assert!(
         md.contains("## Which iterate?") && md.contains("| 1 **chosen** |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("## Where the time went") && md.contains("| policy linearisation |"),
         "{md}"
     );
     // The policy's rollout from base 0 over the evaluation's 3 s: one frame per control step.

@@ -107,10 +107,10 @@ impl Sampler {
                 let local = (!plan.on_policy).then(|| learner.local_controller(m));
                 let mut controller = self.inner.controller(&plan, m, learner.policy(), local)?;
                 let mut traj = Trajectory::zeros(horizon, dim_o);
-                let summary = self
+                let rolled = self
                     .inner
                     .roll(&plan, m, i, controller.as_mut(), traj.buffers());
-                Ok((m, traj, summary))
+                Ok((m, traj, rolled.summary))
             })
             .collect()
     }

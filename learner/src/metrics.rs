@@ -34,6 +34,10 @@ pub struct MetricsLine {
     #[serde(default)]
     pub rollouts_reassigned: usize,
     pub report: IterationReport,
+    /// Where this iteration's wall time went, the workers' side included (absent from logs
+    /// written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<IterationBudget>,
     /// The validation figures of the policy this iteration sampled (the policy after the
     /// iteration before; [`crate::validation`]), when it was validated. Not a training figure:
     /// training is the same with validation on or off.
@@ -43,6 +47,49 @@ pub struct MetricsLine {
     /// once it has measured it ([`certify_last`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub certificate: Option<tt4_shared::certificate::Certificate>,
+}
+
+/// Where one iteration's wall time went (s), over the interval from the previous iteration's
+/// line to this one's: the learner's side (the checkpoint that opens it, then `sampling_s`,
+/// then its steps, in [`IterationReport::seconds`]) and the workers', each summed over the
+/// workers. Wall times, so not part of the deterministic results.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationBudget {
+    /// The interval: `checkpoint_s` + the line's `iteration_s`.
+    pub interval_s: f64,
+    /// Writing the previous iteration's checkpoint and policies (0 first in a run or a resume).
+    pub checkpoint_s: f64,
+    /// The workers the iteration's samples were dealt over.
+    pub workers: usize,
+    /// Building start states: a base's settle, the warm-ups of "continue" conditions.
+    pub warmup_s: f64,
+    /// Re-settling each sample's drawn robot.
+    pub settle_s: f64,
+    /// The samples' rollouts.
+    pub rollout_s: f64,
+    /// Runs of the validation set.
+    pub validation_s: f64,
+    /// `workers` × `interval_s` less the four above: workers waiting for the learner, for
+    /// their inputs, or between samples.
+    pub idle_s: f64,
+}
+
+impl IterationBudget {
+    /// Adds the work a sample's header reports.
+    pub fn add_sample(&mut self, h: &tt4_shared::ipc::TrajectoryHeader) {
+        let s = |ns: u64| ns as f64 * 1e-9;
+        self.warmup_s += s(h.warmup_ns);
+        self.settle_s += s(h.settle_ns);
+        self.rollout_s += s(h.rollout_ns);
+    }
+
+    /// Closes the budget over an interval of `interval_s`.
+    pub fn close(mut self, interval_s: f64) -> Self {
+        self.interval_s = interval_s;
+        let busy = self.warmup_s + self.settle_s + self.rollout_s + self.validation_s;
+        self.idle_s = (self.workers as f64 * interval_s - busy).max(0.0);
+        self
+    }
 }
 
 /// Reads every line of a metrics file; an unreadable line is an error naming file and line.
@@ -129,5 +176,36 @@ impl MetricsLog {
         writeln!(f, "{text}")?;
         f.sync_data()?;
         Ok(text)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tt4_shared::ipc::TrajectoryHeader;
+
+    #[test]
+    fn the_budget_sums_the_samples_work_and_idle_is_the_rest_of_the_workers_time() {
+        let mut budget = IterationBudget {
+            workers: 2,
+            checkpoint_s: 0.5,
+            validation_s: 1.0,
+            ..IterationBudget::default()
+        };
+        let mut h = TrajectoryHeader::default();
+        h.set_work(
+            std::time::Duration::from_millis(250),
+            std::time::Duration::from_millis(500),
+            std::time::Duration::from_secs(2),
+        );
+        budget.add_sample(&h);
+        budget.add_sample(&h);
+        let b = budget.close(4.0);
+        assert_eq!((b.warmup_s, b.settle_s, b.rollout_s), (0.5, 1.0, 4.0));
+        assert_eq!(b.interval_s, 4.0);
+        assert!((b.idle_s - (8.0 - 6.5)).abs() < 1e-12, "{b:?}");
+        // More work reported than the workers had time for (a run begun before the interval)
+        // leaves no negative idle time.
+        assert_eq!(budget.close(1.0).idle_s, 0.0);
     }
 }

@@ -8,7 +8,7 @@
 //! the supervisor.
 
 use crate::mdgps::Mdgps;
-use crate::metrics::{MetricsLine, MetricsLog};
+use crate::metrics::{IterationBudget, MetricsLine, MetricsLog};
 use crate::roster::Members;
 use crate::samples::SampleStore;
 use crate::validation::{Asking, Validations, select_and_write};
@@ -121,8 +121,15 @@ pub fn run(
     let mut env_steps = log.env_steps_offset;
     // Sequence numbers must grow across resumes too: start from the wall clock.
     let mut seq = tt4_shared::ipc::now_unix_ns();
+    // The checkpoint after an iteration opens the next one's time budget.
+    let mut checkpoint_s = 0.0;
     while mdgps.iteration() < config.iterations {
         let t_iter = Instant::now();
+        let mut budget = IterationBudget {
+            checkpoint_s,
+            workers: members.roster().len(),
+            ..IterationBudget::default()
+        };
         let k = mdgps.iteration();
         let plan = mdgps.sampling_plan();
         if plan.needs_policy() {
@@ -218,6 +225,7 @@ pub fn run(
                 }
                 while let Some(sample) = trajectories.receive()? {
                     let h = *sample.header();
+                    budget.add_sample(&h);
                     let (m, s) = (h.condition as usize, h.sample as usize);
                     if h.run_id != manifest.run_id
                         || h.iteration as usize != k
@@ -338,10 +346,14 @@ pub fn run(
             },
             _ => None,
         };
+        if let Some(v) = validations.as_mut() {
+            budget.validation_s = v.take_worked().as_secs_f64();
+        }
+        let iteration_s = t_iter.elapsed().as_secs_f64();
         let line = MetricsLine {
             iteration: k,
             wall_s: log.wall_offset_s + started.elapsed().as_secs_f64(),
-            iteration_s: t_iter.elapsed().as_secs_f64(),
+            iteration_s,
             sampling_s,
             learner_s: t_learn.elapsed().as_secs_f64(),
             env_steps,
@@ -351,12 +363,14 @@ pub fn run(
             hosts_lost: members.hosts_lost(),
             rollouts_reassigned: reassigned,
             report,
+            budget: Some(budget.close(checkpoint_s + iteration_s)),
             validation,
             certificate: None,
         };
         // The line before the checkpoint: see `metrics` for why this order is crash-safe.
         let text = log.append(&line)?;
         crash_point("after-metrics", k);
+        let t_checkpoint = Instant::now();
         mdgps.save(&run_dir.checkpoint())?;
         mdgps.policy().save(run_dir.policy())?;
         let iterate = run_dir.iterate_policy(k);
@@ -365,6 +379,7 @@ pub fn run(
                 .with_context(|| format!("{}: cannot create", dir.display()))?;
         }
         mdgps.policy().save(iterate)?;
+        checkpoint_s = t_checkpoint.elapsed().as_secs_f64();
         crash_point("after-checkpoint", k);
         // The supervisor reads stdout; if it died the pipe is broken, and println! would panic.
         let mut stdout = std::io::stdout().lock();

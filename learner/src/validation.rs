@@ -33,6 +33,8 @@ pub struct Validations {
     /// The workers the runs are dealt over.
     roster: Roster,
     runs: BTreeMap<u64, Vec<Option<f64>>>,
+    /// The workers' time on the runs received since [`Self::take_worked`] last took it.
+    worked: Duration,
 }
 
 /// What waiting for validation runs needs of the learner: its wait set, its command channel
@@ -69,6 +71,7 @@ impl Validations {
             subscriber,
             roster,
             runs: BTreeMap::new(),
+            worked: Duration::ZERO,
         }))
     }
 
@@ -93,6 +96,7 @@ impl Validations {
     /// Takes in every run that arrived.
     pub fn receive(&mut self) -> Result<()> {
         while let Some(r) = self.subscriber.receive()? {
+            self.worked += Duration::from_nanos(r.run_ns);
             let Some(slots) = self.runs.get_mut(&r.version) else {
                 continue;
             };
@@ -109,6 +113,12 @@ impl Validations {
             slot.get_or_insert(if r.failed != 0 { 0.0 } else { r.distance_m });
         }
         Ok(())
+    }
+
+    /// The workers' time on the runs received since the last call (each run counts once it
+    /// arrives, whatever its version), for the iteration's time budget.
+    pub fn take_worked(&mut self) -> Duration {
+        std::mem::take(&mut self.worked)
     }
 
     fn missing(&self, version: u64) -> usize {

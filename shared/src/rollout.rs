@@ -288,25 +288,46 @@ pub fn sample_into(
     rollout.run(&mut sim, controller, &mut rng)
 }
 
+/// What [`sample_into_randomized`] rolled: the summary, the robot, and the wall time it spent
+/// re-settling the drawn robot (zero when the draw leaves the statics alone) and rolling out.
+#[derive(Clone, Debug)]
+pub struct RandomizedSample {
+    pub summary: RolloutSummary,
+    pub robot: Perturbation,
+    pub settle: std::time::Duration,
+    pub rollout: std::time::Duration,
+}
+
 /// [`sample_into`] on the robot drawn from `randomization` for this sample
 /// ([`SampleId::perturbation_seed`]), so the robot depends on the sample alone, never on which
-/// worker ran it. With randomization off this is [`sample_into`]. Returns the robot as well.
+/// worker ran it. With randomization off this is [`sample_into`].
 pub fn sample_into_randomized(
     start: &Simulator,
     controller: &mut dyn Controller,
     rollout: Rollout<'_>,
     id: SampleId,
     randomization: &RandomizationConfig,
-) -> (RolloutSummary, Perturbation) {
+) -> RandomizedSample {
+    let started = std::time::Instant::now();
     if randomization.is_off() {
-        let summary = sample_into(start, controller, rollout, id);
-        return (summary, Perturbation::none());
+        return RandomizedSample {
+            summary: sample_into(start, controller, rollout, id),
+            robot: Perturbation::none(),
+            settle: std::time::Duration::ZERO,
+            rollout: started.elapsed(),
+        };
     }
-    let p = Perturbation::draw(randomization, id.perturbation_seed());
-    let mut sim = p.build(start);
+    let robot = Perturbation::draw(randomization, id.perturbation_seed());
+    let mut sim = robot.build(start);
+    let settle = started.elapsed();
     let mut rng = crate::seed::rollout_rng(id.run_seed, id.iteration, id.condition, id.sample);
-    let summary = rollout.on_robot(&p).run(&mut sim, controller, &mut rng);
-    (summary, p)
+    let summary = rollout.on_robot(&robot).run(&mut sim, controller, &mut rng);
+    RandomizedSample {
+        summary,
+        robot,
+        settle,
+        rollout: started.elapsed() - settle,
+    }
 }
 
 /// A trajectory received over iceoryx2 is read in place, in shared memory.

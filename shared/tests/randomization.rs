@@ -44,9 +44,9 @@ fn sample(start: &Simulator, r: &RandomizationConfig, sample: u64) -> (Trajector
     let mut hand = HandEngineered::new(&cfg);
     let cost = cost(&cfg);
     let setting = Rollout::new(&obs, &cost, opts()).recording(t.buffers());
-    let (s, p) = rollout::sample_into_randomized(start, &mut hand, setting, id(sample), r);
-    assert_eq!(s.invalid, None);
-    (t, p)
+    let rolled = rollout::sample_into_randomized(start, &mut hand, setting, id(sample), r);
+    assert_eq!(rolled.summary.invalid, None);
+    (t, rolled.robot)
 }
 
 fn nominal(start: &Simulator, sample: u64) -> Trajectory {

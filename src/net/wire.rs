@@ -175,9 +175,16 @@ pub fn read_controller_header(bytes: &[u8]) -> Result<(u32, u32, u32, Reader<'_>
 
 /// A trajectory: its header and the whole payload (X, U, O, cost).
 pub fn trajectory(h: &TrajectoryHeader, payload: &[f64]) -> Vec<u8> {
-    let mut w = Writer::with_capacity(64 + 8 * payload.len());
-    w.u64(h.run_id);
-    w.u64(h.policy_version);
+    let mut w = Writer::with_capacity(88 + 8 * payload.len());
+    for v in [
+        h.run_id,
+        h.policy_version,
+        h.warmup_ns,
+        h.settle_ns,
+        h.rollout_ns,
+    ] {
+        w.u64(v);
+    }
     for v in [
         h.iteration,
         h.condition,
@@ -200,6 +207,9 @@ pub fn read_trajectory_header(bytes: &[u8]) -> Result<(TrajectoryHeader, Reader<
     let mut h = TrajectoryHeader {
         run_id: r.u64()?,
         policy_version: r.u64()?,
+        warmup_ns: r.u64()?,
+        settle_ns: r.u64()?,
+        rollout_ns: r.u64()?,
         ..Default::default()
     };
     h.iteration = r.u32()?;
@@ -251,12 +261,19 @@ mod tests {
             dim_o: 6,
             valid: 0,
             reason: 3,
+            warmup_ns: 11,
+            settle_ns: 12,
+            rollout_ns: 13,
             ..Default::default()
         };
         let payload: Vec<f64> = (0..10).map(|i| i as f64 * 0.25 - 1.0).collect();
         let bytes = trajectory(&h, &payload);
         let (back, r) = read_trajectory_header(&bytes).unwrap();
         assert_eq!((back.run_id, back.sample, back.reason), (77, 14, 3));
+        assert_eq!(
+            (back.warmup_ns, back.settle_ns, back.rollout_ns),
+            (11, 12, 13)
+        );
         let mut out = vec![0.0; 10];
         read_values_into(r, &mut out).unwrap();
         assert_eq!(out, payload);

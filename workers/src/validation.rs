@@ -82,6 +82,7 @@ impl Validation {
             self.owed.pop_front();
             return Ok(());
         };
+        let started = std::time::Instant::now();
         let (distance_m, failed) = match set.run(&owed.policy, job) {
             Ok(d) => (d, 0),
             Err(e) => {
@@ -92,6 +93,7 @@ impl Validation {
         out.send(&ValidationRun {
             version: owed.version,
             distance_m,
+            run_ns: u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX),
             job: job as u32,
             worker_id: self.worker_id as u32,
             failed,

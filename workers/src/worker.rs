@@ -226,8 +226,9 @@ impl<'a> Worker<'a> {
         if mode == SamplingMode::LocalController {
             self.await_local_controllers(cmd.iteration, &items)?;
         }
+        let preparing = Instant::now();
         self.sampler.prepare(&plan, &self.policy, &assigned)?;
-        if let Flow::Stop = self.roll(cmd, &plan, &items)? {
+        if let Flow::Stop = self.roll(cmd, &plan, &items, preparing.elapsed())? {
             return Ok(Flow::Stop);
         }
         // The policy this iteration sampled, validated once the rollouts are delivered.
@@ -275,12 +276,14 @@ impl<'a> Worker<'a> {
         Ok(Assignment { assigned, items })
     }
 
-    /// Rolls every item not yet delivered this iteration straight into shared memory.
+    /// Rolls every item not yet delivered this iteration straight into shared memory; `warmup`,
+    /// the time its start states took, is reported with the first.
     fn roll(
         &mut self,
         cmd: &Command,
         plan: &SamplingPlan,
         items: &[(usize, usize)],
+        mut warmup: Duration,
     ) -> Result<Flow> {
         self.heartbeat.iteration = cmd.iteration;
         self.heartbeat.rollouts_done = 0;
@@ -313,10 +316,14 @@ impl<'a> Worker<'a> {
                 ..Default::default()
             };
             let mut loan = self.trajectories.loan(header)?;
-            let summary = self
+            let rolled = self
                 .sampler
                 .roll(plan, m, s, controller.as_mut(), loan.buffers());
-            loan.set_validity(summary.invalid);
+            loan.set_validity(rolled.summary.invalid);
+            // The start states' time goes with the first sample sent after building them.
+            let built = std::mem::take(&mut warmup);
+            loan.header_mut()
+                .set_work(built, rolled.settle, rolled.rollout);
             loan.send()?;
             self.heartbeat.rollouts_done += 1;
             self.status.send(&self.heartbeat)?;

@@ -217,9 +217,16 @@ fn socket_latencies(source: &Trajectory, samples: usize) -> Result<Vec<f64>, Ipc
 }
 
 /// Header fields in declaration order (u64 then u32, little-endian).
-fn header_words(h: &TrajectoryHeader) -> ([u64; 3], [u32; 10]) {
+fn header_words(h: &TrajectoryHeader) -> ([u64; 6], [u32; 10]) {
     (
-        [h.run_id, h.policy_version, h.loaned_unix_ns],
+        [
+            h.run_id,
+            h.policy_version,
+            h.loaned_unix_ns,
+            h.warmup_ns,
+            h.settle_ns,
+            h.rollout_ns,
+        ],
         [
             h.iteration,
             h.condition,
@@ -263,7 +270,7 @@ struct Decoded {
 
 impl Decoded {
     fn decode(&mut self, bytes: &[u8]) -> Result<TrajectoryHeader, IpcError> {
-        const HEADER_BYTES: usize = 3 * 8 + 10 * 4;
+        const HEADER_BYTES: usize = 6 * 8 + 10 * 4;
         let malformed = |detail: &str| IpcError::Malformed {
             channel: "bench socket",
             detail: detail.to_owned(),
@@ -273,11 +280,14 @@ impl Decoded {
         }
         let u64_at = |i: usize| u64::from_le_bytes(bytes[8 * i..8 * i + 8].try_into().unwrap());
         let u32_at =
-            |i: usize| u32::from_le_bytes(bytes[24 + 4 * i..28 + 4 * i].try_into().unwrap());
+            |i: usize| u32::from_le_bytes(bytes[48 + 4 * i..52 + 4 * i].try_into().unwrap());
         let h = TrajectoryHeader {
             run_id: u64_at(0),
             policy_version: u64_at(1),
             loaned_unix_ns: u64_at(2),
+            warmup_ns: u64_at(3),
+            settle_ns: u64_at(4),
+            rollout_ns: u64_at(5),
             iteration: u32_at(0),
             condition: u32_at(1),
             sample: u32_at(2),

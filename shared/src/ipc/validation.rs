@@ -9,7 +9,7 @@ use super::{IpcError, IpcNode, IpcService, RunDomain};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ZeroCopySend;
 
-/// The distance of one validation run. `#[repr(C)]`, 32 bytes.
+/// The distance of one validation run. `#[repr(C)]`, 40 bytes.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("tt4::ipc::ValidationRun")]
@@ -18,6 +18,8 @@ pub struct ValidationRun {
     pub version: u64,
     /// Distance along the heading (m).
     pub distance_m: f64,
+    /// Wall time (ns) the worker spent on the run (the iteration's time budget sums it).
+    pub run_ns: u64,
     /// The run's index in the validation set's jobs.
     pub job: u32,
     pub worker_id: u32,
@@ -90,7 +92,7 @@ mod tests {
                     .enumerate()
                     .all(|(i, r)| r.job == i as u32 && r.distance_m == i as f64 * 0.5)
             );
-            assert_eq!(std::mem::size_of::<ValidationRun>(), 32);
+            assert_eq!(std::mem::size_of::<ValidationRun>(), 40);
         }
         // SAFETY: the domain is private to this test and its nodes are gone.
         unsafe { domain.remove_node_counter() };

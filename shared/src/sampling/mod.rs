@@ -24,7 +24,9 @@ use crate::linear_gaussian::LinearGaussian;
 use crate::mlp::MlpPolicy;
 use crate::obs::ObservationSpace;
 use crate::params::ParamError;
-use crate::rollout::{self, Rollout, RolloutOptions, RolloutSummary, SampleId, TrajectoryBuffers};
+use crate::rollout::{
+    self, RandomizedSample, Rollout, RolloutOptions, SampleId, TrajectoryBuffers,
+};
 use crate::sim::Simulator;
 use std::collections::HashMap;
 
@@ -164,7 +166,8 @@ impl Sampler {
     }
 
     /// Sample `sample` of condition `m` under `plan`, written into `out` (T × dX, T × dU,
-    /// T × dO, T). `prepare` must have built the condition's start.
+    /// T × dO, T), with the wall time its settle and rollout took. `prepare` must have built the
+    /// condition's start.
     pub fn roll(
         &self,
         plan: &SamplingPlan,
@@ -172,7 +175,7 @@ impl Sampler {
         sample: usize,
         controller: &mut dyn Controller,
         out: TrajectoryBuffers<'_>,
-    ) -> RolloutSummary {
+    ) -> RandomizedSample {
         let start = self
             .starts
             .get(&self.start_key(plan, m))
@@ -188,6 +191,6 @@ impl Sampler {
         let randomization = &self.config.randomization;
         let cost = &self.cost;
         let setting = Rollout::new(&self.obs, cost, self.opts).recording(out);
-        rollout::sample_into_randomized(start, controller, setting, id, randomization).0
+        rollout::sample_into_randomized(start, controller, setting, id, randomization)
     }
 }

@@ -23,6 +23,7 @@ use crate::state::{ACTION_DIM, STATE_DIM};
 use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use std::ops::Range;
+use std::time::Duration;
 
 /// Smallest and largest observation dimension dO.
 pub const DIM_O_RANGE: std::ops::RangeInclusive<usize> = 3..=60;
@@ -64,7 +65,7 @@ impl TrajectoryStream {
     }
 }
 
-/// Metadata of one trajectory sample. `#[repr(C)]`, 64 bytes, no padding.
+/// Metadata of one trajectory sample. `#[repr(C)]`, 88 bytes, no padding.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("tt4::ipc::TrajectoryHeader")]
@@ -75,6 +76,13 @@ pub struct TrajectoryHeader {
     pub policy_version: u64,
     /// Wall-clock time (ns since the Unix epoch) of the loan (set by the publisher).
     pub loaned_unix_ns: u64,
+    /// Wall time (ns) the worker spent building start states (a base's settle, a warm-up)
+    /// since the sample it sent before; the iteration's time budget sums it.
+    pub warmup_ns: u64,
+    /// Wall time (ns) of re-settling this sample's drawn robot.
+    pub settle_ns: u64,
+    /// Wall time (ns) of this sample's rollout.
+    pub rollout_ns: u64,
     /// GPS iteration k.
     pub iteration: u32,
     /// Condition m (initial base face).
@@ -104,6 +112,9 @@ impl Default for TrajectoryHeader {
             run_id: 0,
             policy_version: 0,
             loaned_unix_ns: 0,
+            warmup_ns: 0,
+            settle_ns: 0,
+            rollout_ns: 0,
             iteration: 0,
             condition: 0,
             sample: 0,
@@ -123,6 +134,12 @@ impl TrajectoryHeader {
     pub fn set_validity(&mut self, invalid: Option<Invalid>) {
         self.valid = u32::from(invalid.is_none());
         self.reason = invalid.map_or(0, Invalid::code);
+    }
+
+    /// Records the worker's wall time on this sample (see the `_ns` fields).
+    pub fn set_work(&mut self, warmup: Duration, settle: Duration, rollout: Duration) {
+        let ns = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+        (self.warmup_ns, self.settle_ns, self.rollout_ns) = (ns(warmup), ns(settle), ns(rollout));
     }
 
     /// True only when the flag is set and no reason is given.
@@ -217,6 +234,6 @@ mod tests {
             assert_eq!(Invalid::from_code(code).unwrap().code(), code);
         }
         assert_eq!(Invalid::from_code(0), None);
-        assert_eq!(std::mem::size_of::<TrajectoryHeader>(), 64);
+        assert_eq!(std::mem::size_of::<TrajectoryHeader>(), 88);
     }
 }

@@ -163,6 +163,11 @@ impl TrajectoryLoan<'_> {
         self.sample.user_header_mut().set_validity(invalid);
     }
 
+    /// The header as it will be sent, to fill in after the rollout (its work times).
+    pub fn header_mut(&mut self) -> &mut TrajectoryHeader {
+        self.sample.user_header_mut()
+    }
+
     /// The payload layout.
     pub fn layout(&self) -> TrajectoryLayout {
         self.layout
