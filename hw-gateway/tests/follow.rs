@@ -12,8 +12,8 @@ use tt4_shared::config::TrainConfig;
 use tt4_shared::ipc::{PolicyPublisher, RunDomain, TrajectoryStream, TrajectorySubscriber};
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::run::{RunDir, RunManifest};
-use tt4_shared::sim::Invalid;
 use tt4_shared::state::{ACTION_DIM, REST_OFFSET, STATE_DIM};
+use tt4_shared::trajectory::Invalid;
 
 const HIDDEN: [usize; 2] = [16, 16];
 const CYCLES: u64 = 150;

@@ -12,8 +12,9 @@ use anyhow::Result;
 use rayon::prelude::*;
 use serde::Serialize;
 use tt4_shared::config::TrainConfig;
-use tt4_shared::rollout::{RolloutSummary, Trajectory};
+use tt4_shared::rollout::RolloutSummary;
 use tt4_shared::sampling::{self, SamplingError};
+use tt4_shared::trajectory::Trajectory;
 
 /// One iteration as seen in-process: the learner's report and what the rollouts did.
 #[derive(Clone, Debug, Serialize)]

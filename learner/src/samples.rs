@@ -7,7 +7,7 @@
 //! the cost still reads x_t.
 //!
 //! A sample is copied into its condition's store once, as it arrives — from shared memory in
-//! [`crate::process`], from an in-process [`tt4_shared::rollout::Trajectory`] in
+//! [`crate::process`], from an in-process [`tt4_shared::trajectory::Trajectory`] in
 //! [`crate::inprocess`] — and its source is dropped at once: the learner holds no shared-memory
 //! chunk while it learns, and the iteration's steps borrow the store instead of copying again.
 
@@ -15,8 +15,8 @@ use crate::cost_expansion::Samples;
 use anyhow::{Result, ensure};
 use faer::MatRef;
 use tt4_shared::config::DynamicsParams;
-use tt4_shared::rollout::TrajectoryView;
 use tt4_shared::state::{ACTION_DIM as DU, REST_OFFSET, STATE_DIM as DX};
+use tt4_shared::trajectory::TrajectoryView;
 
 /// One condition's samples of an iteration; see the module documentation.
 #[derive(Clone, Debug)]
@@ -201,7 +201,7 @@ impl SampleStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tt4_shared::rollout::Trajectory;
+    use tt4_shared::trajectory::Trajectory;
 
     fn trajectory(horizon: usize, dim_o: usize, value: f64) -> Trajectory {
         let mut t = Trajectory::zeros(horizon, dim_o);

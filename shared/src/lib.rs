@@ -6,6 +6,8 @@
 //! - [`geometry`]: nodes, rods, cables, faces, closed-face adjacency and rolling belts.
 //! - [`sim`]: the rapier world of one TT-4: rods, cables, motors, terrain, blow-up detection.
 //! - [`state`]: the 96-d state vector and its layout; action dimension.
+//! - [`trajectory`]: a trajectory's data (the buffers a rollout writes, an owned copy, read access
+//!   wherever it lives) and why a rollout is invalid, beneath the simulator, rollouts and IPC.
 //! - [`obs`]: observation spaces (accelerometers, gravity, rod vectors, motor positions, …).
 //! - [`cost`]: the per-control-step cost.
 //! - [`controller`]: the controller interface and the hand-engineered punctuated-rolling gait.
@@ -52,3 +54,4 @@ pub mod seed;
 pub mod sim;
 pub mod state;
 pub mod supervision;
+pub mod trajectory;

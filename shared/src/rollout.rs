@@ -16,48 +16,12 @@ use crate::cost::StepCost;
 use crate::geometry;
 use crate::obs::ObservationSpace;
 use crate::randomization::{Perturbation, RandomizationConfig, SensorModel};
+use crate::sim::Simulator;
 use crate::sim::start::HEADING;
-use crate::sim::{Invalid, Simulator};
 use crate::state::{ACTION_DIM, STATE_DIM};
+use crate::trajectory::{Invalid, TrajectoryBuffers};
 use rand::Rng;
 use rand_distr::StandardNormal;
-
-/// Where a rollout writes its trajectory; every slice is row-major with `steps` rows.
-pub struct TrajectoryBuffers<'a> {
-    pub x: &'a mut [f64],
-    pub u: &'a mut [f64],
-    pub o: &'a mut [f64],
-    pub cost: &'a mut [f64],
-}
-
-/// An owned trajectory (tests, evaluation and the in-process paths).
-#[derive(Clone, Debug, Default)]
-pub struct Trajectory {
-    pub x: Vec<f64>,
-    pub u: Vec<f64>,
-    pub o: Vec<f64>,
-    pub cost: Vec<f64>,
-}
-
-impl Trajectory {
-    pub fn zeros(steps: usize, dim_o: usize) -> Self {
-        Self {
-            x: vec![0.0; steps * STATE_DIM],
-            u: vec![0.0; steps * ACTION_DIM],
-            o: vec![0.0; steps * dim_o],
-            cost: vec![0.0; steps],
-        }
-    }
-
-    pub fn buffers(&mut self) -> TrajectoryBuffers<'_> {
-        TrajectoryBuffers {
-            x: &mut self.x,
-            u: &mut self.u,
-            o: &mut self.o,
-            cost: &mut self.cost,
-        }
-    }
-}
 
 /// What a rollout did.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -229,30 +193,6 @@ impl<'a> Rollout<'a> {
     }
 }
 
-/// Read access to one sampled trajectory, wherever it lives (an owned [`Trajectory`], or an
-/// iceoryx2 sample read in place in shared memory). Slices are row-major, `steps` rows each.
-pub trait TrajectoryView {
-    fn x(&self) -> &[f64];
-    fn u(&self) -> &[f64];
-    fn o(&self) -> &[f64];
-    fn cost(&self) -> &[f64];
-}
-
-impl TrajectoryView for Trajectory {
-    fn x(&self) -> &[f64] {
-        &self.x
-    }
-    fn u(&self) -> &[f64] {
-        &self.u
-    }
-    fn o(&self) -> &[f64] {
-        &self.o
-    }
-    fn cost(&self) -> &[f64] {
-        &self.cost
-    }
-}
-
 /// Identity of one rollout; its random stream is derived from these four numbers only, so results
 /// do not depend on which process ran it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -327,21 +267,5 @@ pub fn sample_into_randomized(
         robot,
         settle,
         rollout: started.elapsed() - settle,
-    }
-}
-
-/// A trajectory received over iceoryx2 is read in place, in shared memory.
-impl TrajectoryView for crate::ipc::TrajectorySample {
-    fn x(&self) -> &[f64] {
-        crate::ipc::TrajectorySample::x(self)
-    }
-    fn u(&self) -> &[f64] {
-        crate::ipc::TrajectorySample::u(self)
-    }
-    fn o(&self) -> &[f64] {
-        crate::ipc::TrajectorySample::o(self)
-    }
-    fn cost(&self) -> &[f64] {
-        crate::ipc::TrajectorySample::cost(self)
     }
 }

@@ -7,8 +7,8 @@ use tt4_shared::ipc::{
     StatusPublisher, StatusSubscriber, TrajectoryHeader, TrajectoryPublisher, TrajectorySubscriber,
     Wake, WorkerState, WorkerStatus, controller_flat_len,
 };
-use tt4_shared::sim::Invalid;
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+use tt4_shared::trajectory::Invalid;
 
 const SHORT: Duration = Duration::from_millis(50);
 const LONG: Duration = Duration::from_secs(5);

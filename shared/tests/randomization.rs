@@ -6,9 +6,10 @@ use tt4_shared::cost::{CostParams, StepCost};
 use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
-use tt4_shared::rollout::{self, Rollout, RolloutOptions, SampleId, Trajectory};
+use tt4_shared::rollout::{self, Rollout, RolloutOptions, SampleId};
 use tt4_shared::sim::Simulator;
 use tt4_shared::state::CABLES;
+use tt4_shared::trajectory::Trajectory;
 
 const STEPS: usize = 30;
 

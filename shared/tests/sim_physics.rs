@@ -9,10 +9,11 @@ use tt4_shared::cost::{CostParams, StepCost};
 use tt4_shared::geometry::{self, BELT, CABLES_NODES, RODS_NODES};
 use tt4_shared::obs::{OBS_NAMES, ObservationSpace};
 use tt4_shared::params::SimConfig;
-use tt4_shared::rollout::{Rollout, RolloutOptions, Trajectory};
+use tt4_shared::rollout::{Rollout, RolloutOptions};
 use tt4_shared::seed::rollout_rng;
 use tt4_shared::sim::Simulator;
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+use tt4_shared::trajectory::Trajectory;
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()

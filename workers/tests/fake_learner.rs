@@ -11,12 +11,13 @@ use tt4_shared::ipc::{
 };
 use tt4_shared::linear_gaussian::LinearGaussian;
 use tt4_shared::obs::ObservationSpace;
-use tt4_shared::rollout::{self, Rollout, RolloutOptions, SampleId, Trajectory};
+use tt4_shared::rollout::{self, Rollout, RolloutOptions, SampleId};
 use tt4_shared::run::{RunDir, RunManifest};
 use tt4_shared::sampling::SmoothedNoise;
 use tt4_shared::sim::Simulator;
 use tt4_shared::sim::start::HEADING;
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};
+use tt4_shared::trajectory::Trajectory;
 
 fn manifest(prefix: &str, workers: usize) -> RunManifest {
     RunManifest {

@@ -11,8 +11,8 @@ use std::time::Duration;
 use tt4_shared::ipc::{
     IpcNode, PolicySubscriber, RunDomain, TrajectoryHeader, TrajectoryPublisher, TrajectoryStream,
 };
-use tt4_shared::sim::Invalid;
 use tt4_shared::state::{ACTION_DIM, REST_OFFSET, STATE_DIM};
+use tt4_shared::trajectory::Invalid;
 
 /// The IPC thread's ports and the trajectory being assembled. Ports drop before the node.
 pub(super) struct Ipc {

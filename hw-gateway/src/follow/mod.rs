@@ -13,7 +13,7 @@
 //! [`HARDWARE_CONDITION`]. The robot does not measure the 96-d state, so they never reach the
 //! C-step or S-step: the learner does not subscribe to them. Rows are fresh-frame cycles of one
 //! policy version; a trajectory ends when it reaches the horizon (valid), when the policy changes
-//! (valid), when the link is lost or the gateway stops ([`tt4_shared::sim::Invalid::Aborted`]).
+//! (valid), when the link is lost or the gateway stops ([`tt4_shared::trajectory::Invalid::Aborted`]).
 //! - O: the observation the policy saw; U: the command sent (after the clamp); cost: NaN.
 //! - X: node positions and velocities are not observed (NaN), except that the first columns carry
 //!   the cycle's timing ([`x_col`]); `x[72..96]` are the encoder rest lengths (m), as in the state.

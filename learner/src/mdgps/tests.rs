@@ -7,8 +7,8 @@ use crate::pi2::{Pi2Config, Pi2Temperature};
 use crate::policy_fit::PolicyPriorConfig;
 use crate::samples::SampleStore;
 use crate::sstep::SStepConfig;
-use tt4_shared::rollout::Trajectory;
 use tt4_shared::state::STATE_DIM as DX;
+use tt4_shared::trajectory::Trajectory;
 
 /// The kernels take the configuration's settings types as they are; `TrainConfig::default` keeps
 /// their (reference) defaults except for its documented deviations.

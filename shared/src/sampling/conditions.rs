@@ -10,10 +10,11 @@ use crate::controller::policy::PolicyController;
 use crate::cost::StepCost;
 use crate::linear_gaussian::LinearGaussian;
 use crate::mlp::MlpPolicy;
-use crate::rollout::{Rollout, RolloutOptions, RolloutSummary, Trajectory};
+use crate::rollout::{Rollout, RolloutOptions, RolloutSummary};
 use crate::sim::Simulator;
 use crate::sim::start::HEADING;
 use crate::state::{ACTION_DIM as DU, STATE_DIM as DX};
+use crate::trajectory::Trajectory;
 
 /// Control steps that condition `m` runs before its samples start (`warmup_steps`, 0 if absent).
 pub fn warmup_steps(config: &TrainConfig, m: usize) -> usize {

@@ -24,10 +24,9 @@ use crate::linear_gaussian::LinearGaussian;
 use crate::mlp::MlpPolicy;
 use crate::obs::ObservationSpace;
 use crate::params::ParamError;
-use crate::rollout::{
-    self, RandomizedSample, Rollout, RolloutOptions, SampleId, TrajectoryBuffers,
-};
+use crate::rollout::{self, RandomizedSample, Rollout, RolloutOptions, SampleId};
 use crate::sim::Simulator;
+use crate::trajectory::TrajectoryBuffers;
 use std::collections::HashMap;
 
 /// A sample could not be drawn.

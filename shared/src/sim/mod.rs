@@ -11,15 +11,13 @@
 //! [`motors`] (encoder coordinates, per-motor speeds and offsets, control delay), [`link`] (the
 //! control delay's per-command jitter), [`perturb`]
 //! (setters that turn the built robot into a perturbed one), [`terrain`] (flat, rough, steps,
-//! rubble and slope ground), [`start`] (settled start states on a base face), [`invalid`]
-//! (blow-up reasons), `kinematics` (nodes, anchors and checks after each step),
+//! rubble and slope ground), [`start`] (settled start states on a base face), `kinematics` (nodes, anchors and checks after each step),
 //! [`bench`](mod@bench) (steps/s against bare rapier).
 
 pub mod anchor;
 pub mod bench;
 pub mod cable;
 mod control;
-pub mod invalid;
 mod kinematics;
 pub mod link;
 pub mod motors;
@@ -31,9 +29,9 @@ pub use crate::geometry::node_rod;
 use crate::geometry::{self, RODS_NODES};
 use crate::params::{ParamError, SimConfig};
 use crate::state::{CABLES, NODES, POS_OFFSET, REST_OFFSET, RODS, STATE_DIM, VEL_OFFSET};
+use crate::trajectory::Invalid;
 use anchor::{Anchor, RodFrame};
 use cable::CableLaw;
-pub use invalid::Invalid;
 use kinematics::{from_vec, to_vec};
 use link::DelayJitter;
 use motors::Motors;

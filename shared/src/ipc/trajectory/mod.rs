@@ -18,8 +18,8 @@ pub use subscriber::{TrajectorySample, TrajectorySubscriber};
 
 use crate::ipc::names;
 use crate::ipc::{IpcError, IpcNode, IpcService, RunDomain, iox};
-use crate::sim::Invalid;
 use crate::state::{ACTION_DIM, STATE_DIM};
+use crate::trajectory::{Invalid, TrajectoryView};
 use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use std::ops::Range;
@@ -197,6 +197,22 @@ impl TrajectoryLayout {
     /// Per-step cost, T.
     pub const fn cost(&self) -> Range<usize> {
         self.o().end..self.o().end + self.horizon
+    }
+}
+
+/// A trajectory received over iceoryx2 is read in place, in shared memory.
+impl TrajectoryView for TrajectorySample {
+    fn x(&self) -> &[f64] {
+        TrajectorySample::x(self)
+    }
+    fn u(&self) -> &[f64] {
+        TrajectorySample::u(self)
+    }
+    fn o(&self) -> &[f64] {
+        TrajectorySample::o(self)
+    }
+    fn cost(&self) -> &[f64] {
+        TrajectorySample::cost(self)
     }
 }
 
