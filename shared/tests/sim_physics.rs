@@ -162,7 +162,7 @@ fn observation_spaces_are_physical_at_rest() {
     }
     // Projections of 9.81 m/s² up onto unit axes; the rod axes of this Jessen robot sit ~55° from
     // vertical, so each reading is well away from both zero and the full 9.81.
-    let frames = tt4_shared::obs::sensing_axes(&sim);
+    let frames = tt4_shared::sim::sensors::sensing_axes(&sim);
     for (r, f) in frames.iter().enumerate() {
         assert!((acc[2 * r] - 9.81 * f.axis[2]).abs() < 1e-9);
         assert!(

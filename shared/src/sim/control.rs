@@ -34,7 +34,7 @@ impl Simulator {
     /// [`Simulator::end_control_step`]; the emulator gives commands between the physics steps,
     /// when they arrive.
     pub fn begin_control_step(&mut self) {
-        self.previous_acc6 = Some(crate::obs::acc6_readings(self));
+        self.previous_acc6 = Some(super::sensors::acc6_readings(self));
         self.rod_vel_at_control_start = self.rod_velocities();
         self.substep = 0;
     }

@@ -10,7 +10,8 @@
 //! Submodules: [`anchor`] (where cables attach to the rods, rod twist), [`cable`] (cable law),
 //! [`motors`] (encoder coordinates, per-motor speeds and offsets, control delay), [`link`] (the
 //! control delay's per-command jitter), [`perturb`]
-//! (setters that turn the built robot into a perturbed one), [`terrain`] (flat, rough, steps,
+//! (setters that turn the built robot into a perturbed one), [`sensors`] (the rods'
+//! accelerometers), [`terrain`] (flat, rough, steps,
 //! rubble and slope ground), [`start`] (settled start states on a base face), `kinematics` (nodes, anchors and checks after each step),
 //! [`bench`](mod@bench) (steps/s against bare rapier).
 
@@ -22,6 +23,7 @@ mod kinematics;
 pub mod link;
 pub mod motors;
 pub mod perturb;
+pub mod sensors;
 pub mod start;
 pub mod terrain;
 
