@@ -58,11 +58,11 @@ impl ControllerSpec {
         match self {
             Self::Hand => Ok((
                 Box::new(HandEngineered::new(config)),
-                ObservationSpace::parse("acc6")?,
+                ObservationSpace::acc6(),
             )),
             Self::Lqr => Ok((
                 Box::new(tt4_learner::lqr::LqrController::for_base(config, base)?),
-                ObservationSpace::parse("acc6")?,
+                ObservationSpace::acc6(),
             )),
             Self::Policy(path, policy) => {
                 let obs = ObservationSpace::parse(policy.obs_space())

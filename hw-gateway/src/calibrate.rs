@@ -38,7 +38,7 @@ impl RestPilot {
     pub fn new(command_m: f64) -> Result<(Self, RestFrames)> {
         let frames = Arc::new(Mutex::new(Vec::new()));
         let pilot = Self {
-            space: ObservationSpace::parse("acc6")?,
+            space: ObservationSpace::acc6(),
             command_m,
             frames: frames.clone(),
         };

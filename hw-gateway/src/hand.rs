@@ -43,7 +43,7 @@ impl SensorHand {
     pub fn new(config: &SimConfig, period_s: f64) -> Self {
         Self {
             signatures: FaceSignatures::new(config),
-            space: ObservationSpace::parse("acc6").expect("acc6 is a known space"),
+            space: ObservationSpace::acc6(),
             gait: PunctuatedRolling::new(&config.robot, period_s),
             previous: None,
         }

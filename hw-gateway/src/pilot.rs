@@ -282,7 +282,7 @@ mod tests {
         for _ in 0..5 {
             sim.step_control(&u);
         }
-        let acc6 = ObservationSpace::parse("acc6").unwrap();
+        let acc6 = ObservationSpace::acc6();
         let (acc, encoders) = read_sensors(&sim, &acc6);
         let frame = SensorFrame {
             header: Header::default(),

@@ -124,7 +124,7 @@ mod tests {
     fn the_settled_robot_is_classified_on_its_base_face_at_rest() {
         let config = SimConfig::default();
         let s = FaceSignatures::new(&config);
-        let acc6 = ObservationSpace::parse("acc6").unwrap();
+        let acc6 = ObservationSpace::acc6();
         for &base in &CLOSED_FACES {
             let mut sim = Simulator::settled_on(&config, base).unwrap();
             // One control step at nominal gives the accelerometers a full averaging window.

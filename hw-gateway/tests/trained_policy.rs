@@ -56,7 +56,7 @@ impl Reflex {
     fn new(c: &SimConfig) -> Self {
         Self {
             signatures: FaceSignatures::new(c),
-            space: ObservationSpace::parse("acc6").unwrap(),
+            space: ObservationSpace::acc6(),
             nominal_m: c.robot.nominal_rest_length_m(),
             contract_m: c.robot.rest_length_min_m,
         }
@@ -113,7 +113,7 @@ fn rollout(
 ) -> f64 {
     let mut sim = Simulator::settled_on(sim_cfg, base).unwrap();
     let start = sim.com();
-    let acc6 = ObservationSpace::parse("acc6").unwrap();
+    let acc6 = ObservationSpace::acc6();
     let builder = ObsBuilder::new(ObservationSpace::parse(OBS).unwrap()).unwrap();
     let limits = MotorLimits::from_config(sim_cfg, sim_cfg.sim.control_period_s);
     let mut expert = Reflex::new(sim_cfg);

@@ -13,7 +13,7 @@ use tt4_shared::randomization::{Perturbation, RandomizationConfig};
 
 fn main() {
     let config = SimConfig::default().for_baselines();
-    let obs = ObservationSpace::parse("acc6").expect("acc6 is a known space");
+    let obs = ObservationSpace::acc6();
     println!("delay (ms) | distance (m) | faces rolled");
     for latency_ms in [0.0, 50.0, 100.0, 150.0, 200.0] {
         let randomization = RandomizationConfig {

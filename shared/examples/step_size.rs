@@ -53,7 +53,7 @@ fn main() {
     );
     let baselines = SimConfig::default().for_baselines();
     let reference = statics(&with_step(trained.clone(), 1.0));
-    let obs = ObservationSpace::parse("acc6").expect("acc6 is a known space");
+    let obs = ObservationSpace::acc6();
     let nominal = Perturbation::draw(&RandomizationConfig::default(), 0);
     println!(
         "dt (ms) | node offset (mm) | tension diff (%) | hand (m, faces) | policy (m, faces) | steps/s"

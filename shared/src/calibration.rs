@@ -171,7 +171,7 @@ fn read_at_rest(
     noise_std: f64,
     rng: &mut ChaCha8Rng,
 ) -> Result<(usize, Vec<[f64; RODS]>), ParamError> {
-    let acc6 = ObservationSpace::parse("acc6")?;
+    let acc6 = ObservationSpace::acc6();
     let mut sim = start.clone();
     robot.apply(&mut sim);
     // Always settled, unlike `Perturbation::build`: the nominal robot's reading and a perturbed

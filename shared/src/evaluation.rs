@@ -134,7 +134,7 @@ pub fn controller_on_robot(
 pub fn hand_gait_mean_m(config: &SimConfig, seconds: f64, seed: u64) -> Result<f64, ParamError> {
     use rayon::prelude::*;
     let baselines = config.for_baselines();
-    let obs = ObservationSpace::parse("acc6")?;
+    let obs = ObservationSpace::acc6();
     let runs = crate::geometry::BELT
         .par_iter()
         .map(|&base| {

@@ -124,6 +124,16 @@ pub struct ObservationSpace {
 }
 
 impl ObservationSpace {
+    /// `acc6`: the six rod-axis accelerometers, what the TT-4 measures of itself.
+    pub fn acc6() -> Self {
+        Self::parse("acc6").expect("acc6 is a known space")
+    }
+
+    /// `acc6+motors`: the accelerometers and the 24 encoders, the robot's whole sensor frame.
+    pub fn acc6_motors() -> Self {
+        Self::parse("acc6+motors").expect("acc6+motors is a known space")
+    }
+
     /// Parses a name such as `acc3` or `rods+motors`.
     pub fn parse(name: &str) -> Result<Self, ParamError> {
         let mut blocks = Vec::new();

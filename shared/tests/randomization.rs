@@ -40,7 +40,7 @@ fn id(sample: u64) -> SampleId {
 /// One hand-gait sample from base 0 with `r`.
 fn sample(start: &Simulator, r: &RandomizationConfig, sample: u64) -> (Trajectory, Perturbation) {
     let cfg = start.config().clone();
-    let obs = ObservationSpace::parse("acc6+motors").unwrap();
+    let obs = ObservationSpace::acc6_motors();
     let mut t = Trajectory::zeros(STEPS, obs.dim());
     let mut hand = HandEngineered::new(&cfg);
     let cost = cost(&cfg);
@@ -52,7 +52,7 @@ fn sample(start: &Simulator, r: &RandomizationConfig, sample: u64) -> (Trajector
 
 fn nominal(start: &Simulator, sample: u64) -> Trajectory {
     let cfg = start.config().clone();
-    let obs = ObservationSpace::parse("acc6+motors").unwrap();
+    let obs = ObservationSpace::acc6_motors();
     let mut t = Trajectory::zeros(STEPS, obs.dim());
     let mut hand = HandEngineered::new(&cfg);
     let cost = cost(&cfg);
@@ -86,7 +86,7 @@ fn with_randomization_off_a_rollout_is_the_nominal_one_to_the_bit() {
     assert_eq!(p, Perturbation::none());
     assert!(same(&t, &nominal(&start, 4)));
     // The perturbed code path itself, with the nominal draw, changes nothing either.
-    let obs = ObservationSpace::parse("acc6+motors").unwrap();
+    let obs = ObservationSpace::acc6_motors();
     let mut sim = Perturbation::none().build(&start);
     let mut via = Trajectory::zeros(STEPS, obs.dim());
     let mut rng = tt4_shared::seed::rollout_rng(3, 1, 0, 4);
@@ -144,7 +144,7 @@ fn sensor_bias_and_noise_touch_the_observations_only() {
     let dim = t.o.len() / STEPS;
     // The six IMUs (m/s²), then the 24 encoders (m), each with its own bounds.
     let bias = p
-        .sensors_of(&ObservationSpace::parse("acc6+motors").unwrap())
+        .sensors_of(&ObservationSpace::acc6_motors())
         .bias()
         .to_vec();
     assert_eq!(bias.len(), dim);

@@ -167,7 +167,7 @@ fn the_hand_gait_advances_like_a_rolling_body() {
     // the belt per transition; the contracting cable shrinks the base triangle first, so a little
     // less. Rods spinning on their end spheres roll the loaded hinge backward and lose half of it.
     let cfg = SimConfig::default();
-    let acc6 = ObservationSpace::parse("acc6").unwrap();
+    let acc6 = ObservationSpace::acc6();
     for base in BELT {
         let r = drive(&cfg, base, 60.0, &mut HandEngineered::new(&cfg), &acc6);
         let per = r.distance_m / r.transitions as f64;

@@ -100,7 +100,7 @@ fn without_gravity_and_ground_energy_does_not_grow() {
 #[test]
 fn hand_gait_rolls_from_every_belt_base() {
     let cfg = SimConfig::default();
-    let obs = ObservationSpace::parse("acc6").unwrap();
+    let obs = ObservationSpace::acc6();
     for base in BELT {
         let mut sim = Simulator::settled_on(&cfg, base).unwrap();
         let mut hand = HandEngineered::new(&cfg);

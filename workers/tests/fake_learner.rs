@@ -103,7 +103,7 @@ fn worker_samples_its_assignment_into_shared_memory() {
     worker.join().unwrap().unwrap();
     got.sort_by_key(|s| s.header().sample);
     // The learner could have computed every rollout itself: same seeds, same numbers.
-    let obs = ObservationSpace::parse("acc6").unwrap();
+    let obs = ObservationSpace::acc6();
     let cost = StepCost {
         params: CostParams::default(),
         heading: HEADING,

@@ -161,7 +161,7 @@ impl Emulator {
             socket,
             control: Arc::new(EmulatorControl::default()),
             sim,
-            acc6: ObservationSpace::parse("acc6")?,
+            acc6: ObservationSpace::acc6(),
             sensors,
             rng,
             nominal_m,

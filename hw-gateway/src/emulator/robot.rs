@@ -23,7 +23,7 @@ pub const SENSOR_CHANNELS: usize = RODS + ACTION_DIM;
 /// A frame's readings as an observation space (`acc6+motors`): what its sensor model draws for,
 /// the IMUs with `sensor_*`, the encoders with `encoder_*`.
 pub fn frame_space() -> ObservationSpace {
-    ObservationSpace::parse("acc6+motors").expect("acc6+motors is a known space")
+    ObservationSpace::acc6_motors()
 }
 
 /// The emulated robot's file, laid out as the training config's tables: `[sim.robot]`,

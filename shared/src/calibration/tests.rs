@@ -177,7 +177,7 @@ fn a_calibrated_controller_reads_unbiased_imus() {
             u.fill(0.6);
         }
     }
-    let space = ObservationSpace::parse("acc6+motors").unwrap();
+    let space = ObservationSpace::acc6_motors();
     let mut calibration = Calibration::none();
     calibration.imu_bias_m_per_s2 = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
     calibration.rest_offset_m[2] = 0.01;

@@ -328,7 +328,7 @@ mod tests {
         // No noise on the encoders: each reads its bias, within ± 2 mm.
         assert!(o[30..].iter().all(|&v| v.abs() <= 0.002), "{:?}", &o[30..]);
         assert!(o[..6].iter().any(|&v| v.abs() > 0.01));
-        let frame = ObservationSpace::parse("acc6+motors").unwrap();
+        let frame = ObservationSpace::acc6_motors();
         assert_eq!(p.sensors_of(&space).bias(), p.sensors_of(&frame).bias());
         assert_eq!(p.sensors_of(&frame).bias()[..6], p.sensor_bias(6)[..]);
     }
