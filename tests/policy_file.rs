@@ -174,6 +174,7 @@ fn a_policy_runs_on_the_robot_of_its_profile_and_a_contradicting_config_is_refus
     for cmd in [
         &["eval", "--seconds", "1"][..],
         &["render", "--seconds", "1", "--out", "x.gif"],
+        &["certify", "--robots", "1", "--dry-run"],
     ] {
         let o = Command::new(EXE)
             .args(cmd)
@@ -246,6 +247,31 @@ fn the_gateway_says_what_robot_the_policy_is_for_and_that_it_failed_its_certific
         e.contains("WARNING") && e.contains("FAILED its certificate"),
         "{e}"
     );
+}
+
+#[test]
+fn certify_measures_on_other_parameters_only_without_writing_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let copy = edited(tmp.path(), "p.safetensors", |b| b);
+    let before = std::fs::read(&copy).unwrap();
+    let step = tmp.path().join("step.toml");
+    std::fs::write(&step, "[sim.sim]\ndt_s = 0.002\n").unwrap();
+    let certify = |extra: &[&str]| {
+        Command::new(EXE)
+            .args(["certify", "--policy", copy.to_str().unwrap(), "--config"])
+            .arg(&step)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // A certificate measured off the profile never goes into the file.
+    let o = certify(&[]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("--dry-run"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
 }
 
 #[test]

@@ -35,6 +35,11 @@ pub struct CertifyArgs {
     /// Measure and print only; leave the file as it is.
     #[arg(long)]
     dry_run: bool,
+    /// Measure on other simulator parameters (`[sim.robot]`, `[sim.sim]`, as for `eval`) over
+    /// the policy's robot profile, refused where they contradict it; with --dry-run only, since
+    /// the certificate a policy file carries is measured on its own profile.
+    #[arg(long, requires = "dry_run")]
+    config: Option<PathBuf>,
     /// Also drive robots through the real `gateway` and `emulate-robot` processes (HMAC link,
     /// real time) and set their runs beside the in-process runs of the same robots.
     #[arg(long)]
@@ -60,7 +65,7 @@ pub struct CertifyArgs {
 
 pub fn certify(a: CertifyArgs) -> Result<()> {
     let mut policy = a.policy_file.load(&a.policy)?;
-    let sim = policy_file::sim_for_policy(&policy, &a.policy, None)?;
+    let sim = policy_file::sim_for_policy(&policy, &a.policy, a.config.as_deref())?;
     let settings = CertificateConfig {
         robots_per_cell: a.robots,
         runs_per_robot: a.runs,
