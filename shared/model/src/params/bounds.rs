@@ -46,7 +46,7 @@ pub const MAX_CABLE_STRAIN: f64 = 10.0;
 
 /// `v` ≤ `max`, else an error naming `field`, the bound and its unit. NaN passes: the lower-bound
 /// checks, which every bounded field also has, reject it as "not a finite number".
-pub(crate) fn at_most<T: PartialOrd + Debug>(
+pub fn at_most<T: PartialOrd + Debug>(
     field: &str,
     v: T,
     max: T,
@@ -62,7 +62,7 @@ pub(crate) fn at_most<T: PartialOrd + Debug>(
 }
 
 /// [`at_most`] on each `(field, value, max, unit)` in turn.
-pub(crate) fn at_most_each<T: PartialOrd + Debug + Copy>(
+pub fn at_most_each<T: PartialOrd + Debug + Copy>(
     bounds: &[(impl AsRef<str>, T, T, &str)],
 ) -> Result<(), ParamError> {
     bounds

@@ -10,7 +10,7 @@ pub mod bounds;
 mod terrain;
 pub use terrain::{START_PATCH_HALF_M, TerrainKind, TerrainParams};
 
-/// Default cable anchor radius (m); the choice is explained in [`crate::sim::anchor`].
+/// Default cable anchor radius (m); the choice is explained in `tt4_shared::sim::anchor`.
 pub const ANCHOR_RADIUS_M: f64 = 0.008;
 
 /// Robot parameters (SI units).
@@ -39,7 +39,7 @@ pub struct RobotParams {
     pub rest_length_max_m: f64,
     /// Radial offset of the cable anchors from the rod axis at the end caps (m, ≤ the rod radius).
     /// The offset is what stops a rod spinning about its own axis; 0 puts the anchors on the axis,
-    /// where rods spin freely (see [`crate::sim::anchor`]).
+    /// where rods spin freely (see `tt4_shared::sim::anchor`).
     pub cable_anchor_radius_m: f64,
 }
 
@@ -184,7 +184,7 @@ impl SimParams {
     }
 }
 
-/// Robot and simulator parameters together: what a [`crate::sim::Simulator`] is built from.
+/// Robot and simulator parameters together: what a `tt4_shared::sim::Simulator` is built from.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
@@ -213,7 +213,7 @@ impl ParamError {
 }
 
 /// `v` is finite and > 0, else an error naming `field`.
-pub(crate) fn positive(field: &str, v: f64) -> Result<(), ParamError> {
+pub fn positive(field: &str, v: f64) -> Result<(), ParamError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -222,7 +222,7 @@ pub(crate) fn positive(field: &str, v: f64) -> Result<(), ParamError> {
 }
 
 /// `v` is finite and ≥ 0, else an error naming `field`.
-pub(crate) fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
+pub fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {

@@ -1,5 +1,5 @@
 //! Terrain parameters (`[sim.terrain]`): the kind of ground and the sizes of each kind. The ground
-//! itself is built in [`crate::sim::terrain`].
+//! itself is built in `tt4_shared::sim::terrain`.
 
 use super::bounds::at_most;
 use super::{ParamError, non_negative, positive};
