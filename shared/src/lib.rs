@@ -3,7 +3,7 @@
 //!
 //! Module map (the crates beneath: `tt4-model`, the robot's terms — [`params`], [`geometry`],
 //! [`state`], [`trajectory`], [`seed`], [`quote`], re-exported here —, and `tt4-ipc`, the
-//! channels, re-exported as [`ipc`]):
+//! channels and the deal of work over the workers, re-exported as [`ipc`] and [`assignment`]):
 //! - [`sim`]: the rapier world of one TT-4: rods, cables, motors, sensors, terrain, blow-up
 //!   detection.
 //! - [`obs`]: observation spaces (accelerometers, gravity, rod vectors, motor positions, …).
@@ -23,21 +23,20 @@
 //! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
 //! - [`mlp`]: the global neural-network policy: inference, safetensors checkpoints, the robot
 //!   profile a policy was trained for and the digest every load verifies.
-//! - [`assignment`]: which worker samples which (condition, sample).
 //! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
 
+pub use tt4_ipc as ipc;
+pub use tt4_ipc::assignment;
 pub use tt4_model::{geometry, params, quote, seed, state, trajectory};
 
-pub mod assignment;
 pub mod calibration;
 pub mod certificate;
 pub mod config;
 pub mod controller;
 pub mod cost;
 pub mod evaluation;
-pub mod ipc;
 pub mod linear_gaussian;
 pub mod mlp;
 pub mod obs;

@@ -2,16 +2,16 @@
 
 use super::TrajectoryStream;
 use super::{DIM_O_RANGE, TrajectoryHeader, TrajectoryLayout};
-use crate::ipc::names::open_event;
-use crate::ipc::{EVENT_DATA, IpcError, IpcNode, IpcService, RunDomain, iox, now_unix_ns};
-use crate::state::{ACTION_DIM, STATE_DIM};
-use crate::trajectory::{Invalid, TrajectoryBuffers};
+use crate::names::open_event;
+use crate::{EVENT_DATA, IpcError, IpcNode, IpcService, RunDomain, iox, now_unix_ns};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use iceoryx2::sample_mut::SampleMut;
 use std::time::Duration;
+use tt4_model::state::{ACTION_DIM, STATE_DIM};
+use tt4_model::trajectory::{Invalid, TrajectoryBuffers};
 
 /// A worker's sending end: publisher plus the notifier that wakes the learner.
 #[derive(Debug)]

@@ -1,5 +1,5 @@
 //! Validation runs, worker → learner: one small message per run of the validation set
-//! ([`crate::certificate::validation`]), sent by copy on a deep queue, since the learner needs
+//! (`tt4_shared::certificate::validation`), sent by copy on a deep queue, since the learner needs
 //! every one of them and may be computing when they arrive.
 
 use super::control::{CopyReceiver, CopySender, Flow, receiver, sender};

@@ -3,16 +3,16 @@
 
 use super::TrajectoryStream;
 use super::{DIM_O_RANGE, TrajectoryHeader, TrajectoryLayout};
-use crate::ipc::events::{Wakeable, receive_within};
-use crate::ipc::names::open_event;
-use crate::ipc::{IpcError, IpcNode, IpcService, RunDomain, iox};
-use crate::state::{ACTION_DIM, STATE_DIM};
+use crate::events::{Wakeable, receive_within};
+use crate::names::open_event;
+use crate::{IpcError, IpcNode, IpcService, RunDomain, iox};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use std::time::Duration;
+use tt4_model::state::{ACTION_DIM, STATE_DIM};
 
 /// The learner's receiving end.
 #[derive(Debug)]

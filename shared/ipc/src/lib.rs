@@ -1,6 +1,7 @@
 //! iceoryx2 IPC of the cluster: the per-run domain with its service names and QoS, the zero-copy
 //! message types (trajectories, linear-Gaussian controller updates, the global policy, commands
-//! and worker status) and event-driven waiting.
+//! and worker status), event-driven waiting, and the deal of (condition, sample) items over the
+//! workers that commands carry ([`assignment`]). Built on `tt4-model` alone: no rapier.
 //!
 //! Every channel is a publish-subscribe service paired with an event service of the same name.
 //! A sender notifies after `send()`; a receiver blocks in `receive_timeout` or in
@@ -26,6 +27,7 @@
 //! [`validation`] (validation runs), [`events`] (waiting) and
 //! [`mod@bench`] (`tt4-cluster bench ipc`).
 
+pub mod assignment;
 pub mod bench;
 pub mod cleanup;
 pub mod control;

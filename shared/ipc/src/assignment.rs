@@ -41,7 +41,7 @@ pub fn items_in(
 }
 
 /// The worker ids taking part in a round: bit w is worker w (ids below 64, the width of
-/// [`crate::ipc::Command`]'s condition mask).
+/// [`crate::Command`]'s condition mask).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Roster(pub u64);
 

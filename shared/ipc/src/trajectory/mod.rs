@@ -16,14 +16,14 @@ mod subscriber;
 pub use publisher::{TrajectoryLoan, TrajectoryPublisher};
 pub use subscriber::{TrajectorySample, TrajectorySubscriber};
 
-use crate::ipc::names;
-use crate::ipc::{IpcError, IpcNode, IpcService, RunDomain, iox};
-use crate::state::{ACTION_DIM, STATE_DIM};
-use crate::trajectory::{Invalid, TrajectoryView};
+use crate::names;
+use crate::{IpcError, IpcNode, IpcService, RunDomain, iox};
 use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use std::ops::Range;
 use std::time::Duration;
+use tt4_model::state::{ACTION_DIM, STATE_DIM};
+use tt4_model::trajectory::{Invalid, TrajectoryView};
 
 /// Smallest and largest observation dimension dO.
 pub const DIM_O_RANGE: std::ops::RangeInclusive<usize> = 3..=60;

@@ -10,12 +10,12 @@ use super::trajectory::{TrajectoryHeader, TrajectoryLayout};
 use super::{
     EVENT_DATA, IpcError, RunDomain, TrajectoryPublisher, TrajectorySubscriber, iox, now_unix_ns,
 };
-use crate::state::{ACTION_DIM, STATE_DIM};
 use serde::Serialize;
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
 use std::sync::mpsc;
 use std::time::Duration;
+use tt4_model::state::{ACTION_DIM, STATE_DIM};
 
 /// Horizon of the benchmark trajectory.
 pub const BENCH_HORIZON: usize = 50;

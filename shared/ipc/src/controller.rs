@@ -10,7 +10,6 @@
 use super::events::{Wakeable, receive_within};
 use super::names::{CONTROLLER_EVENT, controller, open_event, service_name};
 use super::{EVENT_DATA, IpcError, IpcNode, IpcService, RunDomain, iox};
-use crate::state::{ACTION_DIM, STATE_DIM};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -21,6 +20,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use std::time::Duration;
+use tt4_model::state::{ACTION_DIM, STATE_DIM};
 
 /// Length of the flat controller payload: T · (dU·dX + dU + dU·dU).
 pub const fn controller_flat_len(horizon: usize, dim_x: usize, dim_u: usize) -> usize {

@@ -6,7 +6,7 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
-use tt4_shared::ipc::{
+use tt4_ipc::{
     EventWaiter, RunDomain, StatusPublisher, TrajectoryHeader, TrajectoryPublisher,
     TrajectorySubscriber, Wake, WorkerStatus, clean_stale_nodes,
 };

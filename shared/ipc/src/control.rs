@@ -63,7 +63,7 @@ pub struct Command {
     /// split ([`crate::assignment::Roster`]).
     pub roster: u64,
     /// The policy version to run on the validation set once the rollouts are done, 0 for
-    /// none ([`crate::certificate::validation`]).
+    /// none (`tt4_shared::certificate::validation`).
     pub validate_version: u64,
     /// The workers the validation runs are split over (bit w: worker w): this host's.
     pub validation_roster: u64,
@@ -443,7 +443,7 @@ impl Wakeable for StatusSubscriber {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ipc::Membership;
+    use crate::Membership;
 
     #[test]
     fn command_assignments_round_trip() {
