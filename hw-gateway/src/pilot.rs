@@ -188,13 +188,12 @@ impl PolicyPilot {
     /// A pilot for the run's architecture that RELAXes until [`Pilot::update_policy`], then
     /// samples each version as [`PolicyPilot::with_noise`] does.
     pub fn awaiting(
-        obs_space: &str,
+        space: &ObservationSpace,
         hidden: &[usize],
         action_noise: f64,
         seed: u64,
     ) -> Result<Self> {
-        let space = ObservationSpace::parse(obs_space)?;
-        let policy = MlpPolicy::new(obs_space, space.dim(), hidden, ACTION_DIM, 0);
+        let policy = MlpPolicy::new(space.name(), space.dim(), hidden, ACTION_DIM, 0);
         let mut pilot = Self::with_noise(policy, action_noise, seed)?;
         pilot.version = None;
         Ok(pilot)
@@ -341,7 +340,7 @@ mod tests {
 
     #[test]
     fn an_awaiting_policy_pilot_relaxes_until_its_first_version() {
-        let mut p = PolicyPilot::awaiting("acc6", &[8], 0.0, 0).unwrap();
+        let mut p = PolicyPilot::awaiting(&ObservationSpace::acc6(), &[8], 0.0, 0).unwrap();
         let frame = idle_frame();
         let mut u = [0.0; ACTION_DIM];
         assert_eq!(p.act(0, &frame, &[0.0; 6], &mut u), Decision::Relax);

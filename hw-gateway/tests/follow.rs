@@ -37,7 +37,7 @@ fn the_gateway_follows_policy_versions_and_publishes_hardware_trajectories() {
         workers: 1,
         first_worker_id: 0,
         config: TrainConfig {
-            obs_space: "acc6".into(),
+            obs_space: tt4_shared::obs::ObservationSpace::acc6(),
             hidden: HIDDEN.to_vec(),
             ..TrainConfig::default()
         },

@@ -36,7 +36,7 @@ fn trace(dir: &std::path::Path, config: &TrainConfig) -> Result<()> {
     use tt4_shared::controller::policy::PolicyController;
     use tt4_shared::rollout::{Rollout, RolloutOptions};
     let learner = tt4_learner::mdgps::Mdgps::load(dir, config)?;
-    let obs = config.observation_space()?;
+    let obs = config.observation_space();
     let cost = tt4_shared::sampling::step_cost(config);
     for base in BELT {
         let mut sim = tt4_shared::sim::Simulator::settled_on(&config.sim, base)?;
@@ -48,7 +48,7 @@ fn trace(dir: &std::path::Path, config: &TrainConfig) -> Result<()> {
                 steps: 50,
                 obs_noise_std: 0.0,
             };
-            let r = Rollout::new(&obs, &cost, opts).run(&mut sim, &mut c, &mut rng);
+            let r = Rollout::new(obs, &cost, opts).run(&mut sim, &mut c, &mut rng);
             line += &format!(
                 " ({:.1},{:.1})f{}",
                 r.final_com[0],

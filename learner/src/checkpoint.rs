@@ -211,7 +211,7 @@ impl Mdgps {
             );
         }
         config.validate()?;
-        let obs = config.observation_space()?;
+        let obs = config.observation_space();
         let expect = CheckpointExpectation {
             obs_space: obs.name().to_string(),
             obs_dim: obs.dim(),
@@ -292,7 +292,7 @@ impl Mdgps {
         Ok(Self {
             config: config.clone(),
             cost: TrainingCost::new(config),
-            obs,
+            obs: obs.clone(),
             iteration: manifest.iteration,
             policy,
             local,

@@ -147,7 +147,7 @@ impl Mdgps {
     /// A fresh learner: initial local controllers, an untrained policy, η = step_mult = 1.
     pub fn new(config: &TrainConfig) -> Result<Self> {
         config.validate()?;
-        let obs = config.observation_space()?;
+        let obs = config.observation_space().clone();
         let m = config.conditions.len();
         let local = (0..m)
             .into_par_iter()

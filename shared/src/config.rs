@@ -51,7 +51,8 @@ pub struct TrainConfig {
     /// Observation space of the global policy (see `obs`; the observation study in
     /// docs/RESULTS.md compares them). The robot itself measures only `acc6` and `motors`:
     /// policies for the hardware gateway use `acc6` or `acc6+motors`.
-    pub obs_space: String,
+    #[serde(deserialize_with = "obs_space_named")]
+    pub obs_space: ObservationSpace,
     /// Hidden layer widths of the MLP (Luo et al.: 3 × 128 ReLU).
     pub hidden: Vec<usize>,
     /// Sample from the noisy global policy after iteration 0 (otherwise from the local controllers).
@@ -96,6 +97,14 @@ pub struct TrainConfig {
     pub validation: ValidationConfig,
 }
 
+/// `obs_space` read from its name and parsed there: an unknown part is reported under the
+/// field's own name (`obs_space = sonar: unknown part …`).
+fn obs_space_named<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ObservationSpace, D::Error> {
+    let name = String::deserialize(d)?;
+    ObservationSpace::parse(&name)
+        .map_err(|e| serde::de::Error::custom(ParamError::new("obs_space", &name, &e.why)))
+}
+
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
@@ -113,7 +122,7 @@ impl Default for TrainConfig {
             conditions: BELT.iter().chain(BELT.iter()).copied().collect(),
             warmup_steps: [0; 6].into_iter().chain([50; 6]).collect(),
             // The deployable default: what the robot measures (its six rod-axis IMUs) …
-            obs_space: "acc6".into(),
+            obs_space: ObservationSpace::acc6(),
             hidden: crate::mlp::DEFAULT_HIDDEN.to_vec(),
             sample_on_policy: true,
             policy_noise_scale: 1.0,
@@ -256,8 +265,6 @@ impl TrainConfig {
                 ),
             ));
         }
-        ObservationSpace::parse(&self.obs_space)
-            .map_err(|e| ParamError::new("obs_space", &self.obs_space, &e.why))?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return Err(ParamError::new(
                 "hidden",
@@ -340,9 +347,9 @@ impl TrainConfig {
         ordered("c_step.min_mult", c.min_mult, c.max_mult)
     }
 
-    /// The observation space named by `obs_space` (valid after [`TrainConfig::validate`]).
-    pub fn observation_space(&self) -> Result<ObservationSpace, ParamError> {
-        ObservationSpace::parse(&self.obs_space)
+    /// The observation space of the global policy (parsed once, when the configuration is read).
+    pub fn observation_space(&self) -> &ObservationSpace {
+        &self.obs_space
     }
 
     /// Parses and validates TOML text; `origin` names it in errors. Every field the text leaves

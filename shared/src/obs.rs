@@ -305,6 +305,28 @@ impl ObservationSpace {
     }
 }
 
+impl std::fmt::Display for ObservationSpace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name)
+    }
+}
+
+/// Written as its name (`"acc6+motors"`), in configurations, run manifests and policy files.
+impl serde::Serialize for ObservationSpace {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(&self.name)
+    }
+}
+
+/// Read from its name and parsed there, once: an unknown part is an error of the reading
+/// (`field = value: why`, as [`ParamError`] says it).
+impl<'de> serde::Deserialize<'de> for ObservationSpace {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(deserializer)?;
+        Self::parse(&name).map_err(|e| serde::de::Error::custom(e.to_string()))
+    }
+}
+
 impl std::str::FromStr for ObservationSpace {
     type Err = ParamError;
     fn from_str(s: &str) -> Result<Self, ParamError> {

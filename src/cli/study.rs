@@ -209,7 +209,7 @@ pub fn study(cmd: StudyCommand) -> Result<()> {
         };
         for n in names {
             let mut c = base.clone();
-            c.obs_space = n.clone();
+            c.obs_space = tt4_shared::obs::ObservationSpace::parse(&n)?;
             variants.push((n, c));
         }
     } else {

@@ -127,10 +127,10 @@ pub fn run(
 ) -> Result<NetBenchReport> {
     let config = TrainConfig {
         horizon,
-        obs_space: "acc6".into(),
+        obs_space: tt4_shared::obs::ObservationSpace::acc6(),
         ..TrainConfig::default()
     };
-    let dim_o = config.observation_space()?.dim();
+    let dim_o = config.observation_space().dim();
     let ipc = IpcConfig {
         max_workers: 2,
         conditions: config.conditions.len(),

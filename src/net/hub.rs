@@ -174,7 +174,7 @@ pub(super) fn relay_in(
     stop: &AtomicBool,
 ) -> Result<()> {
     let config = &manifest.config;
-    let dim_o = config.observation_space()?.dim();
+    let dim_o = config.observation_space().dim();
     let node = domain.create_node("bridge-in")?;
     let publisher = TrajectoryPublisher::new(&node, domain, config.horizon, dim_o)?;
     let subscriber = session

@@ -236,15 +236,9 @@ fn relay_in(
     ready: &mpsc::Sender<()>,
 ) -> Result<()> {
     let config = &manifest.config;
-    let space = config.observation_space()?;
-    let n_params = MlpPolicy::new(
-        config.obs_space.clone(),
-        space.dim(),
-        &config.hidden,
-        ACTION_DIM,
-        0,
-    )
-    .flat_len();
+    let space = config.observation_space();
+    let n_params =
+        MlpPolicy::new(space.name(), space.dim(), &config.hidden, ACTION_DIM, 0).flat_len();
     let node = domain.create_node("bridge-in")?;
     let commands = CommandPublisher::new(&node, domain)?;
     let policies = PolicyPublisher::new(&node, domain, n_params)?;

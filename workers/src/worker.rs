@@ -130,7 +130,7 @@ impl<'a> Worker<'a> {
             dim_o,
             validation: Validation::new(config, id)?,
             policy: MlpPolicy::new(
-                config.obs_space.clone(),
+                config.obs_space.name(),
                 dim_o,
                 &config.hidden,
                 ACTION_DIM,

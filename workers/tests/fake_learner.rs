@@ -31,7 +31,7 @@ fn manifest(prefix: &str, workers: usize) -> RunManifest {
             samples_per_condition: 2,
             conditions: vec![0, 5],
             warmup_steps: vec![],
-            obs_space: "acc6".into(),
+            obs_space: tt4_shared::obs::ObservationSpace::acc6(),
             hidden: vec![8],
             ..TrainConfig::default()
         },

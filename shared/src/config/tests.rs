@@ -17,7 +17,7 @@ fn defaults_are_valid_and_follow_the_paper() {
     assert_eq!(c.algorithm, Algorithm::Mdgps);
     assert!(c.sample_on_policy);
     // Deployable: the robot's own sensors, inside its motors' window.
-    assert_eq!(c.obs_space, "acc6");
+    assert_eq!(c.obs_space.name(), "acc6");
     let r = &c.sim.robot;
     assert_eq!((r.rest_length_min_m, r.rest_length_max_m), (0.50, 0.66));
 }

@@ -51,7 +51,7 @@ fn run_open(
     controller: &mut dyn Controller,
     steps: usize,
 ) -> Result<(RolloutSummary, Vec<f64>), SamplingError> {
-    let obs = config.observation_space()?;
+    let obs = config.observation_space();
     let mut traj = Trajectory::zeros(steps, obs.dim());
     let opts = RolloutOptions {
         steps,
@@ -60,7 +60,7 @@ fn run_open(
     // Noise-free: the stream is drawn from but never used, so any fixed seed would do.
     let mut rng = crate::seed::rollout_rng(config.seed, u64::MAX, 0, 0);
     let cost = step_cost(config);
-    let summary = Rollout::new(&obs, &cost, opts)
+    let summary = Rollout::new(obs, &cost, opts)
         .recording(traj.buffers())
         .run(sim, controller, &mut rng);
     Ok((summary, traj.u))

@@ -95,7 +95,7 @@ pub struct Sampler {
 impl Sampler {
     pub fn new(config: &TrainConfig) -> Result<Self, SamplingError> {
         Ok(Self {
-            obs: config.observation_space()?,
+            obs: config.observation_space().clone(),
             cost: step_cost(config),
             opts: RolloutOptions {
                 steps: config.horizon,

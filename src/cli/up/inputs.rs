@@ -101,9 +101,13 @@ fn check_gateway(
     let addr = tt4_hw_gateway::gateway::parse_robot_url(robot)?;
     let key = gateway_key(args)?;
     key.resolve(addr)?;
-    tt4_hw_gateway::pilot::ObsBuilder::new(config.observation_space()?).with_context(|| {
-        format!("--gateway {robot}: the policy's observation space must be one the robot measures")
-    })?;
+    tt4_hw_gateway::pilot::ObsBuilder::new(config.observation_space().clone()).with_context(
+        || {
+            format!(
+                "--gateway {robot}: the policy's observation space must be one the robot measures"
+            )
+        },
+    )?;
     let noise = args.gateway_action_noise;
     if !(noise.is_finite() && noise >= 0.0) {
         bail!("--gateway-action-noise = {noise}: must be ≥ 0 (units of the policy's σ)");
