@@ -292,7 +292,6 @@ impl Mdgps {
         Ok(Self {
             config: config.clone(),
             cost: TrainingCost::new(config),
-            obs: obs.clone(),
             iteration: manifest.iteration,
             policy,
             local,

@@ -107,7 +107,6 @@ pub struct StepMemory {
 /// The learner's whole training state; [`crate::checkpoint`] saves and restores every field.
 pub struct Mdgps {
     pub(crate) config: TrainConfig,
-    pub(crate) obs: ObservationSpace,
     pub(crate) cost: TrainingCost,
     pub(crate) iteration: usize,
     pub(crate) policy: MlpPolicy,
@@ -147,7 +146,7 @@ impl Mdgps {
     /// A fresh learner: initial local controllers, an untrained policy, η = step_mult = 1.
     pub fn new(config: &TrainConfig) -> Result<Self> {
         config.validate()?;
-        let obs = config.observation_space().clone();
+        let obs = config.observation_space();
         let m = config.conditions.len();
         let local = (0..m)
             .into_par_iter()
@@ -159,7 +158,6 @@ impl Mdgps {
         Ok(Self {
             cost: TrainingCost::new(config),
             config: config.clone(),
-            obs,
             iteration: 0,
             policy,
             local,
@@ -174,7 +172,7 @@ impl Mdgps {
         &self.config
     }
     pub fn observation_space(&self) -> &ObservationSpace {
-        &self.obs
+        self.config.observation_space()
     }
     /// Iterations completed.
     pub fn iteration(&self) -> usize {
@@ -188,7 +186,8 @@ impl Mdgps {
 
     /// An empty sample store laid out for this learner's planning state.
     pub fn sample_store(&self) -> SampleStore {
-        SampleStore::new(self.config.horizon, self.obs.dim()).planning(&self.config.dynamics)
+        SampleStore::new(self.config.horizon, self.observation_space().dim())
+            .planning(&self.config.dynamics)
     }
 
     pub fn local_controller(&self, m: usize) -> &LinearGaussian {

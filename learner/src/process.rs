@@ -225,7 +225,6 @@ pub fn run(
                 }
                 while let Some(sample) = trajectories.receive()? {
                     let h = *sample.header();
-                    budget.add_sample(&h);
                     let (m, s) = (h.condition as usize, h.sample as usize);
                     if h.run_id != manifest.run_id
                         || h.iteration as usize != k
@@ -234,6 +233,8 @@ pub fn run(
                     {
                         continue;
                     }
+                    // Work of this iteration, a restarted worker's repeat included.
+                    budget.add_sample(&h);
                     if slots[m][s] != Slot::Empty {
                         continue; // a restarted worker re-sent what its predecessor delivered
                     }

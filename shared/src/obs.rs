@@ -311,19 +311,11 @@ impl std::fmt::Display for ObservationSpace {
     }
 }
 
-/// Written as its name (`"acc6+motors"`), in configurations, run manifests and policy files.
+/// Written as its name (`"acc6+motors"`), in configurations and run manifests; read back by
+/// `TrainConfig`, which parses it under its own field name.
 impl serde::Serialize for ObservationSpace {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         serializer.serialize_str(&self.name)
-    }
-}
-
-/// Read from its name and parsed there, once: an unknown part is an error of the reading
-/// (`field = value: why`, as [`ParamError`] says it).
-impl<'de> serde::Deserialize<'de> for ObservationSpace {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let name = String::deserialize(deserializer)?;
-        Self::parse(&name).map_err(|e| serde::de::Error::custom(e.to_string()))
     }
 }
 

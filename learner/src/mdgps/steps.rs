@@ -63,7 +63,7 @@ impl Mdgps {
         &self,
         stores: &'a [SampleStore],
     ) -> Result<Vec<ConditionBatch<'a>>> {
-        let (t_, d_o) = (self.config.horizon, self.obs.dim());
+        let (t_, d_o) = (self.config.horizon, self.observation_space().dim());
         if stores.len() != self.config.conditions.len() {
             bail!(
                 "{} sample stores for {} conditions",
@@ -178,7 +178,7 @@ impl Mdgps {
 
     /// π(o) of every sample row of a batch (rows n·T + t).
     pub(super) fn policy_means(&self, b: &ConditionBatch) -> Mat<f64> {
-        let (t_, d_o) = (self.config.horizon, self.obs.dim());
+        let (t_, d_o) = (self.config.horizon, self.observation_space().dim());
         let rows = b.n() * t_;
         let obs = MatRef::from_row_major_slice(b.samples.o(), rows, d_o);
         let mut out = Mat::<f64>::zeros(rows, DU);
@@ -225,7 +225,11 @@ impl Mdgps {
         shift: Option<&[PolicyShift]>,
         pass: u64,
     ) -> SStepReport {
-        let (t_, d_o, dp) = (self.config.horizon, self.obs.dim(), self.plan_dim());
+        let (t_, d_o, dp) = (
+            self.config.horizon,
+            self.observation_space().dim(),
+            self.plan_dim(),
+        );
         let total: usize = batch.iter().map(|b| b.n() * t_).sum();
         let mut obs = Mat::<f64>::zeros(total, d_o);
         let mut mean = Mat::<f64>::zeros(total, DU);

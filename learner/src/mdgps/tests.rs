@@ -80,7 +80,7 @@ fn the_plan_samples_local_controllers_first_then_the_policy() {
 fn the_pi2_shift_weights_the_samples_exploration_noise() {
     let config = crate::inprocess::tests::tiny_config();
     let learner = Mdgps::new(&config).unwrap();
-    let (t_, d_o, n) = (config.horizon, learner.obs.dim(), 3);
+    let (t_, d_o, n) = (config.horizon, learner.observation_space().dim(), 3);
     let mut store = SampleStore::new(t_, d_o);
     for i in 0..n {
         let mut s = Trajectory::zeros(t_, d_o);

@@ -85,7 +85,6 @@ impl SamplingPlan {
 /// sample's rollout. One per process; [`Self::prepare`] then [`Self::roll`] for each sample.
 pub struct Sampler {
     config: TrainConfig,
-    obs: ObservationSpace,
     cost: StepCost,
     opts: RolloutOptions,
     /// Start states per (condition, policy version of its warm-up; None without warm-up).
@@ -95,7 +94,6 @@ pub struct Sampler {
 impl Sampler {
     pub fn new(config: &TrainConfig) -> Result<Self, SamplingError> {
         Ok(Self {
-            obs: config.observation_space().clone(),
             cost: step_cost(config),
             opts: RolloutOptions {
                 steps: config.horizon,
@@ -110,7 +108,7 @@ impl Sampler {
         &self.config
     }
     pub fn observation_space(&self) -> &ObservationSpace {
-        &self.obs
+        self.config.observation_space()
     }
 
     /// The key of condition `m`'s start state under `plan`: warm-ups after iteration 0 run the
@@ -189,7 +187,7 @@ impl Sampler {
         // (`SampleId::perturbation_seed`), so the draw too is independent of the worker count.
         let randomization = &self.config.randomization;
         let cost = &self.cost;
-        let setting = Rollout::new(&self.obs, cost, self.opts).recording(out);
+        let setting = Rollout::new(self.config.observation_space(), cost, self.opts).recording(out);
         rollout::sample_into_randomized(start, controller, setting, id, randomization)
     }
 }
