@@ -10,6 +10,7 @@
 use super::handshake::{JoinReply, JoinRequest};
 use super::{Keys, Link, wire};
 use crate::run_lock::RunLock;
+use crate::supervisor::restart::RestartPolicy;
 use crate::supervisor::{self, Event, Role, Supervisor};
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
@@ -59,7 +60,7 @@ pub fn join(o: JoinOptions) -> Result<()> {
         .write_manifest(&manifest)
         .with_context(|| format!("{}: cannot write", run_dir.manifest().display()))?;
     let domain = super::bridge_domain(&manifest)?;
-    crate::cli::up::release_shared_memory(&manifest);
+    crate::supervisor::release_shared_memory(&manifest);
     eprintln!(
         "tt4-cluster join: run {:016x} on {endpoint} · host {host_id} · workers {:?} → {}",
         manifest.run_id,
@@ -69,7 +70,7 @@ pub fn join(o: JoinOptions) -> Result<()> {
     let result = take_part(
         &session, &manifest, &domain, &run_dir, host_id, &lock, endpoint,
     );
-    crate::cli::up::release_shared_memory(&manifest);
+    crate::supervisor::release_shared_memory(&manifest);
     result
 }
 
@@ -174,7 +175,7 @@ fn take_part(
     for w in manifest.local_workers().ids() {
         sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
     }
-    let max_restarts = 4 * manifest.workers + 8;
+    let mut restarts = RestartPolicy::for_workers(manifest.workers);
     let outcome = loop {
         match sup.next_event() {
             Event::Exited { role, status, .. } if status.success() => {
@@ -187,9 +188,9 @@ fn take_part(
             Event::Exited { role, pid, status } => {
                 sup.exited(role);
                 let why = supervisor::describe(&status);
+                restarts.on_crash(role, sup.restarts.len() + 1)?;
                 eprintln!("{role} (pid {pid}) died: {why}; restarting it");
                 sup.record_restart(role, pid, why)?;
-                supervisor::check_restart_budget(sup.restarts.len(), max_restarts)?;
                 if let Role::Worker(w) = role {
                     sup.spawn(role, &supervisor::worker_args(run_dir.path(), w))?;
                 }

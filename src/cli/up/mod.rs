@@ -7,17 +7,15 @@ mod inputs;
 use crate::interrupt;
 use crate::results;
 use crate::run_lock::RunLock;
-use crate::supervisor::{self, Event, Role, Supervisor};
+use crate::supervisor::release_shared_memory;
+use crate::supervisor::training::TrainingRun;
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use inputs::{Plan, check_checkpoint, resolve, resolve_config};
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
-use tracing::{info, warn};
-use tt4_hw_gateway::auth::KeySource;
-use tt4_learner::metrics::MetricsLine;
-use tt4_shared::run::{RunDir, RunManifest};
+use std::time::Instant;
+use tracing::warn;
+use tt4_shared::run::RunDir;
 
 #[derive(Args)]
 pub struct UpArgs {
@@ -86,28 +84,6 @@ pub struct UpArgs {
     /// then --config, then the flags; with --resume the run's own) and exit.
     #[arg(long)]
     print_config: bool,
-}
-
-/// Removes what the run left in shared memory: the resources of nodes that died without
-/// cleaning up, what iceoryx2 cannot clean, and its per-prefix node counter, once no node of the
-/// run is alive.
-pub(crate) fn release_shared_memory(manifest: &RunManifest) {
-    let Ok(domain) = manifest.domain() else {
-        return;
-    };
-    let stale = domain.clean_stale_nodes();
-    // SAFETY: nothing creates nodes of this run concurrently: the caller holds the run lock, so
-    // no other supervisor uses the prefix, and its own children have all been stopped (while a
-    // child survives, it is listed alive and nothing is removed).
-    let leftover = unsafe { domain.remove_leftover_files() };
-    // SAFETY: as above.
-    unsafe { domain.remove_node_counter() };
-    if stale + leftover > 0 {
-        info!(
-            stale,
-            leftover, "removed the iceoryx2 resources of dead nodes"
-        );
-    }
 }
 
 pub fn up(args: UpArgs) -> Result<()> {
@@ -188,47 +164,37 @@ pub fn up(args: UpArgs) -> Result<()> {
     Ok(())
 }
 
+/// Wires the run's processes from the plan and the flags, and hands them to the supervisor.
 fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
-    let (run_dir, manifest, resume) = (&plan.run_dir, &plan.manifest, plan.resume);
-    let (gateway, calibration) = (&plan.gateway, &plan.calibration);
-    let gateway_args = |(robot, key): &(String, KeySource)| -> Vec<String> {
-        tt4_hw_gateway::follow::supervised_gateway_args(
-            robot,
-            run_dir.path(),
-            key,
-            args.gateway_action_noise,
-            calibration.as_deref(),
-        )
-        .into_iter()
-        .map(|a| a.to_string_lossy().into_owned())
-        .collect()
-    };
-    let mut sup = Supervisor::new(run_dir.clone(), lock.fd())?;
-    interrupt::set_phase("");
-    let mut learner_args = supervisor::learner_args(run_dir.path(), resume);
-    learner_args.push("--iteration-timeout-s".into());
-    learner_args.push(args.iteration_timeout_s.to_string());
+    let (run_dir, manifest) = (&plan.run_dir, &plan.manifest);
+    let mut learner_extra = vec![
+        "--iteration-timeout-s".to_string(),
+        args.iteration_timeout_s.to_string(),
+    ];
     if let Some(n) = args.wait_for_workers {
-        learner_args.extend(["--wait-for-workers".into(), n.to_string()]);
+        learner_extra.extend(["--wait-for-workers".into(), n.to_string()]);
     }
-    sup.spawn(Role::Learner, &learner_args)?;
-    for w in 0..manifest.workers {
-        sup.spawn(Role::Worker(w), &supervisor::worker_args(run_dir.path(), w))?;
-    }
-    if let Some(g) = gateway {
-        if calibration.is_none() {
+    let gateway = plan.gateway.as_ref().map(|(robot, key)| {
+        if plan.calibration.is_none() {
             // The robot's cable offsets turn it; the bar was met calibrated (docs/RESULTS.md).
-            tracing::warn!(
+            warn!(
                 "driving the robot uncalibrated: calibrate it once (docs/robot-protocol.md, \
                  `gateway --controller rest`, `tt4-cluster calibrate`) and pass \
                  --gateway-calibration FILE (docs/RESULTS.md, \"Calibrating the cable offsets\")"
             );
         }
-        sup.spawn(Role::Gateway, &gateway_args(g))?;
-    }
-    let bridge_args = &plan.bridge;
-    if let Some(b) = bridge_args {
-        sup.spawn(Role::Bridge, b)?;
+        tt4_hw_gateway::follow::supervised_gateway_args(
+            robot,
+            run_dir.path(),
+            key,
+            args.gateway_action_noise,
+            plan.calibration.as_deref(),
+        )
+        .into_iter()
+        .map(|a| a.to_string_lossy().into_owned())
+        .collect()
+    });
+    if plan.bridge.is_some() {
         let hash = crate::net::handshake::config_hash(&manifest.config);
         eprintln!(
             "listening for other hosts; on each: tt4-cluster join {} --workers N --run-id {:016x} \
@@ -242,124 +208,13 @@ fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
             }
         );
     }
-    let config = &manifest.config;
-    let rollout_s = config.horizon as f64 * config.sim.sim.control_period_s;
-    let bar = ProgressBar::new(config.iterations as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
-            .expect("valid template"),
-    );
-    let max_restarts = 4 * manifest.workers + 8;
-    let mut gateway_failures = 0u32;
-    loop {
-        match sup.next_event() {
-            Event::LearnerLine(line) => {
-                let Ok(m) = serde_json::from_str::<MetricsLine>(&line) else {
-                    continue;
-                };
-                let (it, cost) = (m.iteration as u64, m.report.mean_cost);
-                let text = format!(
-                    "iteration {it:>3}: cost {cost:>9.3} · {:>6.3} m per {rollout_s:.0}-s rollout · {:.1} s · rejected {} · restarts {}",
-                    m.mean_sample_distance_m, m.iteration_s, m.rollouts_rejected, m.worker_restarts
-                );
-                bar.set_position(it + 1);
-                bar.set_message(format!("cost {cost:.3}"));
-                bar.suspend(|| eprintln!("{text}"));
-            }
-            Event::Exited {
-                role: Role::Learner,
-                status,
-                ..
-            } => {
-                sup.exited(Role::Learner);
-                bar.finish_and_clear();
-                if status.success() {
-                    // The gateway follows the run until it ends; the workers leave on the
-                    // learner's shutdown command.
-                    sup.terminate(Role::Gateway);
-                    sup.terminate(Role::Bridge);
-                    if !sup.wait_all(Duration::from_secs(10)) {
-                        if !interrupt::requested() {
-                            warn!("workers did not leave after shutdown; stopping them");
-                        }
-                        sup.stop_all(Duration::from_secs(3));
-                    }
-                    return Ok(());
-                }
-                sup.stop_all(Duration::from_secs(3));
-                let log = run_dir.logs().join("learner.log");
-                // Its own last words, when it left any (a kill -9 leaves none).
-                let why = std::fs::read_to_string(&log)
-                    .ok()
-                    .and_then(|t| {
-                        t.lines()
-                            .rev()
-                            .find(|l| l.starts_with("error:"))
-                            .map(String::from)
-                    })
-                    .map_or(String::new(), |l| format!(": {}", &l["error: ".len()..]));
-                // A checkpoint that would not load: resuming again would fail the same way.
-                let unloadable = i32::from(tt4_learner::process::EXIT_CHECKPOINT_UNLOADABLE);
-                if status.code() == Some(unloadable) {
-                    bail!(
-                        "the learner died ({}){why}; see {}; the checkpoint cannot be resumed \
-                         from: restore it, or start a new run in another --run-dir",
-                        supervisor::describe(&status),
-                        log.display()
-                    );
-                }
-                bail!(
-                    "the learner died ({}){why}; see {}; continue with: tt4-cluster up --resume {}",
-                    supervisor::describe(&status),
-                    log.display(),
-                    run_dir.path().display()
-                );
-            }
-            Event::Exited { role, status, .. } if status.success() => {
-                // A clean exit: the learner's shutdown reached this worker before the learner's
-                // own exit reached us. Not a crash.
-                sup.exited(role);
-            }
-            Event::Exited {
-                role: Role::Gateway,
-                pid,
-                status,
-            } if gateway_failures >= 3 => {
-                sup.exited(Role::Gateway);
-                let why = supervisor::describe(&status);
-                bar.suspend(|| {
-                    eprintln!("gateway (pid {pid}) died again: {why}; training goes on without it (see logs/gateway.log)")
-                });
-            }
-            Event::Exited { role, pid, status } => {
-                sup.exited(role);
-                if role == Role::Gateway {
-                    gateway_failures += 1;
-                    // Back off: a robot link that fails at once should not spin.
-                    std::thread::sleep(Duration::from_millis(500 << gateway_failures));
-                }
-                let why = supervisor::describe(&status);
-                bar.suspend(|| eprintln!("{role} (pid {pid}) died: {why}; restarting it"));
-                sup.record_restart(role, pid, why)?;
-                supervisor::check_restart_budget(sup.restarts.len(), max_restarts)?;
-                let args = match (role, gateway, bridge_args) {
-                    (Role::Worker(w), _, _) => supervisor::worker_args(run_dir.path(), w),
-                    (Role::Gateway, Some(g), _) => gateway_args(g),
-                    (Role::Bridge, _, Some(b)) => b.clone(),
-                    _ => continue,
-                };
-                sup.spawn(role, &args)?;
-            }
-            Event::LinkLost(_) => {}
-            Event::Signal => {
-                bar.finish_and_clear();
-                eprintln!("interrupted: stopping the cluster…");
-                sup.stop_all(Duration::from_secs(3));
-                bail!(
-                    "interrupted; continue with: tt4-cluster up --resume {}",
-                    run_dir.path().display()
-                );
-            }
-        }
+    TrainingRun {
+        run_dir,
+        manifest,
+        resume: plan.resume,
+        learner_extra,
+        gateway,
+        bridge: plan.bridge.clone(),
     }
+    .supervise(lock.fd())
 }

@@ -10,8 +10,16 @@
 //!
 //! Each child has one thread blocked in `wait()` and the learner one more blocked reading its
 //! stdout, all reporting on one channel, so the supervisor never polls.
+//!
+//! Modules: this one (the child processes and their events), [`restart`] (which child is started
+//! again, when, and when to give up), [`training`] (one training run on its host, to the
+//! learner's exit), [`progress`] (the progress bar and the per-iteration lines).
 
-use anyhow::{Context, Result, bail};
+pub mod progress;
+pub mod restart;
+pub mod training;
+
+use anyhow::{Context, Result};
 use std::fs::File;
 use std::io::{BufRead, BufReader};
 use std::os::fd::RawFd;
@@ -21,7 +29,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
-use tt4_shared::run::{Restart, RunDir};
+use tt4_shared::run::{Restart, RunDir, RunManifest};
 
 /// Which process a child is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -320,10 +328,24 @@ pub fn learner_args(run_dir: &Path, resume: bool) -> Vec<String> {
     v
 }
 
-/// Fails if too many restarts happen: a worker that dies at once every time is a bug, not a fault.
-pub fn check_restart_budget(restarts: usize, max: usize) -> Result<()> {
-    if restarts > max {
-        bail!("more than {max} worker restarts: giving up (see the logs/ of the run directory)");
+/// Removes what the run left in shared memory: the resources of nodes that died without
+/// cleaning up, what iceoryx2 cannot clean, and its per-prefix node counter, once no node of the
+/// run is alive.
+pub fn release_shared_memory(manifest: &RunManifest) {
+    let Ok(domain) = manifest.domain() else {
+        return;
+    };
+    let stale = domain.clean_stale_nodes();
+    // SAFETY: nothing creates nodes of this run concurrently: the caller holds the run lock, so
+    // no other supervisor uses the prefix, and its own children have all been stopped (while a
+    // child survives, it is listed alive and nothing is removed).
+    let leftover = unsafe { domain.remove_leftover_files() };
+    // SAFETY: as above.
+    unsafe { domain.remove_node_counter() };
+    if stale + leftover > 0 {
+        info!(
+            stale,
+            leftover, "removed the iceoryx2 resources of dead nodes"
+        );
     }
-    Ok(())
 }
