@@ -1,8 +1,10 @@
 //! `tt4-cluster`: the command line and supervisor of the TT-4 guided-policy-search cluster.
 //!
-//! Modules: [`cli`] (one module per subcommand), [`eval`] (controller evaluation from the six belt
-//! bases), [`net`] (runs that span hosts, over Zenoh), [`supervisor`] (child processes, restarts, signals), [`interrupt`] (Ctrl-C in every phase), [`run_lock`] (one supervisor per
-//! run directory), [`results`] and [`plots`] (the end of a run), [`render`] (GIFs of a rollout).
+//! Modules: [`cli`] (one module per subcommand: its flags), [`eval`] (controller evaluation from
+//! the six belt bases), [`net`] (runs that span hosts, over Zenoh), [`studies`] (the studies
+//! behind docs/RESULTS.md), [`supervisor`] (child processes, restarts, signals), [`interrupt`]
+//! (Ctrl-C in every phase), [`run_lock`] (one supervisor per run directory), [`results`] and
+//! [`plots`] (the end of a run), [`render`] (GIFs of a rollout).
 
 mod cli;
 mod eval;
@@ -12,6 +14,7 @@ mod plots;
 mod render;
 mod results;
 mod run_lock;
+mod studies;
 mod supervisor;
 
 use clap::{Parser, Subcommand};

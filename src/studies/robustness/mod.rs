@@ -11,7 +11,6 @@ mod grid;
 mod report;
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
 use grid::{BAR, grid, selected};
 use rayon::prelude::*;
 pub(crate) use report::acting;
@@ -26,61 +25,65 @@ use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig};
 use tt4_shared::rollout::RolloutSummary;
-use tt4_shared::run::RunDir;
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::state::RODS;
 
-#[derive(Args)]
-pub struct RobustnessArgs {
-    /// The policy to test (a `policy.safetensors`), on the robot of its profile (the simulator
-    /// it was trained on).
-    #[arg(long, conflicts_with = "run")]
-    pub(crate) policy: Option<PathBuf>,
-    /// A run directory: its policy, on its own simulator configuration.
-    #[arg(long)]
-    pub(crate) run: Option<PathBuf>,
+/// What one robustness study runs: how many robots per cell, for how long, how the policy acts
+/// on them and where the results go.
+#[derive(Clone, Debug)]
+pub struct Settings {
     /// Robots drawn per cell.
-    #[arg(long, default_value_t = 5)]
-    pub(crate) draws: usize,
-    /// Seconds of each rollout (the headline's 60 s).
-    #[arg(long, default_value_t = 60.0)]
-    pub(crate) seconds: f64,
+    pub draws: usize,
+    /// Seconds of each rollout.
+    pub seconds: f64,
     /// Seed of the draws (the same seed gives the same robots for every policy).
-    #[arg(long, default_value_t = 0)]
-    pub(crate) seed: u64,
-    /// Run the policy stochastically: each step adds white noise of this many times its own
-    /// standard deviation σ to its mean action (0: the mean, the paper's evaluation). As
-    /// `gateway --action-noise`.
-    #[arg(long, default_value_t = 0.0)]
-    pub(crate) action_noise: f64,
-    /// Calibrate every drawn robot before its rollouts: read it at rest on the eight closed faces
-    /// (every motor at the nominal rest length), estimate its cable offsets and correct the
-    /// policy's commands by them (`tt4_shared::calibration`).
-    #[arg(long)]
-    pub(crate) calibrate: bool,
-    /// --calibrate: accelerometer noise of the readings (m/s² per control step; 0.05 is the
-    /// noise the MDGPS SUPERball simulator injected, young-geng/gps_superball_public).
-    #[arg(long, default_value_t = 0.05, requires = "calibrate")]
-    pub(crate) calibration_noise: f64,
-    /// --calibrate: fit the six IMUs' biases with the offsets and subtract them from the
-    /// readings the policy sees, as `tt4-cluster calibrate` does on the robot (without it the
-    /// offsets are fitted alone, as `calibrate --offsets-only`).
-    #[arg(long, requires = "calibrate")]
-    pub(crate) calibrate_imu_bias: bool,
+    pub seed: u64,
+    /// Run-time action noise, in units of the policy's own σ (0: its mean).
+    pub action_noise: f64,
+    /// Calibrate every drawn robot before its rollouts.
+    pub calibration: Option<CalibrationSettings>,
     /// Output directory: study-robustness.{json,md,png}.
-    #[arg(long, default_value = "study")]
-    pub(crate) out: PathBuf,
+    pub out: PathBuf,
     /// Keep the cells already in `<out>/study-robustness.json` for the same policy and settings.
-    #[arg(long)]
-    pub(crate) resume: bool,
-    /// Only these cells, by key (`nominal` is always run: the shares are of it). Keys: nominal,
-    /// lat50, lat100, lat200, spread10, spread20, asym2, asym5, mass10, mu05, three, worst,
-    /// asym05, imu03;
-    /// `bar` stands for the sim-to-real bar's cells (lat100, spread20, asym5, three).
-    #[arg(long, value_delimiter = ',')]
-    pub(crate) cells: Vec<String>,
-    #[command(flatten)]
-    pub(crate) policy_file: super::policy_file::PolicyFileArgs,
+    pub resume: bool,
+    /// Only these cells, by key (`nominal` is always run; `bar` names the bar's four); empty:
+    /// every cell.
+    pub cells: Vec<String>,
+}
+
+/// How each drawn robot is calibrated: read at rest on the eight closed faces (every motor at
+/// the nominal rest length), its cable offsets estimated, the policy's commands corrected by
+/// them ([`tt4_shared::calibration`]).
+#[derive(Clone, Copy, Debug)]
+pub struct CalibrationSettings {
+    /// Accelerometer noise of the readings (m/s² per control step).
+    pub noise_m_per_s2: f64,
+    /// Fit the six IMUs' biases with the offsets and subtract them from the readings.
+    pub imu_bias: bool,
+}
+
+impl Settings {
+    /// Refuses settings no study can run, naming the flag.
+    pub fn validate(&self) -> Result<()> {
+        if self.draws == 0 {
+            bail!("--draws = 0: must be at least 1");
+        }
+        if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
+            bail!(
+                "--action-noise = {}: must be ≥ 0 (units of the policy's σ)",
+                self.action_noise
+            );
+        }
+        if let Some(c) = self.calibration
+            && !(c.noise_m_per_s2.is_finite() && c.noise_m_per_s2 >= 0.0)
+        {
+            bail!(
+                "--calibration-noise = {}: must be ≥ 0 (m/s²)",
+                c.noise_m_per_s2
+            );
+        }
+        Ok(())
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -179,55 +182,17 @@ fn sha256_hex(bytes: &[u8]) -> String {
         .collect()
 }
 
-/// The policy file and the simulator it is tested on.
-fn inputs(a: &RobustnessArgs) -> Result<(PathBuf, SimConfig)> {
-    match (&a.policy, &a.run) {
-        (Some(p), None) => {
-            let policy = a.policy_file.load(p)?;
-            Ok((
-                p.clone(),
-                super::policy_file::sim_for_policy(&policy, p, None)?,
-            ))
-        }
-        (None, Some(run)) => {
-            let dir = RunDir::new(run);
-            let manifest = dir.read_manifest().map_err(anyhow::Error::msg)?;
-            Ok((dir.policy(), manifest.config.sim))
-        }
-        _ => bail!("study robustness: give --policy FILE or --run DIR"),
-    }
-}
-
-pub fn study(a: RobustnessArgs) -> Result<()> {
-    let (path, sim) = inputs(&a)?;
-    study_on(&a, &path, &sim).map(|_| ())
-}
-
-/// The study of the policy at `path` on `sim` (what `--policy` or `--run` name), as written to
+/// The study of `policy`, read from `path`, on `sim`, as written to
 /// `<out>/study-robustness.json`.
-pub(crate) fn study_on(
-    a: &RobustnessArgs,
+pub fn study_on(
+    a: &Settings,
     path: &Path,
+    policy: &MlpPolicy,
     sim: &SimConfig,
 ) -> Result<RobustnessReport> {
-    if a.draws == 0 {
-        bail!("--draws = 0: must be at least 1");
-    }
-    if !(a.action_noise.is_finite() && a.action_noise >= 0.0) {
-        bail!(
-            "--action-noise = {}: must be ≥ 0 (units of the policy's σ)",
-            a.action_noise
-        );
-    }
-    if !(a.calibration_noise.is_finite() && a.calibration_noise >= 0.0) {
-        bail!(
-            "--calibration-noise = {}: must be ≥ 0 (m/s²)",
-            a.calibration_noise
-        );
-    }
+    a.validate()?;
     let only = selected(&a.cells)?;
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let policy = a.policy_file.load(path)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let json_path = a.out.join("study-robustness.json");
@@ -238,8 +203,8 @@ pub(crate) fn study_on(
         seconds: a.seconds,
         seed: a.seed,
         action_noise: a.action_noise,
-        calibration_noise: a.calibrate.then_some(a.calibration_noise),
-        imu_bias_fitted: a.calibrate_imu_bias,
+        calibration_noise: a.calibration.map(|c| c.noise_m_per_s2),
+        imu_bias_fitted: a.calibration.is_some_and(|c| c.imu_bias),
         hand_gait_m: crate::eval::evaluate(
             &crate::eval::ControllerSpec::Hand,
             &sim.for_baselines(),
@@ -265,11 +230,11 @@ pub(crate) fn study_on(
                     )
         });
     let subject = Subject {
-        policy: &policy,
+        policy,
         sim,
         calibrator: a
-            .calibrate
-            .then(|| Calibrator::new(sim, sim.robot.nominal_rest_length_m()))
+            .calibration
+            .map(|c| Calibrator::new(sim, sim.robot.nominal_rest_length_m()).map(|k| (k, c)))
             .transpose()?,
     };
     let mut nominal = None;
@@ -303,17 +268,17 @@ pub(crate) fn study_on(
     Ok(report)
 }
 
-/// The policy under study, the simulator it runs on and, with `--calibrate`, the calibrator
-/// every drawn robot is identified with.
+/// The policy under study, the simulator it runs on and, when robots are calibrated, the
+/// calibrator every drawn robot is identified with.
 struct Subject<'a> {
     policy: &'a MlpPolicy,
     sim: &'a SimConfig,
-    calibrator: Option<Calibrator>,
+    calibrator: Option<(Calibrator, CalibrationSettings)>,
 }
 
 fn run_cell(
     subject: &Subject,
-    a: &RobustnessArgs,
+    a: &Settings,
     index: u64,
     name: &str,
     ranges: &RandomizationConfig,
@@ -335,10 +300,10 @@ fn run_cell(
             subject
                 .calibrator
                 .as_ref()
-                .map(|c| {
+                .map(|(c, settings)| {
                     let noise_seed = rollout_seed(a.seed, index, k as u64, 1);
-                    let readings = c.measure(robot, a.calibration_noise, noise_seed)?;
-                    if a.calibrate_imu_bias {
+                    let readings = c.measure(robot, settings.noise_m_per_s2, noise_seed)?;
+                    if settings.imu_bias {
                         c.estimate_with_imu_bias(&readings)
                     } else {
                         c.estimate(&readings)
@@ -358,7 +323,7 @@ fn run_cell(
             )
         })
         .collect();
-    let imu_bias_error_m_per_s2 = if a.calibrate_imu_bias {
+    let imu_bias_error_m_per_s2 = if a.calibration.is_some_and(|c| c.imu_bias) {
         calibrations
             .iter()
             .zip(&robots)
