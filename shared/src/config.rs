@@ -114,7 +114,8 @@ impl Default for TrainConfig {
             iterations: 15,
             horizon: 50,
             // 20 rollouts rather than the paper's 15: each condition sees more robots of the
-            // randomization below (docs/RESULTS.md, "Straight rolling": 15 did not train it).
+            // randomization below (docs/results/sim-to-real.md, "Straight rolling": 15 did not
+            // train it).
             samples_per_condition: 20,
             // The six belt bases twice: reset to the base, and "continue from the previous state"
             // (Zhang et al.): 5 s of the current policy first, so the policy also learns to keep
@@ -131,7 +132,8 @@ impl Default for TrainConfig {
             init: InitParams::default(),
             cost: CostParams::default(),
             // Straight rolling: the policy cannot see its heading, and a gait that turns loses
-            // its 60-s distance along +x (docs/RESULTS.md, "Straight rolling"). 0 is the paper's.
+            // its 60-s distance along +x (docs/results/sim-to-real.md, "Straight rolling"). 0 is
+            // the paper's.
             lateral_velocity_weight: 2.0,
             yaw_weight: 0.0,
             speed_limit_m_s: 0.0,
@@ -145,7 +147,7 @@ impl Default for TrainConfig {
             // motors ±20 % apart, commands applied 0–150 ms late, each drawn per rollout. Over
             // seeds 0–4 its policies roll farther on the nominal robot and more evenly from seed
             // to seed than the nominal training's, and as far on perturbed robots
-            // (docs/RESULTS.md, "Randomization on by default").
+            // (docs/results/sim-to-real.md, "Randomization on by default").
             randomization: RandomizationConfig {
                 asymmetry: 0.05,
                 motor_spread: 0.2,

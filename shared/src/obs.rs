@@ -50,7 +50,7 @@ pub enum ObsBlock {
     /// The `acc6` readings of the previous control step (6-d, m/s²): with the current ones, the
     /// rods' rate of tilt, which a delayed command needs to act ahead. The current readings at a
     /// rollout's start (the robot is at rest). Simulation only: measured and not adopted
-    /// (docs/RESULTS.md, "Levers on the latency"), so the gateway does not build it.
+    /// (docs/results/sim-to-real.md, "Levers on the latency"), so the gateway does not build it.
     Acc6Previous,
     /// The goal direction (world +x) along each rod's axis (6-d): what a rod-axis magnetometer
     /// reads when its field is calibrated to point at the goal. Simulation only: the TT-4's

@@ -1,7 +1,7 @@
 //! `study seeds`: one training configuration over seeds 0..K, each seed's policy through the
 //! robustness study (by default the sim-to-real bar's cells), and one table of the spread. The
 //! policies of one configuration differ more from seed to seed than most recipes differ from each
-//! other (docs/RESULTS.md, "Sim-to-real"), so a recipe is judged here, not on one seed.
+//! other (docs/results/sim-to-real.md), so a recipe is judged here, not on one seed.
 //!
 //! Per seed, `<out>/seed-<s>/` holds `config.toml` (the resolved configuration it trained),
 //! `policy.safetensors` and the robustness study's files; `<out>/study-seeds.{json,md}` are

@@ -26,7 +26,8 @@ fn defaults_are_valid_and_follow_the_paper() {
 fn defaults_round_trip_through_toml() {
     let c = TrainConfig::default();
     assert_eq!(parse(&c.to_toml()).unwrap(), c);
-    // Trained on robots that are not the model (docs/RESULTS.md, "Randomization on by default").
+    // Trained on robots that are not the model (docs/results/sim-to-real.md, "Randomization on
+    // by default").
     let d = &c.randomization;
     assert_eq!(
         (d.asymmetry, d.motor_spread, d.latency_ms),

@@ -176,11 +176,12 @@ fn train(plan: &Plan, args: &UpArgs, lock: &RunLock) -> Result<()> {
     }
     let gateway = plan.gateway.as_ref().map(|(robot, key)| {
         if plan.calibration.is_none() {
-            // The robot's cable offsets turn it; the bar was met calibrated (docs/RESULTS.md).
+            // The robot's cable offsets turn it (docs/results/sim-to-real.md).
             warn!(
                 "driving the robot uncalibrated: calibrate it once (docs/robot-protocol.md, \
                  `gateway --controller rest`, `tt4-cluster calibrate`) and pass \
-                 --gateway-calibration FILE (docs/RESULTS.md, \"Calibrating the cable offsets\")"
+                 --gateway-calibration FILE (docs/results/sim-to-real.md, \"Calibrating the \
+                 cable offsets\")"
             );
         }
         tt4_hw_gateway::follow::supervised_gateway_args(

@@ -2,7 +2,7 @@
 //!
 //! A policy's last iterate is not its best on robots that are not the model: over iterations 10–14
 //! of one run the share of certificate runs below 70 % of the nominal mean moved between 9 % and
-//! 25 % (docs/RESULTS.md, "Certified run by run"). So the learner's workers run every iterate from
+//! 25 % (docs/results/certificate.md). So the learner's workers run every iterate from
 //! `validation.from_iteration` on (and always the last) on a validation set — the nominal robot
 //! from each belt base, and `robots_per_cell` robots of each of the bar's cells, `runs_per_robot`
 //! runs each from bases spread over the belt —, run as the certificate runs a policy (calibrated,
@@ -57,8 +57,8 @@ impl Default for ValidationConfig {
             runs_per_robot: 2,
             seconds: 60.0,
             // Earlier iterates are not worth their runs: validated from iteration 8, seeds 0–4
-            // chose iterates 9–14 (docs/RESULTS.md, "Selection: the iterate chosen on a
-            // validation set"), and each validated iterate adds about 4 % to `up`'s wall time.
+            // chose iterates 9–14 (docs/results/certificate.md, "Selection: the iterate chosen
+            // on a validation set"), and each validated iterate adds about 4 % to `up`'s wall time.
             from_iteration: 9,
         }
     }
