@@ -1,4 +1,4 @@
-//! The hand-engineered gait under control delay, behind docs/RESULTS.md ("Levers on the
+//! The hand-engineered gait under control delay, behind docs/results/sim-to-real.md ("Levers on the
 //! latency"): its 60-s distance and faces rolled (mean over the six belt bases) at a fixed delay
 //! of 0–200 ms, in the nominal rest-length window where it rolls (as `up` evaluates it).
 //!

@@ -1,5 +1,5 @@
-//! A fixed control delay for every robot, behind docs/RESULTS.md ("What the low runs are"): the
-//! certificate's kind of runs (calibrated, 0.25 σ, 60 s, one run per robot and base) with each
+//! A fixed control delay for every robot, behind docs/results/certificate.md ("What the low runs
+//! are"): the certificate's kind of runs (calibrated, 0.25 σ, 60 s, one run per robot and base) with each
 //! robot's latency raised to at least PAD ms — the nominal robot's too —, as a deployment that
 //! holds every command until PAD after the frame it answers would run them. Prints, per bar cell,
 //! the runs below 70 % of the nominal robot's mean run and the median share.
