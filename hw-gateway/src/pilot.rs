@@ -268,6 +268,7 @@ mod tests {
     use crate::emulator::read_sensors;
     use crate::protocol::Header;
     use tt4_shared::mlp::MlpScratch;
+    use tt4_shared::obs::Observe;
     use tt4_shared::params::SimConfig;
     use tt4_shared::sim::Simulator;
 

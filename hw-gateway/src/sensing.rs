@@ -103,7 +103,7 @@ fn norm(v: &[f64]) -> f64 {
 mod tests {
     use super::*;
     use tt4_shared::geometry::CLOSED_FACES;
-    use tt4_shared::obs::ObservationSpace;
+    use tt4_shared::obs::{ObservationSpace, Observe};
     use tt4_shared::sim::Simulator;
 
     #[test]

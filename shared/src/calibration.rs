@@ -26,7 +26,7 @@
 
 use crate::controller::Controller;
 use crate::geometry::CLOSED_FACES;
-use crate::obs::ObservationSpace;
+use crate::obs::{ObservationSpace, Observe};
 use crate::params::{ParamError, SimConfig};
 use crate::randomization::Perturbation;
 use crate::sim::Simulator;

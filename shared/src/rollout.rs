@@ -14,7 +14,7 @@
 use crate::controller::Controller;
 use crate::cost::StepCost;
 use crate::geometry;
-use crate::obs::ObservationSpace;
+use crate::obs::{ObservationSpace, Observe};
 use crate::randomization::{Perturbation, RandomizationConfig, SensorModel};
 use crate::sim::Simulator;
 use crate::sim::start::HEADING;
@@ -158,7 +158,7 @@ impl<'a> Rollout<'a> {
             if let Some(s) = sensors.as_mut() {
                 s.corrupt(&mut o);
             }
-            ObservationSpace::add_noise(&mut o, opts.obs_noise_std, rng);
+            crate::obs::add_noise(&mut o, opts.obs_noise_std, rng);
             for n in noise.iter_mut() {
                 *n = rng.sample(StandardNormal);
             }

@@ -21,7 +21,7 @@ use tt4_shared::controller::policy::PolicyController;
 use tt4_shared::geometry::{BELT, RODS_NODES};
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::mlp::checkpoint::CheckpointExpectation;
-use tt4_shared::obs::ObservationSpace;
+use tt4_shared::obs::{ObservationSpace, Observe};
 use tt4_shared::params::SimConfig;
 use tt4_shared::sim::Simulator;
 use tt4_shared::state::{ACTION_DIM, STATE_DIM};

@@ -7,7 +7,7 @@ use tt4_shared::controller::Controller;
 use tt4_shared::controller::hand::{HandEngineered, LOOKUP, search_table};
 use tt4_shared::cost::{CostParams, StepCost};
 use tt4_shared::geometry::{self, BELT, CABLES_NODES, RODS_NODES};
-use tt4_shared::obs::{OBS_NAMES, ObservationSpace};
+use tt4_shared::obs::{OBS_NAMES, ObservationSpace, Observe};
 use tt4_shared::params::SimConfig;
 use tt4_shared::rollout::{Rollout, RolloutOptions};
 use tt4_shared::seed::rollout_rng;

@@ -9,7 +9,7 @@ use super::EmulatorConfig;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-use tt4_shared::obs::ObservationSpace;
+use tt4_shared::obs::{ObservationSpace, Observe};
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::{Perturbation, RandomizationConfig, SensorModel};
 use tt4_shared::seed::perturbation_seed;

@@ -8,6 +8,7 @@
 //! - [`state`]: the 96-d state vector and its layout; action dimension.
 //! - [`trajectory`]: a trajectory's data (the buffers a rollout writes, an owned copy, read
 //!   access wherever it lives) and why a rollout is invalid.
+//! - [`obs_space`]: the observation spaces a policy reads (names, blocks, sizes, sensors).
 //! - [`seed`]: rollout seeds derived from (run seed, iteration, condition, sample).
 //! - [`quote`]: what an error quotes of a value (never megabytes of it).
 //!
@@ -15,6 +16,7 @@
 //! learner build on this crate, never the other way round.
 
 pub mod geometry;
+pub mod obs_space;
 pub mod params;
 pub mod quote;
 pub mod seed;
