@@ -2,11 +2,13 @@
 //! observation spaces and cost, the policies that workers and the gateway run, and the IPC types.
 //!
 //! Module map (the crates beneath: `tt4-model`, the robot's terms — [`params`], [`geometry`],
-//! [`state`], [`trajectory`], [`seed`], [`quote`], re-exported here —, and `tt4-ipc`, the
-//! channels and the deal of work over the workers, re-exported as [`ipc`] and [`assignment`]):
+//! [`state`], [`trajectory`], [`seed`], [`quote`], re-exported here —; `tt4-policy`, the
+//! controllers and policy files — [`linear_gaussian`], [`mlp`] —; and `tt4-ipc`, the channels
+//! and the deal of work over the workers, re-exported as [`ipc`] and [`assignment`]):
 //! - [`sim`]: the rapier world of one TT-4: rods, cables, motors, sensors, terrain, blow-up
 //!   detection.
-//! - [`obs`]: observation spaces (accelerometers, gravity, rod vectors, motor positions, …).
+//! - [`obs`]: the observation spaces of `tt4_model::obs_space`, read off the simulator
+//!   (accelerometers, gravity, rod vectors, motor positions, …).
 //! - [`cost`]: the per-control-step cost.
 //! - [`controller`]: the controller interface and the hand-engineered punctuated-rolling gait.
 //! - [`rollout`]: running a controller for T control steps and recording X, U, O and cost.
@@ -19,10 +21,7 @@
 //! - [`calibration`]: the cable offsets identified from the robot at rest on its closed faces,
 //!   and the command correction they give.
 //! - [`certificate`]: whether a policy is safe to deploy, judged run by run on robots that are
-//!   not the model.
-//! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ).
-//! - [`mlp`]: the global neural-network policy: inference, safetensors checkpoints, the robot
-//!   profile a policy was trained for and the digest every load verifies.
+//!   not the model (the verdict's types are `tt4_policy::verdict`'s).
 //! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
@@ -30,6 +29,7 @@
 pub use tt4_ipc as ipc;
 pub use tt4_ipc::assignment;
 pub use tt4_model::{geometry, params, quote, seed, state, trajectory};
+pub use tt4_policy::{linear_gaussian, mlp};
 
 pub mod calibration;
 pub mod certificate;
@@ -37,8 +37,6 @@ pub mod config;
 pub mod controller;
 pub mod cost;
 pub mod evaluation;
-pub mod linear_gaussian;
-pub mod mlp;
 pub mod obs;
 pub mod randomization;
 pub mod rollout;

@@ -20,7 +20,12 @@ pub trait Observe {
 
 impl Observe for ObservationSpace {
     fn observe(&self, sim: &Simulator, out: &mut [f64]) {
-        assert_eq!(out.len(), self.dim(), "observation buffer of {}", self.name());
+        assert_eq!(
+            out.len(),
+            self.dim(),
+            "observation buffer of {}",
+            self.name()
+        );
         let frames = sensing_axes(sim);
         let g = [0.0, 0.0, -sim.config().sim.gravity_m_per_s2];
         let acc = sim.rod_accelerations();

@@ -22,6 +22,7 @@ use crate::randomization::RandomizationConfig;
 use crate::sim::link::JitterModel;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use tt4_policy::verdict::RunRecord;
 
 /// Keys the certificate's robots apart from every other draw ("certify").
 const CERTIFICATE_STREAM: u64 = 0x6365_7274_6966_7900;
@@ -167,23 +168,6 @@ pub fn bar_cells() -> [(&'static str, &'static str, RandomizationConfig); 4] {
 /// [`bar_cells`] order) for a run seeded `run_seed`.
 pub fn robot_seed(run_seed: u64, cell: usize, k: usize) -> u64 {
     stream_robot_seed(CERTIFICATE_STREAM, run_seed, cell, k)
-}
-
-/// One run of a certificate: cell (`None`: the nominal robot), robot, base, repeat, distance,
-/// and how it rolled: the closed faces it rolled over and where it ended across the heading.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct RunRecord {
-    pub cell: Option<usize>,
-    pub robot: usize,
-    pub base: usize,
-    pub run: u64,
-    pub distance_m: f64,
-    /// Closed-face transitions in the run.
-    #[serde(default)]
-    pub faces: usize,
-    /// CoM displacement across the heading (m, to the left).
-    #[serde(default)]
-    pub lateral_m: f64,
 }
 
 /// The certificate of `policy` on `sim` (its training robot), with the hand gait's mean run

@@ -77,7 +77,7 @@ pub struct MlpPolicy {
     /// The robot the policy was trained for (set by the learner; saved in the file's metadata).
     pub profile: Option<RobotProfile>,
     /// Whether it is safe to deploy, as `up` measured it (saved in the file's metadata).
-    pub certificate: Option<crate::certificate::Certificate>,
+    pub certificate: Option<crate::verdict::Certificate>,
 }
 
 impl MlpPolicy {

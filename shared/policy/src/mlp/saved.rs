@@ -5,7 +5,7 @@
 use super::MlpPolicy;
 use super::checkpoint::{CheckpointError, CheckpointExpectation};
 use super::profile::{Integrity, Undigested};
-use crate::obs::ObservationSpace;
+use crate::obs_space::ObservationSpace;
 use crate::state::ACTION_DIM;
 use std::path::Path;
 

@@ -25,7 +25,7 @@ pub const ROBOT_TT4: &str = "tt4";
 pub(crate) const DIGEST_KEY: &str = "digest";
 /// Name of the metadata entry holding the robot profile.
 pub(crate) const PROFILE_KEY: &str = "profile";
-/// Name of the metadata entry holding the certificate ([`crate::certificate`]).
+/// Name of the metadata entry holding the certificate ([`crate::verdict`]).
 pub(crate) const CERTIFICATE_KEY: &str = "certificate";
 const DIGEST_PREFIX: &str = "sha256:";
 
