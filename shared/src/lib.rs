@@ -22,7 +22,8 @@
 //!   and the command correction they give.
 //! - [`certificate`]: whether a policy is safe to deploy, judged run by run on robots that are
 //!   not the model (the verdict's types are `tt4_policy::verdict`'s).
-//! - [`run`]: the run directory layout and the [`run::RunSpec`] all processes of a run share.
+//! - [`run`]: the run directory layout and the [`run::RunManifest`] all processes of a run share.
+//! - [`bench`](mod@bench): `bench sim`, physics steps per second against a bare rapier world.
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //! - [`config`]: the training configuration (`tt4-cluster up`), embedded defaults and TOML overrides.
 
@@ -31,6 +32,7 @@ pub use tt4_ipc::assignment;
 pub use tt4_model::{geometry, params, quote, seed, state, trajectory};
 pub use tt4_policy::{linear_gaussian, mlp};
 
+pub mod bench;
 pub mod calibration;
 pub mod certificate;
 pub mod config;

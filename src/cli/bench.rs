@@ -100,7 +100,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             repeats,
             json,
         } => {
-            let r = tt4_shared::sim::bench::run(steps, repeats.max(1));
+            let r = tt4_shared::bench::run(steps, repeats.max(1));
             if json {
                 super::print_json(&r)
             } else {

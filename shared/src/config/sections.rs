@@ -59,7 +59,7 @@ pub enum StepRule {
 /// C-step and step-size settings (docs/algorithm.md, "C-step" and "ε adjustment"), the
 /// learner's `tt4_learner::c_step::CStepConfig`; defaults are cbfinn/gps's (docs/algorithm.md,
 /// "Settings and defaults").
-/// [`TrainConfig::default`] deviates in `kl_step` and the step-multiplier range.
+/// [`TrainConfig::default`](crate::config::TrainConfig::default) deviates in `kl_step` and the step-multiplier range.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CStepParams {
@@ -79,7 +79,7 @@ pub struct CStepParams {
     pub max_ent: f64,
     /// Base KL step per time step (nats): ε = kl_step · step_mult · T. 0.2 is the reference's
     /// base default; its MDGPS examples use 1.0 (Zhang et al. too), as does
-    /// [`TrainConfig::default`].
+    /// [`TrainConfig::default`](crate::config::TrainConfig::default).
     pub kl_step: f64,
     /// Range of the step multiplier step_mult.
     pub min_step_mult: f64,
@@ -158,7 +158,7 @@ impl Default for SStepParams {
 /// Settings of a GMM prior: the dynamics prior (`dynamics.prior`, the learner's
 /// `tt4_learner::dynamics::DynamicsPriorConfig`; cbfinn/gps `DYN_PRIOR_GMM`) and the policy prior
 /// (`policy_prior`, `tt4_learner::policy_fit::PolicyPriorConfig`; `POLICY_PRIOR_GMM`). Both
-/// reference defaults are these; [`TrainConfig::default`] deviates for each.
+/// reference defaults are these; [`TrainConfig::default`](crate::config::TrainConfig::default) deviates for each.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PriorParams {

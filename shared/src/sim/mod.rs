@@ -12,11 +12,10 @@
 //! control delay's per-command jitter), [`perturb`]
 //! (setters that turn the built robot into a perturbed one), [`sensors`] (the rods'
 //! accelerometers), [`terrain`] (flat, rough, steps,
-//! rubble and slope ground), [`start`] (settled start states on a base face), `kinematics` (nodes, anchors and checks after each step),
-//! [`bench`](mod@bench) (steps/s against bare rapier).
+//! rubble and slope ground), [`start`] (settled start states on a base face), `kinematics`
+//! (nodes, anchors and checks after each step). Its speed is measured by [`crate::bench`].
 
 pub mod anchor;
-pub mod bench;
 pub mod cable;
 mod control;
 mod kinematics;
@@ -290,7 +289,7 @@ impl Simulator {
     }
 
     /// One rapier step with whatever forces are set, and nothing else: the bare-rapier baseline of
-    /// [`bench`](mod@bench). Rollouts use [`Simulator::step_physics`].
+    /// [`crate::bench`]. Rollouts use [`Simulator::step_physics`].
     pub fn step_rapier_only(&mut self) {
         let w = &mut self.world;
         self.pipeline.step(
@@ -433,7 +432,7 @@ impl Simulator {
         e
     }
 
-    /// Clears the cable forces left on the rods (the bare-rapier baseline of [`bench`]).
+    /// Clears the cable forces left on the rods (the bare-rapier baseline of [`crate::bench`]).
     pub(crate) fn clear_user_forces(&mut self) {
         for &h in &self.rods {
             let b = &mut self.world.bodies[h];

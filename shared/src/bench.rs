@@ -1,10 +1,10 @@
 //! `tt4-cluster bench sim`: physics steps per second on one core for the TT-4 on flat and rough
 //! ground, against a bare rapier world of the same six capsules without cables, measured in one run.
 
-use super::Simulator;
 use crate::controller::Controller;
 use crate::controller::hand::HandEngineered;
 use crate::params::{SimConfig, TerrainKind};
+use crate::sim::Simulator;
 use crate::state::STATE_DIM;
 use std::time::Instant;
 
