@@ -139,10 +139,7 @@ impl Default for TrainConfig {
             speed_limit_m_s: 0.0,
             speed_limit_weight: 10.0,
             // … inside what its motors reach (the "TT-4 hardware" rest-length window).
-            sim: SimConfig {
-                robot: crate::params::RobotParams::tt4_hardware(),
-                ..SimConfig::default()
-            },
+            sim: SimConfig::tt4_hardware(),
             // Trained on robots that are not the model: cables off their encoders by ±5 %,
             // motors ±20 % apart, commands applied 0–150 ms late, each drawn per rollout. Over
             // seeds 0–4 its policies roll farther on the nominal robot and more evenly from seed

@@ -231,6 +231,15 @@ pub fn non_negative(field: &str, v: f64) -> Result<(), ParamError> {
 }
 
 impl SimConfig {
+    /// The TT-4 hardware (its motors' rest-length window) on the default simulator: the
+    /// simulator of the embedded training defaults.
+    pub fn tt4_hardware() -> Self {
+        Self {
+            robot: RobotParams::tt4_hardware(),
+            ..Self::default()
+        }
+    }
+
     /// The robot the baselines run on: this one with at least the nominal TT-4 model's
     /// rest-length window (0.01–0.70 m). The hand gait rolls by contracting one cable to the
     /// window's lower end; with the hardware's 0.50 m it does not tip the robot at all (0.06 m in

@@ -1,12 +1,12 @@
 use super::*;
-use crate::config::TrainConfig;
+use crate::params::SimConfig;
 use crate::randomization::RandomizationConfig;
 
 /// A robot with 5 % cable offsets, read with 0.05 m/s² of noise: its offsets come back to
 /// well under a fifth of their size, and a reading set without every face is refused.
 #[test]
 fn the_offsets_of_an_asymmetric_robot_are_recovered_from_its_readings() {
-    let config = TrainConfig::default().sim;
+    let config = SimConfig::tt4_hardware();
     let command = config.robot.nominal_rest_length_m();
     let calibrator = Calibrator::new(&config, command).unwrap();
     let sv = calibrator.singular_values();
@@ -115,7 +115,7 @@ fn readings_without_their_spread_read_with_unknown_noise() {
 /// unbiased robot and the biases to within 0.05 m/s².
 #[test]
 fn imu_biases_are_fitted_with_the_offsets() {
-    let config = TrainConfig::default().sim;
+    let config = SimConfig::tt4_hardware();
     let command = config.robot.nominal_rest_length_m();
     let calibrator = Calibrator::new(&config, command).unwrap();
     let biased = RandomizationConfig {

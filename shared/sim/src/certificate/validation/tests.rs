@@ -1,6 +1,9 @@
 use super::*;
-use crate::certificate::{CellVerdict, robot_seed};
-use crate::config::TrainConfig;
+use crate::certificate::{CellVerdict, CertificateConfig, robot_seed};
+use crate::params::SimConfig;
+
+/// The run seed of the embedded defaults' headline run.
+const SEED: u64 = 1;
 
 fn summary(k: usize, nominal_m: f64, shortfall: f64) -> ValidationSummary {
     ValidationSummary {
@@ -14,12 +17,11 @@ fn summary(k: usize, nominal_m: f64, shortfall: f64) -> ValidationSummary {
 
 #[test]
 fn the_default_set_runs_the_nominal_robot_from_every_base_and_each_cell_from_every_base() {
-    let config = TrainConfig::default();
     let set = ValidationSet::new(
-        &config.sim,
-        &config.validation,
-        &config.certificate,
-        config.seed,
+        &SimConfig::tt4_hardware(),
+        &ValidationConfig::default(),
+        &CertificateConfig::default(),
+        SEED,
     )
     .unwrap();
     let jobs = set.jobs();
@@ -36,8 +38,8 @@ fn the_default_set_runs_the_nominal_robot_from_every_base_and_each_cell_from_eve
         assert_eq!(bases.len(), want, "cell {cell:?}: distinct bases {bases:?}");
     }
     // Robot k of cell c is not the certificate's robot k of cell c.
-    let cert = robot_seed(config.seed, 0, 0);
-    let val = super::super::robots::stream_robot_seed(VALIDATION_STREAM, config.seed, 0, 0);
+    let cert = robot_seed(SEED, 0, 0);
+    let val = super::super::robots::stream_robot_seed(VALIDATION_STREAM, SEED, 0, 0);
     assert_ne!(cert, val);
 }
 
@@ -82,15 +84,19 @@ fn selection_takes_the_smallest_shortfall_among_the_fast_enough_and_the_later_on
 
 #[test]
 fn a_job_repeats_bit_for_bit_and_the_summary_judges_runs_against_the_nominal_mean() {
-    let config = TrainConfig::default();
     let validation = ValidationConfig {
         robots_per_cell: 1,
         runs_per_robot: 1,
         seconds: 1.0,
         from_iteration: 0,
     };
-    let set =
-        ValidationSet::new(&config.sim, &validation, &config.certificate, config.seed).unwrap();
+    let set = ValidationSet::new(
+        &SimConfig::tt4_hardware(),
+        &validation,
+        &CertificateConfig::default(),
+        SEED,
+    )
+    .unwrap();
     let policy = crate::mlp::MlpPolicy::new("acc6", 6, &[8], 24, 3);
     let last = set.jobs().len() - 1;
     let a = set.run(&policy, last).unwrap();
