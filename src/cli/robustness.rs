@@ -31,20 +31,8 @@ pub struct RobustnessArgs {
     /// `gateway --action-noise`.
     #[arg(long, default_value_t = 0.0)]
     action_noise: f64,
-    /// Calibrate every drawn robot before its rollouts: read it at rest on the eight closed faces
-    /// (every motor at the nominal rest length), estimate its cable offsets and correct the
-    /// policy's commands by them (`tt4_shared::calibration`).
-    #[arg(long)]
-    calibrate: bool,
-    /// --calibrate: accelerometer noise of the readings (m/s² per control step; 0.05 is the
-    /// noise the MDGPS SUPERball simulator injected, young-geng/gps_superball_public).
-    #[arg(long, default_value_t = 0.05, requires = "calibrate")]
-    calibration_noise: f64,
-    /// --calibrate: fit the six IMUs' biases with the offsets and subtract them from the
-    /// readings the policy sees, as `tt4-cluster calibrate` does on the robot (without it the
-    /// offsets are fitted alone, as `calibrate --offsets-only`).
-    #[arg(long, requires = "calibrate")]
-    calibrate_imu_bias: bool,
+    #[command(flatten)]
+    calibration: CalibrationFlags,
     /// Output directory: study-robustness.{json,md,png}.
     #[arg(long, default_value = "study")]
     out: PathBuf,
@@ -61,16 +49,33 @@ pub struct RobustnessArgs {
     policy_file: PolicyFileArgs,
 }
 
-/// The calibration the `--calibrate*` flags ask for.
-pub(crate) fn calibration(
+/// The calibration flags of the robustness and seeds studies.
+#[derive(Args)]
+pub struct CalibrationFlags {
+    /// Calibrate every drawn robot before its rollouts: read it at rest on the eight closed faces
+    /// (every motor at the nominal rest length), estimate its cable offsets and correct the
+    /// policy's commands by them (`tt4_shared::calibration`).
+    #[arg(long)]
     calibrate: bool,
-    noise_m_per_s2: f64,
-    imu_bias: bool,
-) -> Option<CalibrationSettings> {
-    calibrate.then_some(CalibrationSettings {
-        noise_m_per_s2,
-        imu_bias,
-    })
+    /// --calibrate: accelerometer noise of the readings (m/s² per control step; 0.05 is the
+    /// noise the MDGPS SUPERball simulator injected, young-geng/gps_superball_public).
+    #[arg(long, default_value_t = 0.05, requires = "calibrate")]
+    calibration_noise: f64,
+    /// --calibrate: fit the six IMUs' biases with the offsets and subtract them from the
+    /// readings the policy sees, as `tt4-cluster calibrate` does on the robot (without it the
+    /// offsets are fitted alone, as `calibrate --offsets-only`).
+    #[arg(long, requires = "calibrate")]
+    calibrate_imu_bias: bool,
+}
+
+impl CalibrationFlags {
+    /// The calibration the flags ask for.
+    pub fn settings(&self) -> Option<CalibrationSettings> {
+        self.calibrate.then_some(CalibrationSettings {
+            noise_m_per_s2: self.calibration_noise,
+            imu_bias: self.calibrate_imu_bias,
+        })
+    }
 }
 
 pub fn study(a: RobustnessArgs) -> Result<()> {
@@ -79,7 +84,7 @@ pub fn study(a: RobustnessArgs) -> Result<()> {
         seconds: a.seconds,
         seed: a.seed,
         action_noise: a.action_noise,
-        calibration: calibration(a.calibrate, a.calibration_noise, a.calibrate_imu_bias),
+        calibration: a.calibration.settings(),
         out: a.out,
         resume: a.resume,
         cells: a.cells,

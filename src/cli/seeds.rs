@@ -27,15 +27,8 @@ pub struct SeedsArgs {
     /// The policies' run-time noise, as `study robustness --action-noise` (0: their mean).
     #[arg(long, default_value_t = 0.0)]
     action_noise: f64,
-    /// Calibrate every drawn robot first, as `study robustness --calibrate`.
-    #[arg(long)]
-    calibrate: bool,
-    /// --calibrate: the readings' accelerometer noise (m/s² per control step).
-    #[arg(long, default_value_t = 0.05, requires = "calibrate")]
-    calibration_noise: f64,
-    /// --calibrate: fit the IMUs' biases too, as `study robustness --calibrate-imu-bias`.
-    #[arg(long, requires = "calibrate")]
-    calibrate_imu_bias: bool,
+    #[command(flatten)]
+    calibration: super::robustness::CalibrationFlags,
     /// Robustness cells by key, as `study robustness --cells` (default: the bar's).
     #[arg(long, value_delimiter = ',', default_value = "bar")]
     cells: Vec<String>,
@@ -56,11 +49,7 @@ pub fn study(a: SeedsArgs) -> Result<()> {
             seconds: a.seconds,
             seed: 0,
             action_noise: a.action_noise,
-            calibration: super::robustness::calibration(
-                a.calibrate,
-                a.calibration_noise,
-                a.calibrate_imu_bias,
-            ),
+            calibration: a.calibration.settings(),
             out: a.out,
             resume: a.resume,
             cells: a.cells,
