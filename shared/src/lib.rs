@@ -12,7 +12,7 @@
 //! - [`supervision`]: how a supervised process notices that its supervisor died.
 //!
 //! Re-exported: `tt4-model`, the robot's terms ([`params`], [`geometry`], [`state`],
-//! [`trajectory`], [`seed`], [`quote`]); `tt4-policy`, the controllers and policy files
+//! [`trajectory`], [`seed`], [`quote`], [`robot`]); `tt4-policy`, the controllers and policy files
 //! ([`linear_gaussian`], [`mlp`]); `tt4-sim`, the simulator and what runs on it ([`sim`],
 //! [`obs`], [`cost`], [`controller`], [`rollout`], [`evaluation`], [`randomization`],
 //! [`calibration`], [`certificate`], [`bench`](mod@bench)); `tt4-ipc`, the channels and the
@@ -20,7 +20,7 @@
 
 pub use tt4_ipc as ipc;
 pub use tt4_ipc::assignment;
-pub use tt4_model::{geometry, params, quote, seed, state, trajectory};
+pub use tt4_model::{geometry, params, quote, robot, seed, state, trajectory};
 pub use tt4_policy::{linear_gaussian, mlp};
 pub use tt4_sim::{
     bench, calibration, certificate, controller, cost, evaluation, obs, randomization, rollout, sim,

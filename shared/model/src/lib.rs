@@ -9,6 +9,7 @@
 //! - [`trajectory`]: a trajectory's data (the buffers a rollout writes, an owned copy, read
 //!   access wherever it lives) and why a rollout is invalid.
 //! - [`obs_space`]: the observation spaces a policy reads (names, blocks, sizes, sensors).
+//! - [`robot`]: a robot described in a file (`robots/*.toml`), checked before anything is built.
 //! - [`seed`]: rollout seeds derived from (run seed, iteration, condition, sample).
 //! - [`quote`]: what an error quotes of a value (never megabytes of it).
 //!
@@ -19,6 +20,7 @@ pub mod geometry;
 pub mod obs_space;
 pub mod params;
 pub mod quote;
+pub mod robot;
 pub mod seed;
 pub mod state;
 pub mod trajectory;

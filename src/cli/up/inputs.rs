@@ -9,6 +9,7 @@ use tracing::warn;
 use tt4_hw_gateway::auth::KeySource;
 use tt4_shared::config::TrainConfig;
 use tt4_shared::params::TerrainKind;
+use tt4_shared::robot::RobotDescription;
 use tt4_shared::run::{RunDir, RunManifest};
 
 /// `--gateway`: the robot's URL and the link's key (its path made absolute).
@@ -70,6 +71,12 @@ pub(super) fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
     }
     if let Some(t) = &args.terrain {
         config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
+    }
+    if let Some(path) = &args.robot {
+        let robot = RobotDescription::from_file(path).map_err(anyhow::Error::msg)?;
+        config.sim.robot = robot
+            .tt4_params()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     }
     config.validate().context("the resolved configuration")?;
     Ok(config)

@@ -44,6 +44,10 @@ pub struct UpArgs {
     /// flat, rough, steps, rubble or slope (`[sim.sim.terrain] kind`).
     #[arg(long)]
     terrain: Option<String>,
+    /// The robot, from a description file (`robots/tt4.toml`, `robots/tt4-hardware.toml`;
+    /// docs/robots.md): its parameters replace `[sim.robot]`.
+    #[arg(long, conflicts_with = "resume")]
+    robot: Option<PathBuf>,
     /// Also run the hardware gateway, following this run's policy: udp://HOST:PORT.
     #[arg(long)]
     gateway: Option<String>,

@@ -1,0 +1,55 @@
+//! A robot from its description file, through the real binary: the TT-4 files give the embedded
+//! defaults' configuration exactly, and a description that cannot stand is refused before
+//! anything starts, naming the file and the field, with nothing written.
+
+use std::path::Path;
+
+#[allow(dead_code)]
+mod common;
+
+fn robot_file(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("robots")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+#[test]
+fn the_tt4_hardware_file_is_the_embedded_defaults_robot() {
+    let defaults = common::run_ok(common::up(&["--print-config"]));
+    let hardware = robot_file("tt4-hardware.toml");
+    let from_file = common::run_ok(common::up(&["--print-config", "--robot", &hardware]));
+    assert_eq!(from_file.stdout, defaults.stdout);
+    // The nominal model's window is the only difference from the hardware's.
+    let nominal = robot_file("tt4.toml");
+    let out = common::run_ok(common::up(&["--print-config", "--robot", &nominal]));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let table: toml::Table = toml::from_str(&text).unwrap();
+    let robot = &table["sim"]["robot"];
+    assert_eq!(robot["rest_length_min_m"].as_float(), Some(0.01));
+    assert_eq!(robot["rest_length_max_m"].as_float(), Some(0.70));
+}
+
+#[test]
+fn a_description_that_cannot_stand_is_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(robot_file("tt4.toml")).unwrap();
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, text.replacen("    [7, 11],\n", "    [7, 12],\n", 1)).unwrap();
+    let run = tmp.path().join("run");
+    let out = common::up(&["--workers", "1", "--no-eval"])
+        .arg("--robot")
+        .arg(&bad)
+        .arg("--run-dir")
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("bad.toml") && err.contains("cables[0].members[23] = [7, 12]"),
+        "{err}"
+    );
+    assert!(!run.exists(), "nothing is written");
+}
