@@ -53,3 +53,39 @@ fn a_description_that_cannot_stand_is_refused_before_anything_is_written() {
     );
     assert!(!run.exists(), "nothing is written");
 }
+
+#[test]
+fn a_configuration_names_its_robot_file_relative_to_itself() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::copy(robot_file("tt4.toml"), tmp.path().join("mine.toml")).unwrap();
+    let cfg = tmp.path().join("train.toml");
+    // [sim.robot] in the same file still overrides the description.
+    std::fs::write(
+        &cfg,
+        "[robot]\nfile = \"mine.toml\"\n\n[sim.robot]\nrod_mass_kg = 0.5\n",
+    )
+    .unwrap();
+    let mut print = common::up(&["--print-config"]);
+    print.arg("--config").arg(&cfg);
+    let out = common::run_ok(print);
+    let table: toml::Table = toml::from_str(&String::from_utf8_lossy(&out.stdout)).unwrap();
+    let robot = &table["sim"]["robot"];
+    assert_eq!(robot["rest_length_min_m"].as_float(), Some(0.01));
+    assert_eq!(robot["rod_mass_kg"].as_float(), Some(0.5));
+    assert!(
+        table.get("robot").is_none(),
+        "the manifest keeps the parameters, not the path"
+    );
+    std::fs::write(&cfg, "[robot]\nfile = \"missing.toml\"\n").unwrap();
+    let out = common::up(&["--print-config"])
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("train.toml") && err.contains("robot.file = missing.toml"),
+        "{err}"
+    );
+}

@@ -95,6 +95,19 @@ pub struct TrainConfig {
     /// Which iterate `up` hands over: each from `from_iteration` on run on a validation set by
     /// the workers while the learner computes ([`crate::certificate::validation`]).
     pub validation: ValidationConfig,
+    /// `[robot] file = "robots/NAME.toml"`: the robot from its description file
+    /// (docs/robots.md), a path relative to the configuration file. Read where the file is
+    /// read: its parameters become `[sim.robot]` (which the same file may still override) and
+    /// only they are kept, so a run's manifest never points at another file.
+    #[serde(default, skip_serializing)]
+    pub robot: Option<RobotFile>,
+}
+
+/// The `[robot]` table of a configuration file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotFile {
+    pub file: PathBuf,
 }
 
 /// `obs_space` read from its name and parsed there: an unknown part is reported under the
@@ -179,6 +192,7 @@ impl Default for TrainConfig {
             pi2: Pi2Params::default(),
             certificate: CertificateConfig::default(),
             validation: ValidationConfig::default(),
+            robot: None,
         }
     }
 }
@@ -373,10 +387,27 @@ impl TrainConfig {
             message: crate::quote::abridge_message(&e.to_string()),
         };
         // Read on its own first: unknown fields and wrong types are reported with their line.
-        toml::from_str::<TrainConfig>(text).map_err(parse_error)?;
-        let written: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        let alone = toml::from_str::<TrainConfig>(text).map_err(parse_error)?;
+        let mut written: toml::Table = toml::from_str(text).map_err(parse_error)?;
         let mut merged =
             toml::Table::try_from(base).expect("a TrainConfig always serialises to TOML");
+        if let Some(robot) = alone.robot {
+            written.remove("robot");
+            let file = origin.parent().unwrap_or(Path::new("")).join(&robot.file);
+            let params = crate::robot::RobotDescription::from_file(&file)
+                .and_then(|d| {
+                    d.tt4_params()
+                        .map_err(|e| format!("{}: {e}", file.display()))
+                })
+                .map_err(|why| ConfigError::Invalid {
+                    path: path.clone(),
+                    error: ParamError::new("robot.file", robot.file.display(), &why),
+                })?;
+            let params = toml::Table::try_from(params).expect("parameters serialise to TOML");
+            let sim = merged.get_mut("sim").and_then(|s| s.as_table_mut());
+            sim.expect("a TrainConfig has [sim]")
+                .insert("robot".into(), toml::Value::Table(params));
+        }
         overlay(&mut merged, written);
         let cfg: TrainConfig = merged.try_into().map_err(parse_error)?;
         cfg.validate()
