@@ -10,6 +10,7 @@
 //!
 //! `cargo run --release -p tt4-shared --example heading_odometry -- POLICY ROBOTS GAIN
 //! [true-gravity]`
+use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 use rayon::prelude::*;
 use tt4_shared::certificate::{CertificateConfig, RobotSet};
 use tt4_shared::config::TrainConfig;
@@ -23,64 +24,21 @@ use tt4_shared::seed::rollout_rng;
 use tt4_shared::sim::Simulator;
 use tt4_shared::sim::sensors::{acc6_readings, sensing_axes};
 
-type M3 = [[f64; 3]; 3];
-fn mul(a: &M3, b: &M3) -> M3 {
-    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+/// The rods' axes (world frame).
+fn axes(sim: &Simulator) -> [Vector3<f64>; 6] {
+    sensing_axes(sim).map(|f| Vector3::from(f.axis))
 }
-fn mv(a: &M3, v: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|i| (0..3).map(|k| a[i][k] * v[k]).sum())
+
+/// The rotation that best maps `from[r]` onto `to[r]` (Kabsch).
+fn fit_rotation(from: &[Vector3<f64>; 6], to: &[Vector3<f64>; 6]) -> Rotation3<f64> {
+    let h: Matrix3<f64> = from.iter().zip(to).map(|(f, t)| t * f.transpose()).sum();
+    Rotation3::from_matrix_eps(&h, 1e-12, 100, Rotation3::identity())
 }
-fn tr(a: &M3) -> M3 {
-    std::array::from_fn(|i| std::array::from_fn(|j| a[j][i]))
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn norm(a: [f64; 3]) -> [f64; 3] {
-    let n = dot(a, a).sqrt();
-    a.map(|x| x / n)
-}
-/// Rotation by `angle` about unit `k` (Rodrigues).
-fn rot(k: [f64; 3], angle: f64) -> M3 {
-    let (s, c) = angle.sin_cos();
-    let kx: M3 = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]];
-    let kk = mul(&kx, &kx);
-    std::array::from_fn(|i| {
-        std::array::from_fn(|j| (i == j) as u8 as f64 + s * kx[i][j] + (1.0 - c) * kk[i][j])
-    })
-}
-/// The rotation that best maps `from[r]` onto `to[r]` (Kabsch via the polar iteration).
-fn fit_rotation(from: &[[f64; 3]; 6], to: &[[f64; 3]; 6]) -> M3 {
-    let mut h: M3 = [[0.0; 3]; 3];
-    for r in 0..6 {
-        for i in 0..3 {
-            for j in 0..3 {
-                h[i][j] += to[r][i] * from[r][j];
-            }
-        }
-    }
-    // Polar decomposition by Newton iteration: R = lim (X + X^-T)/2.
-    let mut x = h;
-    for _ in 0..30 {
-        let inv_t = tr(&inv(&x));
-        x = std::array::from_fn(|i| std::array::from_fn(|j| 0.5 * (x[i][j] + inv_t[i][j])));
-    }
-    x
-}
-fn inv(a: &M3) -> M3 {
-    let c = |i: usize, j: usize| {
-        a[(i + 1) % 3][(j + 1) % 3] * a[(i + 2) % 3][(j + 2) % 3]
-            - a[(i + 1) % 3][(j + 2) % 3] * a[(i + 2) % 3][(j + 1) % 3]
-    };
-    let det = (0..3).map(|j| a[0][j] * c(0, j)).sum::<f64>();
-    std::array::from_fn(|i| std::array::from_fn(|j| c(j, i) / det))
+
+/// The rotation's turn about the vertical (rad).
+fn yaw(r: &Rotation3<f64>) -> f64 {
+    let m = r.matrix();
+    (m[(1, 0)] - m[(0, 1)]).atan2(m[(0, 0)] + m[(1, 1)])
 }
 
 fn main() {
@@ -95,7 +53,8 @@ fn main() {
     let jobs: Vec<(usize, usize)> = (0..set.robots().len())
         .flat_map(|i| BELT.iter().map(move |&b| (i, b)))
         .collect();
-    let rows: Vec<(Option<usize>, f64, f64, f64, f64)> = jobs
+    // Per run: cell, distance (m), yaw turned and the estimate's error at the end (degrees).
+    let rows: Vec<(Option<usize>, f64, f64, f64)> = jobs
         .par_iter()
         .map(|&(i, base)| {
             let robot = set.robots()[i].robot.run(0);
@@ -108,66 +67,48 @@ fn main() {
             };
             let mut rng = rollout_rng(3, u64::MAX, base as u64, i as u64);
             let mut ctl = PolicyController::with_noise(policy.clone(), 0.25);
-            let a0: [[f64; 3]; 6] = sensing_axes(&sim).map(|f| f.axis);
-            let mut r_est: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-            let mut worst = 0.0f64;
-            let mut last = (0.0, 0.0);
+            let start = axes(&sim);
+            // The six readings are the start axes times the specific force in the start frame.
+            let a0 = nalgebra::Matrix6x3::from_fn(|r, k| start[r][k]);
+            let normal = (a0.transpose() * a0)
+                .try_inverse()
+                .expect("the rods span space");
+            let (mut estimate, mut last) = (Rotation3::identity(), (0.0, 0.0));
+            let up = Vector3::z();
             let mut observe = |t: usize, s: &Simulator| {
                 if t == 0 {
                     return;
                 }
-                let acc = acc6_readings(s);
-                // Least-squares specific force in the start frame: rows a0[r].
-                let mut ata: M3 = [[0.0; 3]; 3];
-                let mut atb = [0.0; 3];
-                for r in 0..6 {
-                    for i in 0..3 {
-                        atb[i] += a0[r][i] * acc[r];
-                        for j in 0..3 {
-                            ata[i][j] += a0[r][i] * a0[r][j];
-                        }
-                    }
-                }
-                let now0: [[f64; 3]; 6] = sensing_axes(s).map(|f| f.axis);
-                let f = if true_gravity {
-                    mv(&tr(&fit_rotation(&a0, &now0)), [0.0, 0.0, 1.0])
+                let truth = fit_rotation(&start, &axes(s));
+                let gravity = if true_gravity {
+                    truth.inverse() * up
                 } else {
-                    mv(&inv(&ata), atb)
+                    normal * a0.transpose() * nalgebra::Vector6::from(acc6_readings(s))
                 };
-                let v = norm(mv(&r_est, norm(f)));
-                let axis = cross(v, [0.0, 0.0, 1.0]);
-                let s_ = dot(axis, axis).sqrt();
-                if s_ > 1e-9 {
-                    let angle = s_.atan2(v[2]) * gain;
-                    r_est = mul(&rot(axis.map(|x| x / s_), angle), &r_est);
+                let v = estimate * gravity.normalize();
+                if let Some(axis) = Unit::try_new(v.cross(&up), 1e-9) {
+                    let angle = v.cross(&up).norm().atan2(v.z) * gain;
+                    estimate = Rotation3::from_axis_angle(&axis, angle) * estimate;
                 }
-                let now: [[f64; 3]; 6] = sensing_axes(s).map(|f| f.axis);
-                let r_true = fit_rotation(&a0, &now);
-                let d = mul(&r_true, &tr(&r_est));
-                let e = (d[1][0] - d[0][1]).atan2(d[0][0] + d[1][1]);
-                worst = worst.max(e.abs());
-                last = (
-                    e,
-                    (r_true[1][0] - r_true[0][1]).atan2(r_true[0][0] + r_true[1][1]),
-                );
+                last = (yaw(&truth), yaw(&(truth * estimate.inverse())));
             };
             let summary = Rollout::new(&obs, &cost, opts)
                 .on_robot(&robot)
                 .observed(&mut observe)
                 .run(&mut sim, &mut ctl, &mut rng);
+            let cell = set.robots()[i].cell;
             (
-                set.robots()[i].cell,
+                cell,
                 summary.distance_m,
-                last.1.to_degrees(),
                 last.0.to_degrees(),
-                worst.to_degrees(),
+                last.1.to_degrees(),
             )
         })
         .collect();
     for r in &rows {
         println!(
-            "cell {:?} distance {:6.2} m  true yaw {:7.1}°  error at 60 s {:7.1}°  worst {:6.1}°",
-            r.0, r.1, r.2, r.3, r.4
+            "cell {:?} distance {:6.2} m  yaw turned {:7.1}°  error at 60 s {:7.1}°",
+            r.0, r.1, r.2, r.3
         );
     }
     let median = |mut v: Vec<f64>| {
