@@ -394,14 +394,12 @@ impl TrainConfig {
         if let Some(robot) = alone.robot {
             written.remove("robot");
             let file = origin.parent().unwrap_or(Path::new("")).join(&robot.file);
-            let params = crate::robot::RobotDescription::from_file(&file)
-                .and_then(|d| {
-                    d.tt4_params()
-                        .map_err(|e| format!("{}: {e}", file.display()))
-                })
-                .map_err(|why| ConfigError::Invalid {
-                    path: path.clone(),
-                    error: ParamError::new("robot.file", robot.file.display(), &why),
+            let params =
+                crate::robot::RobotDescription::tt4_params_from_file(&file).map_err(|why| {
+                    ConfigError::Invalid {
+                        path: path.clone(),
+                        error: ParamError::new("robot.file", robot.file.display(), &why),
+                    }
                 })?;
             let params = toml::Table::try_from(params).expect("parameters serialise to TOML");
             let sim = merged.get_mut("sim").and_then(|s| s.as_table_mut());

@@ -113,6 +113,14 @@ impl RobotDescription {
         Self::from_toml_str(&text).map_err(|e| format!("{}: {e}", path.display()))
     }
 
+    /// The simulator's parameters of the six-bar described in `path` ([`Self::from_file`], then
+    /// [`Self::tt4_params`]); every error names the file and the field.
+    pub fn tt4_params_from_file(path: &Path) -> Result<RobotParams, String> {
+        Self::from_file(path)?
+            .tt4_params()
+            .map_err(|e| format!("{}: {e}", path.display()))
+    }
+
     /// Parses and checks TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, String> {
         let d: Self =

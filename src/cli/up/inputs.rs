@@ -73,10 +73,8 @@ pub(super) fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
         config.sim.sim.terrain.kind = t.parse::<TerrainKind>()?;
     }
     if let Some(path) = &args.robot {
-        let robot = RobotDescription::from_file(path).map_err(anyhow::Error::msg)?;
-        config.sim.robot = robot
-            .tt4_params()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        config.sim.robot =
+            RobotDescription::tt4_params_from_file(path).map_err(anyhow::Error::msg)?;
     }
     config.validate().context("the resolved configuration")?;
     Ok(config)
