@@ -1,7 +1,8 @@
 //! One MDGPS / PIGPS iteration, top to bottom, as the paper's Algorithm 1 (cbfinn/gps
 //! `AlgorithmMDGPS.iteration`; docs/algorithm.md, "Iteration" and "PIGPS iteration"):
 //!
-//! 1. evaluate the cost of the samples and its quadratic model, per condition;
+//! 1. evaluate the cost of the samples and its quadratic model, per condition (with
+//!    `c_step.worst_fraction` < 1, also of the costliest samples, which steps 2–6 then plan for);
 //! 2. fit the dynamics (MDGPS): GMM prior over the recent samples of all conditions, then one
 //!    linear-Gaussian fit per condition;
 //! 3. iteration 0 only: an S-step onto the initial local controllers, so that the global policy
@@ -234,8 +235,15 @@ impl Mdgps {
         let mut sec = StepSeconds::default();
         // 1. The cost of the samples and its quadratic model.
         let batch = timed(&mut sec.cost, || self.evaluate_cost(samples))?;
+        // … and the samples steps 2–6 plan for: all, or the costliest share (CVaR).
+        let worst = self.worst_samples(&batch);
+        let worst_batch = match &worst {
+            Some(w) => Some(timed(&mut sec.cost, || self.evaluate_cost(w))?),
+            None => None,
+        };
+        let plan = worst_batch.as_deref().unwrap_or(&batch);
         // 2. Dynamics (MDGPS).
-        let fit = || mdgps.then(|| self.fit_dynamics(&batch)).transpose();
+        let fit = || mdgps.then(|| self.fit_dynamics(plan)).transpose();
         let dynamics = timed(&mut sec.dynamics, fit)?;
         // 3. Iteration 0: the policy catches up with the initial controllers.
         if self.iteration == 0 {
@@ -248,14 +256,14 @@ impl Mdgps {
         let policy_gains = !mdgps && self.config.pi2.feedback == Pi2Feedback::Policy;
         let lin = || {
             (mdgps || policy_gains)
-                .then(|| self.linearise_policy(&batch))
+                .then(|| self.linearise_policy(plan))
                 .transpose()
         };
         let linearised = timed(&mut sec.policy_fit, lin)?;
         // 5–6. ε, then the C-step.
         let c = timed(&mut sec.c_step, || match (&dynamics, &linearised) {
-            (Some(d), Some(l)) => self.c_step_lqg(&batch, d, l),
-            (_, l) => self.c_step_pi2(&batch, l.as_deref()),
+            (Some(d), Some(l)) => self.c_step_lqg(plan, d, l),
+            (_, l) => self.c_step_pi2(plan, l.as_deref()),
         })?;
         // 7. The S-step onto the new local controllers.
         let shift = c.shift.as_deref();

@@ -237,6 +237,15 @@ fn unit_interval(field: &str, v: f64) -> Result<(), ParamError> {
     }
 }
 
+/// A share in (0, 1].
+fn share(field: &str, v: f64) -> Result<(), ParamError> {
+    if v > 0.0 && v <= 1.0 {
+        Ok(())
+    } else {
+        Err(ParamError::new(field, v, "must be in (0, 1]"))
+    }
+}
+
 impl PriorParams {
     fn validate(&self, table: &str) -> Result<(), ParamError> {
         at_least(&format!("{table}.max_samples"), self.max_samples, 1)?;
@@ -357,7 +366,17 @@ impl TrainConfig {
         ordered("c_step.min_step_mult", c.min_step_mult, c.max_step_mult)?;
         positive("c_step.min_mult", c.min_mult)?;
         positive("c_step.max_mult", c.max_mult)?;
-        ordered("c_step.min_mult", c.min_mult, c.max_mult)
+        ordered("c_step.min_mult", c.min_mult, c.max_mult)?;
+        share("c_step.worst_fraction", c.worst_fraction)?;
+        // PI²'s shift of the policy is per sample of the C-step, which the S-step then trains on.
+        if self.algorithm == Algorithm::Pigps && c.worst_fraction < 1.0 {
+            return Err(ParamError::new(
+                "c_step.worst_fraction",
+                c.worst_fraction,
+                "needs algorithm = \"mdgps\" below 1 (it selects the samples of the LQG C-step)",
+            ));
+        }
+        Ok(())
     }
 
     /// The observation space of the global policy (parsed once, when the configuration is read).

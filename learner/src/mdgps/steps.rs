@@ -110,6 +110,35 @@ impl Mdgps {
             .collect())
     }
 
+    /// Step 1, risk-averse (`c_step.worst_fraction` < 1): each condition's costliest samples,
+    /// the share `worst_fraction` of them rounded up and at least [`Self::min_valid_samples`],
+    /// for steps 2–6 to plan for; None when that is every sample. Ties keep the earlier sample,
+    /// so the choice depends on the samples alone.
+    pub(super) fn worst_samples(&self, batch: &[ConditionBatch]) -> Option<Vec<SampleStore>> {
+        let f = self.config.c_step.worst_fraction;
+        if f >= 1.0 {
+            return None;
+        }
+        let t_ = self.config.horizon;
+        Some(
+            batch
+                .iter()
+                .map(|b| {
+                    let n = b.n();
+                    let k = ((f * n as f64).ceil() as usize).clamp(self.min_valid_samples(), n);
+                    let totals: Vec<f64> = b.cs.chunks(t_).map(|c| c.iter().sum()).collect();
+                    let mut order: Vec<usize> = (0..n).collect();
+                    order.sort_by(|&i, &j| totals[j].total_cmp(&totals[i]).then(i.cmp(&j)));
+                    let mut keep = vec![false; n];
+                    order[..k].iter().for_each(|&i| keep[i] = true);
+                    let mut worst = b.samples.clone();
+                    worst.retain(|i| keep[i]);
+                    worst
+                })
+                .collect(),
+        )
+    }
+
     /// Step 2: the batch joins the window, the dynamics prior is refitted on the window, then
     /// each condition's dynamics are fitted to its batch.
     pub(super) fn fit_dynamics(&mut self, batch: &[ConditionBatch]) -> Result<Vec<LinearDynamics>> {

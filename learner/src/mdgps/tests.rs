@@ -127,3 +127,56 @@ fn the_previous_command_is_part_of_the_local_controllers_state() {
         .sum();
     assert!(on_command > 0.0, "no gain on the previous command");
 }
+
+/// `c_step.worst_fraction` keeps each condition's costliest samples (the share rounded up, at
+/// least two, the earlier on a tie) and nothing when the share is all of them.
+#[test]
+fn the_c_step_plans_for_the_costliest_share_of_the_samples() {
+    let mut config = crate::inprocess::tests::tiny_config();
+    let (t_, n) = (config.horizon, 5);
+    let d_o = config.observation_space().dim();
+    let mut store = SampleStore::new(t_, d_o);
+    for i in 0..n {
+        let mut s = Trajectory::zeros(t_, d_o);
+        s.u = vec![i as f64; t_ * DU];
+        store.push(&s).unwrap();
+    }
+    let totals = [3.0, -1.0, 7.0, 3.0, 0.5];
+    let cs: Vec<f64> = (0..n * t_).map(|r| totals[r / t_] / t_ as f64).collect();
+    let b = ConditionBatch {
+        samples: &store,
+        quadratic: QuadraticCost::zeros(0, DX, DU),
+        cs,
+        mc_cost: 0.0,
+    };
+    let kept = |config: &TrainConfig| {
+        let learner = Mdgps::new(config).unwrap();
+        learner.worst_samples(std::slice::from_ref(&b)).map(|w| {
+            let w = &w[0];
+            (0..w.len())
+                .map(|i| w.u_of(i)[0] as usize)
+                .collect::<Vec<_>>()
+        })
+    };
+    assert_eq!(kept(&config), None);
+    config.c_step.worst_fraction = 0.5;
+    assert_eq!(kept(&config), Some(vec![0, 2, 3]));
+    config.c_step.worst_fraction = 0.01;
+    assert_eq!(kept(&config), Some(vec![0, 2]));
+}
+
+/// Planning for the costliest share trains other local controllers than planning for all, and
+/// still trains (8 samples a condition, of which the C-step sees 6: enough for the priors).
+#[test]
+fn a_risk_averse_c_step_trains_other_controllers() {
+    let mut config = crate::inprocess::tests::small_config();
+    config.iterations = 2;
+    let all = crate::inprocess::train_in_process(&config, |_, _| Ok(())).unwrap();
+    config.c_step.worst_fraction = 0.75;
+    let worst = crate::inprocess::train_in_process(&config, |_, _| Ok(())).unwrap();
+    let k = |r: &crate::inprocess::TrainResult| r.learner.local_controller(0).bias[0].clone();
+    assert_ne!(k(&all), k(&worst));
+    let report = |r: &crate::inprocess::TrainResult, i: usize| r.iterations[i].report.clone();
+    assert!((0..2).all(|i| report(&worst, i).mean_cost.is_finite()));
+    assert_eq!(report(&worst, 1).samples_used, report(&all, 1).samples_used);
+}

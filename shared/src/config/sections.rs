@@ -88,6 +88,10 @@ pub struct CStepParams {
     pub min_mult: f64,
     pub max_mult: f64,
     pub step_rule: StepRule,
+    /// The share of each condition's samples the C-step plans for, the costliest first (a
+    /// CVaR_α objective; 1: all, the paper's). The dynamics fit, the policy linearisation, the
+    /// cost model and the ε rule see only those; the S-step trains on every sample.
+    pub worst_fraction: f64,
 }
 
 impl Default for CStepParams {
@@ -106,6 +110,7 @@ impl Default for CStepParams {
             min_mult: 0.1,
             max_mult: 5.0,
             step_rule: StepRule::Laplace,
+            worst_fraction: 1.0,
         }
     }
 }

@@ -103,6 +103,14 @@ fn errors_name_the_file_the_field_and_the_value() {
             "dynamics.previous_command = true: needs algorithm = \"mdgps\"",
         ),
         (
+            "[c_step]\nworst_fraction = 0.0\n",
+            "c_step.worst_fraction = 0: must be in (0, 1]",
+        ),
+        (
+            "algorithm = \"pigps\"\n[c_step]\nworst_fraction = 0.5\n",
+            "c_step.worst_fraction = 0.5: needs algorithm = \"mdgps\"",
+        ),
+        (
             "horizon = 20\n[randomization]\nlatency_ms = [0.0, 2500.0]\n",
             "randomization.latency_ms = [0, 2500]: must be shorter than the horizon (2000 ms)",
         ),
