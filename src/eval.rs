@@ -1,7 +1,7 @@
 //! Evaluation of controllers: fixed-length rollouts from each of the six belt bases (the paper's
 //! Fig. 4), in parallel over bases, and the JSON/table report shared by `eval`, `sim` and `up`.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -64,11 +64,10 @@ impl ControllerSpec {
                 Box::new(tt4_learner::lqr::LqrController::for_base(config, base)?),
                 ObservationSpace::acc6(),
             )),
-            Self::Policy(path, policy) => {
-                let obs = ObservationSpace::parse(policy.obs_space())
-                    .with_context(|| format!("{}: observation space", path.display()))?;
-                Ok((Box::new(PolicyController::new((**policy).clone())), obs))
-            }
+            Self::Policy(_, policy) => Ok((
+                Box::new(PolicyController::new((**policy).clone())),
+                policy.obs_space().clone(),
+            )),
         }
     }
 }

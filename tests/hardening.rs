@@ -291,10 +291,9 @@ fn eval_refuses_a_nan_policy_naming_the_tensor() {
     use tt4_shared::mlp::MlpPolicy;
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("nan.safetensors");
-    let dim = tt4_shared::obs::ObservationSpace::parse("rods")
-        .unwrap()
-        .dim();
-    let mut policy = MlpPolicy::new("rods", dim, &[8], tt4_shared::state::ACTION_DIM, 1);
+    let rods = tt4_shared::obs::ObservationSpace::parse("rods").unwrap();
+    let dim = rods.dim();
+    let mut policy = MlpPolicy::new(rods, &[8], tt4_shared::state::ACTION_DIM, 1);
     policy.network_params_mut()[dim * 8 + 3] = f32::NAN; // in layers.0.bias
     policy.save(&path).unwrap();
     let out = Command::new(common::EXE)

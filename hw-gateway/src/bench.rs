@@ -19,6 +19,7 @@ use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use tt4_shared::mlp::{DEFAULT_HIDDEN, MlpPolicy};
+use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
 use tt4_shared::randomization::RandomizationConfig;
 use tt4_shared::state::ACTION_DIM;
@@ -64,7 +65,8 @@ pub fn run(cycles: u64, period: Duration) -> Result<GatewayBenchReport> {
     for mlp in [false, true] {
         for auth in [&keyed, &insecure] {
             let pilot: Box<dyn Pilot> = if mlp {
-                let policy = MlpPolicy::new("acc6", 6, &DEFAULT_HIDDEN, ACTION_DIM, 1);
+                let policy =
+                    MlpPolicy::new(ObservationSpace::acc6(), &DEFAULT_HIDDEN, ACTION_DIM, 1);
                 Box::new(PolicyPilot::new(policy)?)
             } else {
                 Box::new(SensorHand::new(&sim, sim.sim.control_period_s))

@@ -167,8 +167,13 @@ impl PolicyPilot {
         if !(action_noise.is_finite() && action_noise >= 0.0) {
             bail!("action noise {action_noise}: must be ≥ 0 (units of the policy's σ)");
         }
-        let space = ObservationSpace::parse(policy.obs_space())?;
-        check_dims(&policy, &space)?;
+        if policy.action_dim() != ACTION_DIM {
+            bail!(
+                "policy writes {} commands, but the robot has {ACTION_DIM} motors",
+                policy.action_dim()
+            );
+        }
+        let space = policy.obs_space().clone();
         let name = if action_noise > 0.0 {
             format!("policy sampled at {action_noise} σ")
         } else {
@@ -193,7 +198,7 @@ impl PolicyPilot {
         action_noise: f64,
         seed: u64,
     ) -> Result<Self> {
-        let policy = MlpPolicy::new(space.name(), space.dim(), hidden, ACTION_DIM, 0);
+        let policy = MlpPolicy::new(space.clone(), hidden, ACTION_DIM, 0);
         let mut pilot = Self::with_noise(policy, action_noise, seed)?;
         pilot.version = None;
         Ok(pilot)
@@ -202,19 +207,6 @@ impl PolicyPilot {
     pub fn policy(&self) -> &MlpPolicy {
         self.controller.policy()
     }
-}
-
-fn check_dims(policy: &MlpPolicy, space: &ObservationSpace) -> Result<()> {
-    if policy.obs_dim() != space.dim() || policy.action_dim() != ACTION_DIM {
-        bail!(
-            "policy reads {} values and writes {}, but {:?} has {} and the robot {ACTION_DIM}",
-            policy.obs_dim(),
-            policy.action_dim(),
-            space.name(),
-            space.dim()
-        );
-    }
-    Ok(())
 }
 
 impl Pilot for PolicyPilot {
@@ -345,7 +337,7 @@ mod tests {
         let frame = idle_frame();
         let mut u = [0.0; ACTION_DIM];
         assert_eq!(p.act(0, &frame, &[0.0; 6], &mut u), Decision::Relax);
-        let source = MlpPolicy::new("acc6", 6, &[8], ACTION_DIM, 4);
+        let source = MlpPolicy::new(ObservationSpace::acc6(), &[8], ACTION_DIM, 4);
         assert!(p.update_policy(1, &source.flat_params()[1..]).is_err());
         p.update_policy(7, source.flat_params()).unwrap();
         assert_eq!(p.policy_version(), Some(7));
@@ -357,7 +349,7 @@ mod tests {
 
     #[test]
     fn a_noisy_policy_pilot_samples_around_its_mean_from_its_seed_alone() {
-        let mut policy = MlpPolicy::new("acc6", 6, &[8], ACTION_DIM, 4);
+        let mut policy = MlpPolicy::new(ObservationSpace::acc6(), &[8], ACTION_DIM, 4);
         policy.set_variance(&[1e-4; ACTION_DIM]);
         let frame = idle_frame();
         let obs = [0.5, -1.0, 9.0, 0.0, 2.0, -3.0];

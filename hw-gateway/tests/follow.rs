@@ -51,7 +51,14 @@ fn the_gateway_follows_policy_versions_and_publishes_hardware_trajectories() {
     let robot = RobotThread::start(FaultConfig::default(), 0);
     let (result, received) = {
         let node = domain.create_node("learner").unwrap();
-        let policies = [1u64, 2].map(|v| MlpPolicy::new("acc6", 6, &HIDDEN, ACTION_DIM, v));
+        let policies = [1u64, 2].map(|v| {
+            MlpPolicy::new(
+                tt4_shared::obs::ObservationSpace::acc6(),
+                &HIDDEN,
+                ACTION_DIM,
+                v,
+            )
+        });
         let publisher = PolicyPublisher::new(&node, &domain, policies[0].flat_len()).unwrap();
         let trajectories =
             TrajectorySubscriber::on(&node, &domain, TrajectoryStream::Hardware).unwrap();

@@ -108,7 +108,13 @@ fn commands_stay_within_limits(pilot: Box<dyn Pilot>) {
 #[test]
 fn policy_commands_stay_within_the_limits_for_any_observation() {
     // Large weights: the raw outputs range far outside the window.
-    let policy = MlpPolicy::with_init_std("acc6+motors", 30, &[32, 32], ACTION_DIM, 1.0, 9);
+    let policy = MlpPolicy::with_init_std(
+        tt4_shared::obs::ObservationSpace::acc6_motors(),
+        &[32, 32],
+        ACTION_DIM,
+        1.0,
+        9,
+    );
     commands_stay_within_limits(Box::new(PolicyPilot::new(policy).unwrap()));
 }
 

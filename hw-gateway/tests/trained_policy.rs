@@ -172,7 +172,13 @@ fn fit(policy: &mut MlpPolicy, data: &[([f64; DIM_O], [f64; ACTION_DIM])], seed:
 
 /// DAgger on the hand gait; returns the policy and its distance from each base in the last round.
 fn train(sim_cfg: &SimConfig) -> (MlpPolicy, Vec<f64>) {
-    let mut policy = MlpPolicy::with_init_std(OBS, DIM_O, &[128, 128], ACTION_DIM, 0.1, 3);
+    let mut policy = MlpPolicy::with_init_std(
+        ObservationSpace::parse(OBS).unwrap(),
+        &[128, 128],
+        ACTION_DIM,
+        0.1,
+        3,
+    );
     // Physical scales instead of the data's: in the gait all motors but one sit exactly at
     // nominal, and a fitted std of ~0 would turn 1 cm of encoder error into 10σ.
     let nominal = sim_cfg.robot.nominal_rest_length_m();

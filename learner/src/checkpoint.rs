@@ -213,8 +213,7 @@ impl Mdgps {
         config.validate()?;
         let obs = config.observation_space();
         let expect = CheckpointExpectation {
-            obs_space: obs.name().to_string(),
-            obs_dim: obs.dim(),
+            obs_space: obs.clone(),
             action_dim: DU,
         };
         let ppath = dir.join(&manifest.policy_file);

@@ -154,7 +154,7 @@ impl Mdgps {
             .map(|c| initial_controller(config, c))
             .collect::<Result<Vec<_>, _>>()?;
         let seed = rollout_seed(config.seed ^ SEED_POLICY_INIT, 0, 0, 0);
-        let mut policy = MlpPolicy::new(obs.name(), obs.dim(), &config.hidden, DU, seed);
+        let mut policy = MlpPolicy::new(obs.clone(), &config.hidden, DU, seed);
         policy.profile = Some(RobotProfile::of(&config.sim));
         Ok(Self {
             cost: TrainingCost::new(config),

@@ -63,8 +63,7 @@ fn main() {
                     MlpPolicy::load(
                         p,
                         &CheckpointExpectation {
-                            obs_space: "rods".into(),
-                            obs_dim: 18,
+                            obs_space: obs.clone(),
                             action_dim: 24,
                         },
                     )

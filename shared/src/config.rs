@@ -51,7 +51,7 @@ pub struct TrainConfig {
     /// Observation space of the global policy (see `obs`; the observation study in
     /// docs/RESULTS.md compares them). The robot itself measures only `acc6` and `motors`:
     /// policies for the hardware gateway use `acc6` or `acc6+motors`.
-    #[serde(deserialize_with = "obs_space_named")]
+    #[serde(deserialize_with = "crate::obs::obs_space_named")]
     pub obs_space: ObservationSpace,
     /// Hidden layer widths of the MLP (Luo et al.: 3 × 128 ReLU).
     pub hidden: Vec<usize>,
@@ -108,14 +108,6 @@ pub struct TrainConfig {
 #[serde(deny_unknown_fields)]
 pub struct RobotFile {
     pub file: PathBuf,
-}
-
-/// `obs_space` read from its name and parsed there: an unknown part is reported under the
-/// field's own name (`obs_space = sonar: unknown part …`).
-fn obs_space_named<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ObservationSpace, D::Error> {
-    let name = String::deserialize(d)?;
-    ObservationSpace::parse(&name)
-        .map_err(|e| serde::de::Error::custom(ParamError::new("obs_space", &name, &e.why)))
 }
 
 impl Default for TrainConfig {

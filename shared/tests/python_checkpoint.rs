@@ -9,6 +9,7 @@ use std::cell::Cell;
 use std::path::Path;
 use std::process::Command;
 use tt4_shared::mlp::{DEFAULT_HIDDEN, MlpPolicy, MlpScratch};
+use tt4_shared::obs::ObservationSpace;
 
 thread_local! {
     static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
@@ -38,7 +39,12 @@ fn allocations() -> usize {
 
 #[test]
 fn inference_does_not_allocate() {
-    let p = MlpPolicy::new("gravity", 12, &DEFAULT_HIDDEN, 24, 0);
+    let p = MlpPolicy::new(
+        ObservationSpace::parse("acc12").unwrap(),
+        &DEFAULT_HIDDEN,
+        24,
+        0,
+    );
     let obs = Mat::from_fn(500, 12, |i, j| (i as f64 * 0.01).sin() + j as f64);
     let mut scratch = MlpScratch::new(&p, 500);
     let mut out = Mat::<f64>::zeros(500, 24);
@@ -93,13 +99,19 @@ fn ensure_python_modules() {
 
 /// A policy with weights large enough that every layer matters, and a non-trivial normalisation.
 fn policy() -> MlpPolicy {
-    let mut p = MlpPolicy::with_init_std("rod_vectors", 7, &[32, 16, 8], 24, 0.35, 21);
+    let mut p = MlpPolicy::with_init_std(
+        ObservationSpace::parse("rods").unwrap(),
+        &[32, 16, 8],
+        24,
+        0.35,
+        21,
+    );
     let n = p.network_len();
     p.network_params_mut()[n - 24..]
         .iter_mut()
         .for_each(|b| *b = 0.3);
-    let mean: Vec<f64> = (0..7).map(|j| 0.2 * j as f64 - 0.5).collect();
-    let std: Vec<f64> = (0..7).map(|j| 0.5 + 0.3 * j as f64).collect();
+    let mean: Vec<f64> = (0..18).map(|j| 0.2 * j as f64 - 0.5).collect();
+    let std: Vec<f64> = (0..18).map(|j| 0.5 + 0.3 * j as f64).collect();
     p.set_normalisation(&mean, &std);
     let variance: Vec<f64> = (0..24).map(|k| 0.01 * (k + 1) as f64).collect();
     p.set_variance(&variance);
@@ -116,7 +128,7 @@ fn python_forward_pass_matches_rust() {
     p.save(&checkpoint).unwrap();
 
     let n = 30;
-    let obs = Mat::from_fn(n, 7, |i, j| ((i * 5 + j * 11) % 13) as f64 * 0.31 - 1.7);
+    let obs = Mat::from_fn(n, 18, |i, j| ((i * 5 + j * 11) % 13) as f64 * 0.31 - 1.7);
     let rows: Vec<Vec<f64>> = (0..n)
         .map(|i| obs.row(i).iter().copied().collect())
         .collect();
@@ -133,7 +145,7 @@ fn python_forward_pass_matches_rust() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "forward.py failed:\n{stderr}");
     let reply: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    assert_eq!(reply["obs_space"], "rod_vectors");
+    assert_eq!(reply["obs_space"], "rods");
     assert_eq!(reply["iteration"], 4);
     // serde_json's default float parsing can be off by an ulp of f64, never of f32.
     let variance: Vec<f64> = serde_json::from_value(reply["variance"].clone()).unwrap();

@@ -124,15 +124,12 @@ fn policy() -> (PolicyController, ObservationSpace) {
         "/tests/fixtures/policy-rods.safetensors"
     );
     let expected = CheckpointExpectation {
-        obs_space: "rods".into(),
-        obs_dim: 18,
+        obs_space: ObservationSpace::parse("rods").unwrap(),
         action_dim: ACTION_DIM,
     };
     let p = MlpPolicy::load(path, &expected).unwrap();
-    (
-        PolicyController::new(p),
-        ObservationSpace::parse("rods").unwrap(),
-    )
+    let obs = p.obs_space().clone();
+    (PolicyController::new(p), obs)
 }
 
 fn within_bounds(r: &SpinReport) -> bool {

@@ -62,7 +62,7 @@ pub fn sim_for_policy(policy: &MlpPolicy, path: &Path, file: Option<&Path>) -> R
     };
     let base = TrainConfig {
         sim: profile.sim.clone(),
-        obs_space: tt4_shared::obs::ObservationSpace::parse(policy.obs_space())?,
+        obs_space: policy.obs_space().clone(),
         ..TrainConfig::default()
     };
     let text = std::fs::read_to_string(file)
@@ -70,7 +70,7 @@ pub fn sim_for_policy(policy: &MlpPolicy, path: &Path, file: Option<&Path>) -> R
     let config = TrainConfig::from_toml_str_over(&text, file, &base)
         .map_err(|e| super::with_spelling_hint(file, e.into()))?;
     let mut contradictions = profile.contradictions(&config.sim);
-    if config.obs_space.name() != policy.obs_space() {
+    if config.obs_space != *policy.obs_space() {
         contradictions.push(format!(
             "obs_space = {} (the policy's: {})",
             config.obs_space,

@@ -238,8 +238,7 @@ fn relay_in(
 ) -> Result<()> {
     let config = &manifest.config;
     let space = config.observation_space();
-    let n_params =
-        MlpPolicy::new(space.name(), space.dim(), &config.hidden, ACTION_DIM, 0).flat_len();
+    let n_params = MlpPolicy::new(space.clone(), &config.hidden, ACTION_DIM, 0).flat_len();
     let node = domain.create_node("bridge-in")?;
     let commands = CommandPublisher::new(&node, domain)?;
     let policies = PolicyPublisher::new(&node, domain, n_params)?;

@@ -129,13 +129,7 @@ impl<'a> Worker<'a> {
             sampler,
             dim_o,
             validation: Validation::new(config, id)?,
-            policy: MlpPolicy::new(
-                config.obs_space.name(),
-                dim_o,
-                &config.hidden,
-                ACTION_DIM,
-                0,
-            ),
+            policy: MlpPolicy::new(config.obs_space.clone(), &config.hidden, ACTION_DIM, 0),
             policy_version: None,
             heartbeat: WorkerStatus {
                 worker_id: id as u32,

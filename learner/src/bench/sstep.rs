@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::hint::black_box;
 use std::time::Instant;
 use tt4_shared::mlp::{DEFAULT_HIDDEN, MlpPolicy, MlpScratch};
+use tt4_shared::obs::ObservationSpace;
 use tt4_shared::state::ACTION_DIM;
 
 /// Target wall time of one default S-step on the default problem, in s.
@@ -23,7 +24,9 @@ pub struct SStepBenchConfig {
     pub conditions: usize,
     pub samples_per_condition: usize,
     pub horizon: usize,
-    pub obs_dim: usize,
+    /// The observations' space (its size is the network's input width).
+    #[serde(deserialize_with = "tt4_shared::obs::obs_space_named")]
+    pub obs_space: ObservationSpace,
     pub hidden: Vec<usize>,
     pub sstep: SStepConfig,
     /// Inference figures are the minimum over this many passes over all tuples.
@@ -37,7 +40,7 @@ impl Default for SStepBenchConfig {
             conditions: 6,
             samples_per_condition: 15,
             horizon: 50,
-            obs_dim: 12,
+            obs_space: ObservationSpace::parse("acc12").expect("acc12 is a known space"),
             hidden: DEFAULT_HIDDEN.to_vec(),
             sstep: SStepConfig::default(),
             inference_repeats: 5,
@@ -72,7 +75,7 @@ fn randn(rng: &mut ChaCha8Rng) -> f64 {
 /// Runs the benchmark (single-threaded numerics; takes about a second with the defaults).
 pub fn run(config: &SStepBenchConfig) -> SStepBenchReport {
     let c = config;
-    let (du, d_o) = (ACTION_DIM, c.obs_dim);
+    let (du, d_o) = (ACTION_DIM, c.obs_space.dim());
     let steps = c.conditions * c.horizon;
     let n = steps * c.samples_per_condition;
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
@@ -101,7 +104,7 @@ pub fn run(config: &SStepBenchConfig) -> SStepBenchReport {
         0.3 + 0.05 * z.tanh()
     });
 
-    let mut policy = MlpPolicy::new("benchmark", d_o, &c.hidden, du, c.seed);
+    let mut policy = MlpPolicy::new(c.obs_space.clone(), &c.hidden, du, c.seed);
     let start = Instant::now();
     let report = s_step(
         &mut policy,
@@ -160,7 +163,7 @@ mod tests {
             conditions: 2,
             samples_per_condition: 3,
             horizon: 10,
-            obs_dim: 6,
+            obs_space: ObservationSpace::acc6(),
             hidden: vec![16],
             sstep: SStepConfig {
                 iterations: 300,

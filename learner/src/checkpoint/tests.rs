@@ -162,8 +162,7 @@ fn non_finite_tensors_are_refused_naming_the_file_and_the_tensor() {
     let (config, dir) = saved();
     let path = dir.path().join("policy-000001.safetensors");
     let expect = CheckpointExpectation {
-        obs_space: config.obs_space.name().to_string(),
-        obs_dim: config.observation_space().dim(),
+        obs_space: config.obs_space.clone(),
         action_dim: DU,
     };
     let mut policy = MlpPolicy::load(&path, &expect).unwrap();

@@ -27,12 +27,17 @@ fn spd(dim: usize, rng: &mut ChaCha8Rng) -> Mat<f64> {
     })
 }
 
+/// Three observations, the smallest space (`acc3`).
+fn acc3() -> tt4_shared::obs::ObservationSpace {
+    tt4_shared::obs::ObservationSpace::parse("acc3").unwrap()
+}
+
 #[test]
 fn fits_a_known_nonlinear_map() {
     let (obs, mean) = nonlinear_tuples(2000, 1);
     let precision = Mat::<f64>::identity(4, 4);
     let precisions = vec![precision.as_ref(); 2000];
-    let mut policy = MlpPolicy::new("test", 3, &[64, 64], 4, 2);
+    let mut policy = MlpPolicy::new(acc3(), &[64, 64], 4, 2);
     let config = SStepConfig {
         iterations: 6000,
         weight_decay: 0.0,
@@ -78,7 +83,7 @@ fn zero_precision_dimension_is_ignored() {
         iterations: 200,
         ..Default::default()
     };
-    let start = MlpPolicy::with_init_std("test", 3, &[16, 8], 4, 0.3, 6);
+    let start = MlpPolicy::with_init_std(acc3(), &[16, 8], 4, 0.3, 6);
     let (mut a, mut b) = (start.clone(), start.clone());
     let ra = s_step(&mut a, obs.as_ref(), mean.as_ref(), &precisions, &config, 7);
     let rb = s_step(
@@ -113,7 +118,7 @@ fn analytic_gradient_matches_finite_differences() {
     let owned: Vec<Mat<f64>> = (0..8).map(|_| spd(4, &mut rng)).collect();
     let precisions: Vec<_> = owned.iter().map(|p| p.as_ref()).collect();
     let weights: Vec<f64> = (0..8).map(|i| 0.5 + 0.25 * i as f64).collect();
-    let mut policy = MlpPolicy::with_init_std("test", 3, &[6, 5], 4, 0.6, 13);
+    let mut policy = MlpPolicy::with_init_std(acc3(), &[6, 5], 4, 0.6, 13);
     policy
         .network_params_mut()
         .iter_mut()
@@ -184,9 +189,9 @@ fn variance_update_matches_hand_checked_case() {
         "{v:?}"
     );
     // The S-step applies it with the normalised weights (both 1 here, whatever pol_wt is).
-    let obs = faer::mat![[0.0], [1.0]];
+    let obs = faer::mat![[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]];
     let mean = faer::mat![[0.0, 0.0], [1.0, 1.0]];
-    let mut policy = MlpPolicy::new("test", 1, &[3], 2, 0);
+    let mut policy = MlpPolicy::new(acc3(), &[3], 2, 0);
     let config = SStepConfig {
         iterations: 3,
         batch_size: 2,
@@ -224,7 +229,7 @@ fn normalisation_is_fitted_once_then_frozen() {
     let (obs, mean) = nonlinear_tuples(100, 2);
     let precisions = vec![faer::Mat::<f64>::identity(4, 4); 100];
     let refs: Vec<_> = precisions.iter().map(|p| p.as_ref()).collect();
-    let mut policy = MlpPolicy::new("test", 3, &[8], 4, 0);
+    let mut policy = MlpPolicy::new(acc3(), &[8], 4, 0);
     let config = SStepConfig {
         iterations: 10,
         ..Default::default()
@@ -262,7 +267,7 @@ fn weight_decay_alone_leaves_no_subnormal_parameters() {
     let (obs, mean) = nonlinear_tuples(50, 3);
     let zero = Mat::<f64>::zeros(4, 4);
     let precisions = vec![zero.as_ref(); 50];
-    let mut policy = MlpPolicy::new("test", 3, &[8], 4, 1);
+    let mut policy = MlpPolicy::new(acc3(), &[8], 4, 1);
     let config = SStepConfig {
         iterations: 3000,
         ..Default::default()
@@ -302,7 +307,7 @@ fn shared_and_copied_precisions_train_identically() {
         iterations: 100,
         ..Default::default()
     };
-    let start = MlpPolicy::with_init_std("test", 3, &[8], 4, 0.3, 1);
+    let start = MlpPolicy::with_init_std(acc3(), &[8], 4, 0.3, 1);
     let (mut a, mut b) = (start.clone(), start);
     let ra = s_step(&mut a, obs.as_ref(), mean.as_ref(), &shared, &config, 4);
     let rb = s_step(&mut b, obs.as_ref(), mean.as_ref(), &copied, &config, 4);

@@ -231,6 +231,17 @@ impl serde::Serialize for ObservationSpace {
     }
 }
 
+/// A field `obs_space` read from its name and parsed there (`#[serde(deserialize_with =
+/// "obs_space_named")]`): an unknown part is reported under the field's own name (`obs_space =
+/// sonar: unknown part …`).
+pub fn obs_space_named<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<ObservationSpace, D::Error> {
+    let name = <String as serde::Deserialize>::deserialize(d)?;
+    ObservationSpace::parse(&name)
+        .map_err(|e| serde::de::Error::custom(ParamError::new("obs_space", &name, &e.why)))
+}
+
 impl std::str::FromStr for ObservationSpace {
     type Err = ParamError;
     fn from_str(s: &str) -> Result<Self, ParamError> {

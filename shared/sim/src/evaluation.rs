@@ -92,7 +92,7 @@ pub fn policy_on_robot(
     perturbation: &Perturbation,
     deployment: &Deployment,
 ) -> Result<RolloutSummary, ParamError> {
-    let obs = ObservationSpace::parse(policy.obs_space())?;
+    let obs = policy.obs_space().clone();
     let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
     let mut controller: Box<dyn Controller> = match &deployment.calibration {
         Some(c) => Box::new(Calibrated::new(acting, c.clone(), obs.clone())),
@@ -163,7 +163,7 @@ pub fn policy_from_bases(
     seed: u64,
 ) -> Result<Vec<RolloutSummary>, ParamError> {
     use rayon::prelude::*;
-    let obs = ObservationSpace::parse(policy.obs_space())?;
+    let obs = policy.obs_space().clone();
     bases
         .par_iter()
         .map(|&base| {

@@ -16,6 +16,7 @@ use super::MlpPolicy;
 use super::profile::{
     self, CERTIFICATE_KEY, DIGEST_KEY, Integrity, PROFILE_KEY, RobotProfile, Undigested,
 };
+use crate::obs_space::ObservationSpace;
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 use std::collections::HashMap;
 use std::io::Write;
@@ -28,8 +29,8 @@ const ACTIVATION: &str = "relu";
 /// What the caller expects a checkpoint to contain; any difference is an error.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct CheckpointExpectation {
-    pub obs_space: String,
-    pub obs_dim: usize,
+    /// The observation space; the file's `obs_space` and `obs_dim` must be its name and size.
+    pub obs_space: ObservationSpace,
     pub action_dim: usize,
 }
 
@@ -134,7 +135,7 @@ impl MlpPolicy {
         let mut meta = HashMap::new();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("version".into(), VERSION.into());
-        meta.insert("obs_space".into(), self.obs_space.clone());
+        meta.insert("obs_space".into(), self.obs_space.name().to_string());
         meta.insert("obs_dim".into(), self.obs_dim.to_string());
         meta.insert("action_dim".into(), self.action_dim.to_string());
         meta.insert(
@@ -260,18 +261,14 @@ impl MlpPolicy {
             (None, Undigested::Accept) => Integrity::Undigested,
         };
         check("activation", ACTIVATION)?;
-        check("obs_space", &expected.obs_space)?;
-        check("obs_dim", &expected.obs_dim.to_string())?;
+        check("obs_space", expected.obs_space.name())?;
+        check("obs_dim", &expected.obs_space.dim().to_string())?;
         check("action_dim", &expected.action_dim.to_string())?;
         let hidden = parse_list::<usize>(get("hidden")?)
             .filter(|h| h.iter().all(|&x| x > 0))
             .ok_or_else(|| invalid("hidden", "expected a list of positive integers".into()))?;
-        let mut policy = MlpPolicy::zeroed(
-            expected.obs_space.clone(),
-            expected.obs_dim,
-            &hidden,
-            expected.action_dim,
-        );
+        let mut policy =
+            MlpPolicy::zeroed(expected.obs_space.clone(), &hidden, expected.action_dim);
         policy.iteration = get("iteration")?
             .parse()
             .map_err(|e| invalid("iteration", format!("{e}")))?;
@@ -332,15 +329,11 @@ impl MlpPolicy {
             });
         }
 
-        let network_len = policy.network_len();
+        let (network_len, obs_dim) = (policy.network_len(), policy.obs_dim);
         let sections = [
-            ("obs_mean", network_len, expected.obs_dim),
-            ("obs_std", network_len + expected.obs_dim, expected.obs_dim),
-            (
-                "variance",
-                network_len + 2 * expected.obs_dim,
-                expected.action_dim,
-            ),
+            ("obs_mean", network_len, obs_dim),
+            ("obs_std", network_len + obs_dim, obs_dim),
+            ("variance", network_len + 2 * obs_dim, expected.action_dim),
         ];
         for (field, offset, len) in sections {
             let values = parse_list::<f32>(get(field)?)

@@ -26,6 +26,7 @@ mod saved;
 pub use checkpoint::{CheckpointError, CheckpointExpectation};
 pub use profile::{Integrity, RobotProfile, Undigested};
 
+use crate::obs_space::ObservationSpace;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rand::SeedableRng;
@@ -65,7 +66,8 @@ pub struct FlatLengthError {
 /// The global MLP policy. Parameters are f32; inputs and outputs of [`MlpPolicy::forward`] are f64.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MlpPolicy {
-    obs_space: String,
+    /// What the policy reads: its input width is the space's dimension.
+    obs_space: ObservationSpace,
     obs_dim: usize,
     hidden: Vec<usize>,
     action_dim: usize,
@@ -83,32 +85,24 @@ pub struct MlpPolicy {
 impl MlpPolicy {
     /// A fresh policy: weights ~ N(0, 0.01²), biases 0, identity normalisation, variance 0.1.
     pub fn new(
-        obs_space: impl Into<String>,
-        obs_dim: usize,
+        obs_space: ObservationSpace,
         hidden: &[usize],
         action_dim: usize,
         seed: u64,
     ) -> Self {
-        Self::with_init_std(
-            obs_space,
-            obs_dim,
-            hidden,
-            action_dim,
-            DEFAULT_INIT_WEIGHT_STD,
-            seed,
-        )
+        Self::with_init_std(obs_space, hidden, action_dim, DEFAULT_INIT_WEIGHT_STD, seed)
     }
 
     /// As [`MlpPolicy::new`] with weights ~ N(0, `weight_std`²).
     pub fn with_init_std(
-        obs_space: impl Into<String>,
-        obs_dim: usize,
+        obs_space: ObservationSpace,
         hidden: &[usize],
         action_dim: usize,
         weight_std: f32,
         seed: u64,
     ) -> Self {
-        let mut policy = Self::zeroed(obs_space.into(), obs_dim, hidden, action_dim);
+        let obs_dim = obs_space.dim();
+        let mut policy = Self::zeroed(obs_space, hidden, action_dim);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let normal = Normal::new(0.0f32, weight_std).expect("weight std must be finite and >= 0");
         for slot in policy.layers.clone() {
@@ -125,12 +119,8 @@ impl MlpPolicy {
     }
 
     /// All-zero parameters with the given architecture (checkpoint loading fills them in).
-    pub(crate) fn zeroed(
-        obs_space: String,
-        obs_dim: usize,
-        hidden: &[usize],
-        action_dim: usize,
-    ) -> Self {
+    pub(crate) fn zeroed(obs_space: ObservationSpace, hidden: &[usize], action_dim: usize) -> Self {
+        let obs_dim = obs_space.dim();
         assert!(
             obs_dim > 0 && action_dim > 0,
             "MLP dimensions must be positive"
@@ -169,8 +159,8 @@ impl MlpPolicy {
         }
     }
 
-    /// Name of the observation space the policy was trained on.
-    pub fn obs_space(&self) -> &str {
+    /// The observation space the policy was trained on.
+    pub fn obs_space(&self) -> &ObservationSpace {
         &self.obs_space
     }
     pub fn obs_dim(&self) -> usize {

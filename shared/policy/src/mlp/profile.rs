@@ -227,7 +227,12 @@ mod file_tests {
     use crate::state::ACTION_DIM;
 
     fn policy() -> MlpPolicy {
-        let mut p = MlpPolicy::new("acc6", 6, &[8, 8], ACTION_DIM, 3);
+        let mut p = MlpPolicy::new(
+            crate::obs_space::ObservationSpace::acc6(),
+            &[8, 8],
+            ACTION_DIM,
+            3,
+        );
         p.profile = Some(RobotProfile::of(&SimConfig {
             robot: RobotParams::tt4_hardware(),
             ..SimConfig::default()

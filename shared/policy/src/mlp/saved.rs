@@ -42,16 +42,15 @@ impl MlpPolicy {
                 path: path.to_path_buf(),
                 field: "obs_space".into(),
             })?;
-        let obs_dim = ObservationSpace::parse(&obs_space)
-            .map_err(|e| CheckpointError::Invalid {
+        // The edge: the file's name of its observation space becomes the typed space here.
+        let obs_space =
+            ObservationSpace::parse(&obs_space).map_err(|e| CheckpointError::Invalid {
                 path: path.to_path_buf(),
                 field: "obs_space".into(),
                 reason: e.to_string(),
-            })?
-            .dim();
+            })?;
         let expected = CheckpointExpectation {
             obs_space,
-            obs_dim,
             action_dim: ACTION_DIM,
         };
         Self::from_bytes_with(&bytes, path, &expected, undigested)
@@ -66,11 +65,11 @@ mod tests {
     fn a_saved_policy_loads_without_its_architecture_and_errors_name_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.safetensors");
-        let policy = MlpPolicy::new("acc6", 6, &[8, 8], ACTION_DIM, 3);
+        let policy = MlpPolicy::new(ObservationSpace::acc6(), &[8, 8], ACTION_DIM, 3);
         policy.save(&path).unwrap();
         let back = MlpPolicy::load_saved(&path).unwrap();
         assert_eq!(back.flat_params(), policy.flat_params());
-        assert_eq!(back.obs_space(), "acc6");
+        assert_eq!(back.obs_space(), &ObservationSpace::acc6());
         std::fs::write(&path, b"not a policy").unwrap();
         let e = MlpPolicy::load_saved(&path).unwrap_err().to_string();
         assert!(e.contains("p.safetensors"), "{e}");

@@ -1,6 +1,11 @@
 use super::*;
 use faer::Mat;
 
+/// The test policy's input: six values (the `acc6` space).
+fn space() -> ObservationSpace {
+    ObservationSpace::acc6()
+}
+
 /// Straightforward f64 re-implementation of the forward pass from the flat layout alone.
 fn reference_forward(p: &MlpPolicy, obs: &[f64]) -> Vec<f64> {
     let flat = p.flat_params();
@@ -35,13 +40,16 @@ fn reference_forward(p: &MlpPolicy, obs: &[f64]) -> Vec<f64> {
 }
 
 fn test_policy() -> MlpPolicy {
-    let mut p = MlpPolicy::with_init_std("rod_vectors", 5, &[16, 9], 4, 0.4, 7);
+    let mut p = MlpPolicy::with_init_std(space(), &[16, 9], 4, 0.4, 7);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let normal = Normal::new(0.0f32, 0.3).unwrap();
     p.network_params_mut()
         .iter_mut()
         .for_each(|x| *x += normal.sample(&mut rng));
-    p.set_normalisation(&[0.1, -0.2, 0.3, 1.5, -2.0], &[1.0, 2.0, 0.5, 1e-6, 3.0]);
+    p.set_normalisation(
+        &[0.1, -0.2, 0.3, 1.5, -2.0, 0.7],
+        &[1.0, 2.0, 0.5, 1e-6, 3.0, 0.8],
+    );
     p.set_variance(&[0.1, 0.2, 0.3, 0.4]);
     p.iteration = 12;
     p
@@ -56,14 +64,14 @@ fn observations(n: usize, dim: usize) -> Mat<f64> {
 #[test]
 fn forward_matches_reference_and_batch_matches_single() {
     let p = test_policy();
-    let obs = observations(40, 5);
+    let obs = observations(40, 6);
     let mut scratch = MlpScratch::new(&p, 1);
     let mut out = vec![0.0; 4];
     let mut batched = Mat::<f64>::zeros(40, 4);
     // Starting with a 1-column scratch also checks that the batched call grows it.
     p.forward_batch(obs.as_ref(), &mut scratch, batched.as_mut());
     for i in 0..40 {
-        let o: Vec<f64> = (0..5).map(|j| obs[(i, j)]).collect();
+        let o: Vec<f64> = (0..6).map(|j| obs[(i, j)]).collect();
         p.forward(&o, &mut scratch, &mut out);
         let reference = reference_forward(&p, &o);
         for k in 0..4 {
@@ -79,21 +87,21 @@ fn flat_layout_is_as_documented() {
     let flat = p.flat_params();
     assert_eq!(
         p.flat_len(),
-        (5 * 16 + 16) + (16 * 9 + 9) + (9 * 4 + 4) + 5 + 5 + 4
+        (6 * 16 + 16) + (16 * 9 + 9) + (9 * 4 + 4) + 6 + 6 + 4
     );
     // W_1 row 2, column 3 sits after layer 0 at row-major position 2·16 + 3.
-    assert_eq!(p.weight(1)[(2, 3)], flat[(5 * 16 + 16) + 2 * 16 + 3]);
-    assert_eq!(p.bias(2)[1], flat[(5 * 16 + 16) + (16 * 9 + 9) + 9 * 4 + 1]);
+    assert_eq!(p.weight(1)[(2, 3)], flat[(6 * 16 + 16) + 2 * 16 + 3]);
+    assert_eq!(p.bias(2)[1], flat[(6 * 16 + 16) + (16 * 9 + 9) + 9 * 4 + 1]);
     let n = p.network_len();
-    assert_eq!(&flat[n..n + 5], p.obs_mean());
+    assert_eq!(&flat[n..n + 6], p.obs_mean());
     assert_eq!(
-        flat[n + 5 + 3],
+        flat[n + 6 + 3],
         MIN_OBS_STD as f32,
         "std is clamped to MIN_OBS_STD"
     );
-    assert_eq!(&flat[n + 10..], &[0.1f32, 0.2, 0.3, 0.4]);
+    assert_eq!(&flat[n + 12..], &[0.1f32, 0.2, 0.3, 0.4]);
 
-    let mut q = MlpPolicy::new("rod_vectors", 5, &[16, 9], 4, 99);
+    let mut q = MlpPolicy::new(space(), &[16, 9], 4, 99);
     assert_ne!(q.flat_params(), flat);
     q.load_flat(flat).unwrap();
     assert_eq!(q.flat_params(), flat);
@@ -109,7 +117,7 @@ fn flat_layout_is_as_documented() {
 
 #[test]
 fn new_policy_follows_gps_initialisation() {
-    let p = MlpPolicy::new("gravity", 6, &DEFAULT_HIDDEN, 24, 1);
+    let p = MlpPolicy::new(space(), &DEFAULT_HIDDEN, 24, 1);
     assert!(!p.normalisation_fitted());
     assert!(p.variance().iter().all(|&v| v == DEFAULT_INIT_VARIANCE));
     assert!(p.obs_std().iter().all(|&s| s == 1.0) && p.obs_mean().iter().all(|&m| m == 0.0));
@@ -121,11 +129,7 @@ fn new_policy_follows_gps_initialisation() {
         "rms {rms}"
     );
     assert!(biases.iter().all(|&b| b == 0.0));
-    assert_eq!(
-        p,
-        MlpPolicy::new("gravity", 6, &DEFAULT_HIDDEN, 24, 1),
-        "seeded"
-    );
+    assert_eq!(p, MlpPolicy::new(space(), &DEFAULT_HIDDEN, 24, 1), "seeded");
 }
 
 #[test]
@@ -139,8 +143,7 @@ fn save_load_round_trips_bit_for_bit() {
     let entries: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
     assert_eq!(entries.len(), 1);
     let expectation = CheckpointExpectation {
-        obs_space: "rod_vectors".into(),
-        obs_dim: 5,
+        obs_space: space(),
         action_dim: 4,
     };
     let q = MlpPolicy::load(&path, &expectation).unwrap();
@@ -189,26 +192,17 @@ fn load_reports_what_differs() {
     let path = dir.path().join("policy.safetensors");
     test_policy().save(&path).unwrap();
     let good = CheckpointExpectation {
-        obs_space: "rod_vectors".into(),
-        obs_dim: 5,
+        obs_space: space(),
         action_dim: 4,
     };
     let cases = [
         (
             CheckpointExpectation {
-                obs_space: "gravity".into(),
+                obs_space: ObservationSpace::parse("acc12").unwrap(),
                 ..good.clone()
             },
             "obs_space",
-            "gravity",
-        ),
-        (
-            CheckpointExpectation {
-                obs_dim: 6,
-                ..good.clone()
-            },
-            "obs_dim",
-            "6",
+            "acc12",
         ),
         (
             CheckpointExpectation {
@@ -227,8 +221,7 @@ fn load_reports_what_differs() {
         assert!(message.contains(&format!("`{field}`")), "{message}");
         assert!(message.contains(wanted), "{message}");
         let found = match field {
-            "obs_space" => "rod_vectors",
-            "obs_dim" => "5",
+            "obs_space" => "acc6",
             _ => "4",
         };
         assert!(message.contains(&format!("`{found}`")), "{message}");
@@ -246,13 +239,12 @@ fn load_rejects_non_finite_values_naming_the_tensor() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("policy.safetensors");
     let expectation = CheckpointExpectation {
-        obs_space: "rod_vectors".into(),
-        obs_dim: 5,
+        obs_space: space(),
         action_dim: 4,
     };
     // A NaN weight of the second layer (flat index 5 of layers.1.weight), an infinite obs_std.
     let mut p = test_policy();
-    let second_layer = 5 * 16 + 16;
+    let second_layer = 6 * 16 + 16;
     p.network_params_mut()[second_layer + 5] = f32::NAN;
     p.save(&path).unwrap();
     let e = MlpPolicy::load(&path, &expectation)
@@ -263,7 +255,7 @@ fn load_rejects_non_finite_values_naming_the_tensor() {
         "{e}"
     );
     let mut p = test_policy();
-    p.set_normalisation(&[0.0; 5], &[1.0, 1.0, f64::INFINITY, 1.0, 1.0]);
+    p.set_normalisation(&[0.0; 6], &[1.0, 1.0, f64::INFINITY, 1.0, 1.0, 1.0]);
     p.save(&path).unwrap();
     let e = MlpPolicy::load(&path, &expectation)
         .unwrap_err()

@@ -97,7 +97,7 @@ fn a_job_repeats_bit_for_bit_and_the_summary_judges_runs_against_the_nominal_mea
         SEED,
     )
     .unwrap();
-    let policy = crate::mlp::MlpPolicy::new("acc6", 6, &[8], 24, 3);
+    let policy = crate::mlp::MlpPolicy::new(crate::obs::ObservationSpace::acc6(), &[8], 24, 3);
     let last = set.jobs().len() - 1;
     let a = set.run(&policy, last).unwrap();
     let b = set.run(&policy, last).unwrap();
