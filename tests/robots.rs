@@ -54,6 +54,39 @@ fn a_description_that_cannot_stand_is_refused_before_anything_is_written() {
     assert!(!run.exists(), "nothing is written");
 }
 
+/// Cables too weak to hold the rods up: the structure lies flat when settled, and `up` says so
+/// with what it measured, before anything is written.
+#[test]
+fn a_robot_that_collapses_when_settled_is_refused_with_its_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(robot_file("tt4.toml")).unwrap();
+    let weak = tmp.path().join("weak.toml");
+    let text = text
+        .replacen("stiffness_n_per_m = 515.0", "stiffness_n_per_m = 5.0", 1)
+        .replacen("pretension_n = 17.5", "pretension_n = 0.05", 1);
+    std::fs::write(&weak, text).unwrap();
+    let run = tmp.path().join("run");
+    let out = common::up(&["--workers", "1", "--no-eval"])
+        .arg("--robot")
+        .arg(&weak)
+        .arg("--run-dir")
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    for want in [
+        "weak.toml",
+        "stiffness_n_per_m = 5",
+        "collapses when settled",
+        "CoM",
+        "tensions",
+    ] {
+        assert!(err.contains(want), "{want:?} in {err}");
+    }
+    assert!(!run.exists(), "nothing is written");
+}
+
 #[test]
 fn a_configuration_names_its_robot_file_relative_to_itself() {
     let tmp = tempfile::tempdir().unwrap();

@@ -24,28 +24,15 @@ fn main() {
     for anchor in radii {
         let mut cfg = SimConfig::default();
         cfg.robot.cable_anchor_radius_m = anchor;
-        let sim = Simulator::settled_on(&cfg, 0).unwrap();
-        let n = sim.nodes();
-        let t = sim.tensions();
-        let spacing = RODS_NODES
-            .chunks(2)
-            .map(|p| {
-                let c = |(a, b): (usize, usize)| [0, 1, 2].map(|k| (n[a][k] + n[b][k]) / 2.0);
-                {
-                    let (a, b) = (c(p[0]), c(p[1]));
-                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-                }
-            })
-            .sum::<f64>()
-            / 3.0;
+        let s = tt4_shared::sim::statics::Statics::settled_on(&cfg, 0).unwrap();
         println!(
             "anchor radius {anchor} m: l0 {:.4} m, CoM z {:.4} m, spacing {:.4} m, tension mean {:.2} N ({:.2}-{:.2})",
             cfg.robot.nominal_rest_length_m(),
-            sim.com()[2],
-            spacing,
-            t.iter().sum::<f64>() / 24.0,
-            t.iter().cloned().fold(f64::INFINITY, f64::min),
-            t.iter().cloned().fold(0.0, f64::max),
+            s.com_height_m,
+            s.rod_spacing_m,
+            s.tension_n[1],
+            s.tension_n[0],
+            s.tension_n[2],
         );
         let steps = (seconds / cfg.sim.control_period_s).round() as usize;
         for base in BELT {

@@ -18,7 +18,7 @@
 use tt4_shared::controller::Controller;
 use tt4_shared::controller::hand::HandEngineered;
 use tt4_shared::controller::policy::PolicyController;
-use tt4_shared::geometry::{BELT, RODS_NODES};
+use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::mlp::checkpoint::CheckpointExpectation;
 use tt4_shared::obs::{ObservationSpace, Observe};
@@ -191,21 +191,8 @@ fn the_hand_gait_advances_like_a_rolling_body() {
 
 /// CoM height (m), mean parallel-rod spacing (m) and mean cable tension (N) after settling.
 fn statics(cfg: &SimConfig) -> [f64; 3] {
-    let sim = Simulator::settled_on(cfg, 0).unwrap();
-    let n = sim.nodes();
-    let centre = |r: usize| {
-        let (a, b) = RODS_NODES[r];
-        [0, 1, 2].map(|k| (n[a][k] + n[b][k]) / 2.0)
-    };
-    let spacing = (0..3)
-        .map(|p| {
-            let (a, b) = (centre(2 * p), centre(2 * p + 1));
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / 3.0;
-    let tension = sim.tensions().iter().sum::<f64>() / 24.0;
-    [sim.com()[2], spacing, tension]
+    let s = tt4_shared::sim::statics::Statics::settled_on(cfg, 0).unwrap();
+    [s.com_height_m, s.rod_spacing_m, s.tension_n[1]]
 }
 
 #[test]

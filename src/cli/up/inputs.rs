@@ -11,6 +11,7 @@ use tt4_shared::config::TrainConfig;
 use tt4_shared::params::TerrainKind;
 use tt4_shared::robot::RobotDescription;
 use tt4_shared::run::{RunDir, RunManifest};
+use tt4_shared::sim::statics::Statics;
 
 /// `--gateway`: the robot's URL and the link's key (its path made absolute).
 pub(super) type RobotLink = (String, KeySource);
@@ -77,7 +78,33 @@ pub(super) fn resolve_config(args: &UpArgs) -> Result<TrainConfig> {
             RobotDescription::tt4_params_from_file(path).map_err(anyhow::Error::msg)?;
     }
     config.validate().context("the resolved configuration")?;
+    check_stands(&config, args)?;
     Ok(config)
+}
+
+/// A robot that cannot stand is refused before anything starts (docs/robots.md, "A description
+/// that cannot stand"): it is settled on every base a condition starts from.
+fn check_stands(config: &TrainConfig, args: &UpArgs) -> Result<()> {
+    let origin = match (&args.robot, &args.config) {
+        (Some(p), _) | (None, Some(p)) => p.display().to_string(),
+        (None, None) => "the embedded defaults".into(),
+    };
+    let mut bases = config.conditions.clone();
+    bases.sort_unstable();
+    bases.dedup();
+    let robot = &config.sim.robot;
+    for base in bases {
+        let statics = Statics::settled_on(&config.sim, base)?;
+        if let Err(why) = statics.stands(&config.sim) {
+            bail!(
+                "{origin}: the robot cannot stand on base {base} (its cables: \
+                 stiffness_n_per_m = {}, pretension_n = {}): {why}",
+                robot.cable_stiffness_n_per_m,
+                robot.pretension_n
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The robot link's authentication for `--gateway`: `--gateway-key` (made absolute: the gateway

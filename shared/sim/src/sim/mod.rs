@@ -12,7 +12,8 @@
 //! control delay's per-command jitter), [`perturb`]
 //! (setters that turn the built robot into a perturbed one), [`sensors`] (the rods'
 //! accelerometers), [`terrain`] (flat, rough, steps,
-//! rubble and slope ground), [`start`] (settled start states on a base face), `kinematics`
+//! rubble and slope ground), [`start`] (settled start states on a base face), [`statics`] (the
+//! settled robot's figures and whether it stands), `kinematics`
 //! (nodes, anchors and checks after each step). Its speed is measured by [`crate::bench`].
 
 pub mod anchor;
@@ -24,6 +25,7 @@ pub mod motors;
 pub mod perturb;
 pub mod sensors;
 pub mod start;
+pub mod statics;
 pub mod terrain;
 
 pub use crate::geometry::node_rod;
