@@ -31,60 +31,55 @@ fn the_tt4_hardware_file_is_the_embedded_defaults_robot() {
     assert_eq!(robot["rest_length_max_m"].as_float(), Some(0.70));
 }
 
-#[test]
-fn a_description_that_cannot_stand_is_refused_before_anything_is_written() {
+/// `up --robot` on `robots/tt4.toml` edited by `edit` fails before anything is written, and
+/// its error holds every one of `want`.
+fn refused(name: &str, edit: impl Fn(String) -> String, want: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(robot_file("tt4.toml")).unwrap();
-    let bad = tmp.path().join("bad.toml");
-    std::fs::write(&bad, text.replacen("    [7, 11],\n", "    [7, 12],\n", 1)).unwrap();
+    let file = tmp.path().join(name);
+    std::fs::write(&file, edit(text)).unwrap();
     let run = tmp.path().join("run");
     let out = common::up(&["--workers", "1", "--no-eval"])
         .arg("--robot")
-        .arg(&bad)
+        .arg(&file)
         .arg("--run-dir")
         .arg(&run)
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(
-        err.contains("bad.toml") && err.contains("cables[0].members[23] = [7, 12]"),
-        "{err}"
-    );
+    for w in [name].iter().chain(want) {
+        assert!(err.contains(w), "{w:?} in {err}");
+    }
     assert!(!run.exists(), "nothing is written");
 }
 
+#[test]
+fn a_description_that_cannot_stand_is_refused_before_anything_is_written() {
+    refused(
+        "bad.toml",
+        |t| t.replacen("    [7, 11],\n", "    [7, 12],\n", 1),
+        &["cables[0].members[23] = [7, 12]"],
+    );
+}
+
 /// Cables too weak to hold the rods up: the structure lies flat when settled, and `up` says so
-/// with what it measured, before anything is written.
+/// with what it measured.
 #[test]
 fn a_robot_that_collapses_when_settled_is_refused_with_its_figures() {
-    let tmp = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(robot_file("tt4.toml")).unwrap();
-    let weak = tmp.path().join("weak.toml");
-    let text = text
-        .replacen("stiffness_n_per_m = 515.0", "stiffness_n_per_m = 5.0", 1)
-        .replacen("pretension_n = 17.5", "pretension_n = 0.05", 1);
-    std::fs::write(&weak, text).unwrap();
-    let run = tmp.path().join("run");
-    let out = common::up(&["--workers", "1", "--no-eval"])
-        .arg("--robot")
-        .arg(&weak)
-        .arg("--run-dir")
-        .arg(&run)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    for want in [
+    refused(
         "weak.toml",
-        "stiffness_n_per_m = 5",
-        "collapses when settled",
-        "CoM",
-        "tensions",
-    ] {
-        assert!(err.contains(want), "{want:?} in {err}");
-    }
-    assert!(!run.exists(), "nothing is written");
+        |t| {
+            t.replacen("stiffness_n_per_m = 515.0", "stiffness_n_per_m = 5.0", 1)
+                .replacen("pretension_n = 17.5", "pretension_n = 0.05", 1)
+        },
+        &[
+            "stiffness_n_per_m = 5",
+            "collapses when settled",
+            "CoM",
+            "tensions",
+        ],
+    );
 }
 
 #[test]
