@@ -71,27 +71,30 @@ fn record_startup_frame(key: &Path) -> Vec<u8> {
 
 /// `emulate-robot --key KEY` on a free loopback port at the test period, its report as JSON
 /// when it is interrupted ([`interrupt`]).
-fn emulator(key: &Path) -> (SocketAddr, Child) {
+/// An emulator that listens (its stderr collected by `common::wait_until_listening`).
+type Emulated = (Child, std::thread::JoinHandle<Vec<u8>>);
+
+fn emulator(key: &Path) -> (SocketAddr, Emulated) {
     let listen: SocketAddr = format!("127.0.0.1:{}", free_udp_port()).parse().unwrap();
-    let child = Command::new(EXE)
+    let mut child = Command::new(EXE)
         .args(["emulate-robot", "--listen", &listen.to_string(), "--key"])
         .arg(key)
         .args(["--period-ms", PERIOD_MS, "--seconds", "120", "--json"])
-        .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Until it listens (as `common::gateway_on_emulator` waits).
-    std::thread::sleep(Duration::from_millis(300));
-    (listen, child)
+    let log = common::wait_until_listening(&mut child);
+    (listen, (child, log))
 }
 
 /// SIGINT to the emulator; its report.
-fn interrupt(child: Child) -> Value {
+fn interrupt((child, log): Emulated) -> Value {
     // SAFETY: kill(2) on the child this test spawned.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    json_of(&child.wait_with_output().unwrap(), "emulate-robot")
+    let mut out = child.wait_with_output().unwrap();
+    out.stderr = log.join().unwrap();
+    json_of(&out, "emulate-robot")
 }
 
 fn json_of(out: &Output, what: &str) -> Value {

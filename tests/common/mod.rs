@@ -76,21 +76,49 @@ pub fn free_udp_port() -> u16 {
 #[allow(dead_code)] // for the tests that run the gateway
 pub fn gateway_on_emulator(emulator_args: &[&str], gateway_args: &[&str]) -> (Output, Output) {
     let listen = format!("127.0.0.1:{}", free_udp_port());
-    let emulator = Command::new(EXE)
+    let mut emulator = Command::new(EXE)
         .args(["emulate-robot", "--listen", &listen, "--insecure-no-key"])
         .args(emulator_args)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    let log = wait_until_listening(&mut emulator);
     let robot = format!("udp://{listen}");
     let gateway = Command::new(EXE)
         .args(["gateway", "--robot", &robot, "--insecure-no-key"])
         .args(gateway_args)
         .output()
         .unwrap();
-    (gateway, emulator.wait_with_output().unwrap())
+    let mut emulated = emulator.wait_with_output().unwrap();
+    emulated.stderr = log.join().unwrap();
+    (gateway, emulated)
+}
+
+/// Waits until the emulator `child` (its stderr piped, logging at info) says it listens: it
+/// settles its robot first, which on a loaded machine takes longer than any fixed wait, and a
+/// gateway that starts before it gets no frames. The thread goes on collecting its stderr.
+#[allow(dead_code)] // for the tests that run the emulator
+pub fn wait_until_listening(child: &mut std::process::Child) -> std::thread::JoinHandle<Vec<u8>> {
+    let stderr = child.stderr.take().expect("the emulator's stderr is piped");
+    let (ready, listening) = std::sync::mpsc::channel();
+    let log = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = Vec::new();
+        for line in std::io::BufReader::new(stderr)
+            .split(b'\n')
+            .map_while(Result::ok)
+        {
+            if String::from_utf8_lossy(&line).contains("emulated TT-4 running") {
+                let _ = ready.send(());
+            }
+            all.extend_from_slice(&line);
+            all.push(b'\n');
+        }
+        all
+    });
+    let _ = listening.recv_timeout(Duration::from_secs(60));
+    log
 }
 
 /// Every line of RUN/metrics.jsonl (none if it does not exist yet).
