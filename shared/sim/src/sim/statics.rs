@@ -7,6 +7,7 @@ use super::Simulator;
 use crate::geometry::{self, RODS_NODES};
 use crate::params::{ParamError, SimConfig};
 use crate::state::{CABLES, RODS};
+use crate::trajectory::Invalid;
 
 /// A robot settled on one base.
 #[derive(Clone, Debug, PartialEq)]
@@ -24,6 +25,8 @@ pub struct Statics {
     pub tension_n: [f64; 3],
     /// Cables without tension.
     pub slack_cables: usize,
+    /// Why the simulator marked the state blown up while it settled, if it did.
+    pub invalid: Option<Invalid>,
 }
 
 impl Statics {
@@ -76,10 +79,11 @@ impl Statics {
             extent_m,
             tension_n,
             slack_cables: t.iter().filter(|&&x| x.is_nan() || x <= 0.0).count(),
+            invalid: sim.invalid(),
         }
     }
 
-    /// Whether the structure stands: every figure finite, the CoM at least a quarter of a rod
+    /// Whether the structure stands: the simulator found no blow-up, every figure finite, the CoM at least a quarter of a rod
     /// length high and no two rods through each other (else it collapsed), no node farther from
     /// the CoM than a rod's length (else it flew apart), and some cable in tension. The error
     /// says what was measured.
@@ -87,7 +91,7 @@ impl Statics {
         let (length, radius) = (config.robot.rod_length_m, config.robot.rod_radius_m);
         let figures = format!(
             "settled: CoM {:.3} m high, parallel rods {:.3} m apart, rods {} and {} {:.4} m apart, \
-             nodes up to {:.3} m from the CoM, tensions {:.2}–{:.2} N ({} slack)",
+             nodes up to {:.3} m from the CoM, tensions {:.2}–{:.2} N ({} slack){}",
             self.com_height_m,
             self.rod_spacing_m,
             self.closest_pair.0,
@@ -96,7 +100,9 @@ impl Statics {
             self.extent_m,
             self.tension_n[0],
             self.tension_n[2],
-            self.slack_cables
+            self.slack_cables,
+            self.invalid
+                .map_or(String::new(), |why| format!(", the simulator: {why:?}"))
         );
         let finite = [self.com_height_m, self.extent_m, self.closest_rods_m]
             .iter()
@@ -124,6 +130,12 @@ impl Statics {
             return Err(format!(
                 "the structure flies apart when settled: a node farther from the CoM than a \
                  rod's length ({length} m) ({figures})"
+            ));
+        }
+        // Finite and in shape, yet the simulator saw a node too fast or a cable overstretched.
+        if let Some(why) = self.invalid {
+            return Err(format!(
+                "the structure blew up when settled ({why:?}) ({figures})"
             ));
         }
         if self.slack_cables == CABLES {
@@ -188,5 +200,16 @@ mod tests {
             .stands(&weak)
             .unwrap_err();
         assert!(e.contains("collapses") && e.contains("tensions"), "{e}");
+        // Cables far too stiff for a 5-ms step: it flies apart, and the simulator says why.
+        let mut stiff = config.clone();
+        stiff.robot.cable_stiffness_n_per_m = 1e5;
+        stiff.sim.dt_s = 0.005;
+        let s = Statics::settled_on(&stiff, 0).unwrap();
+        let e = s.stands(&stiff).unwrap_err();
+        assert!(s.invalid.is_some(), "{s:?}");
+        assert!(
+            e.contains("flies apart") && e.contains("the simulator"),
+            "{e}"
+        );
     }
 }
