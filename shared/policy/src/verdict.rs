@@ -34,6 +34,9 @@ pub const FLOOR_FRACTION: f64 = 0.4;
 /// The nominal mean run over the hand gait's.
 pub const BAR_HAND_RATIO: f64 = 2.5;
 
+/// The name of the nominal robot's own row ([`Certificate::nominal`]).
+pub const NOMINAL_ROW: &str = "nominal robot (its own runs; not judged)";
+
 /// One cell's runs, judged.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CellVerdict {
@@ -67,6 +70,11 @@ pub struct Certificate {
     pub hand_gait_m: f64,
     pub hand_ratio: f64,
     pub cells: Vec<CellVerdict>,
+    /// The nominal robot's own runs judged as a cell against their own mean: how far one run of
+    /// the model itself falls from its mean, the spread no robustness can remove. Reported, not
+    /// part of the bar. `None` in certificates written before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nominal: Option<CellVerdict>,
     /// Every cell passed and the nominal robot beats the hand gait by the ratio.
     pub passed: bool,
     /// How the runs were made (robots, bases, seconds, noise, calibration, link), in words.
@@ -136,12 +144,14 @@ impl Certificate {
             .map(|(name, runs)| CellVerdict::judge(name, runs, nominal_m))
             .collect();
         let passed = hand_ratio >= BAR_HAND_RATIO && cells.iter().all(|c| c.passed);
+        let nominal = CellVerdict::judge(NOMINAL_ROW, nominal_runs, nominal_m);
         Self {
             nominal_m,
             nominal_runs: nominal_runs.len(),
             hand_gait_m,
             hand_ratio,
             cells,
+            nominal: Some(nominal),
             passed,
             how,
         }
@@ -157,13 +167,17 @@ impl Certificate {
             .collect();
         let faces_bar = BAR_FRACTION * mean(&nominal);
         let distance_bar = BAR_FRACTION * self.nominal_m;
-        for (c, cell) in self.cells.iter_mut().enumerate() {
-            let turned = runs
-                .iter()
-                .filter(|r| r.cell == Some(c) && r.distance_m < distance_bar)
+        let turned = |c: Option<usize>| {
+            runs.iter()
+                .filter(|r| r.cell == c && r.distance_m < distance_bar)
                 .filter(|r| r.faces as f64 >= faces_bar)
-                .count();
-            cell.turned = Some(turned);
+                .count()
+        };
+        for (c, cell) in self.cells.iter_mut().enumerate() {
+            cell.turned = Some(turned(Some(c)));
+        }
+        if let Some(nominal) = &mut self.nominal {
+            nominal.turned = Some(turned(None));
         }
     }
 
@@ -217,12 +231,18 @@ impl Certificate {
             "| cell | runs | below 70 % | worst run (m) | worst | median | passed | below 70 %: turned / short |\n\
              |---|---|---|---|---|---|---|---|\n",
         );
-        for c in &self.cells {
+        // The nominal robot's own row first, with no verdict: the yardstick's own spread.
+        let rows = self.nominal.iter().map(|c| (c, "–")).chain(
+            self.cells
+                .iter()
+                .map(|c| (c, if c.passed { "yes" } else { "**no**" })),
+        );
+        for (c, passed) in rows {
             let how = c.turned.map_or("–".into(), |n| {
                 format!("{n} / {}", c.runs_below.saturating_sub(n))
             });
             md.push_str(&format!(
-                "| {} | {} | {} ({:.1} %) | {:.2} | {:.0} % | {:.0} % | {} | {how} |\n",
+                "| {} | {} | {} ({:.1} %) | {:.2} | {:.0} % | {:.0} % | {passed} | {how} |\n",
                 c.name,
                 c.runs,
                 c.runs_below,
@@ -230,7 +250,6 @@ impl Certificate {
                 c.worst_run_m,
                 100.0 * c.worst_fraction,
                 100.0 * c.median_fraction,
-                if c.passed { "yes" } else { "**no**" }
             ));
         }
         md.push_str(&format!(
@@ -264,6 +283,26 @@ fn mean(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The nominal robot's own runs are judged against their own mean and shown first in the
+    /// table, without a verdict and without moving the certificate's.
+    #[test]
+    fn the_nominal_robots_own_spread_is_reported_and_not_judged() {
+        let nominal = [8.0, 26.0, 26.0, 20.0]; // mean 20: 8 m is 40 %, below 70 %
+        let cell: Vec<f64> = vec![19.0; 30];
+        let c = Certificate::judge(&nominal, 5.0, &[("cell", cell)], "test".into());
+        assert!(c.passed, "{}", c.verdict());
+        let own = c.nominal.as_ref().unwrap();
+        assert_eq!((own.runs, own.runs_below), (4, 1));
+        assert!((own.worst_fraction - 0.4).abs() < 1e-12);
+        let table = c.table();
+        let first_row = table.lines().nth(2).unwrap();
+        assert!(
+            first_row.starts_with(&format!("| {NOMINAL_ROW} | 4 | 1 (25.0 %)"))
+                && first_row.contains("| – |"),
+            "{table}"
+        );
+    }
 
     #[test]
     fn a_cell_fails_on_the_share_below_the_bar_or_on_one_run_below_the_floor() {
