@@ -320,7 +320,7 @@ pub fn expand_cost<C: LocalCost + ?Sized>(
 }
 
 mod training;
-pub use training::TrainingCost;
+pub use training::{TrainingCost, spin_about_vertical};
 
 #[cfg(test)]
 mod tests;

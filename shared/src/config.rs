@@ -73,6 +73,11 @@ pub struct TrainConfig {
     /// training cost: (a(x_t) · h₀)², a the belt axis, h₀ the belt's heading at the first state
     /// (cost per unit; sin² of the turn for an upright axis); 0 by default.
     pub yaw_weight: f64,
+    /// Weight of the squared spin about the vertical added to the training cost: (L_z / I_zz)²,
+    /// the robot's angular momentum about the vertical through its CoM over its moment of inertia
+    /// there (rad/s; the angular velocity of a rigid turn, zero for tipping over a ground edge);
+    /// 0 by default.
+    pub spin_weight: f64,
     /// A speed limit along the heading (m/s) added to the training cost:
     /// `speed_limit_weight`·max(0, v_com · h − `speed_limit_m_s`)²; 0 (off) by default.
     pub speed_limit_m_s: f64,
@@ -141,6 +146,7 @@ impl Default for TrainConfig {
             // the paper's.
             lateral_velocity_weight: 2.0,
             yaw_weight: 0.0,
+            spin_weight: 0.0,
             speed_limit_m_s: 0.0,
             speed_limit_weight: 10.0,
             // … inside what its motors reach (the "TT-4 hardware" rest-length window).
@@ -297,6 +303,7 @@ impl TrainConfig {
         non_negative("cost.action_weight", self.cost.action_weight)?;
         non_negative("lateral_velocity_weight", self.lateral_velocity_weight)?;
         non_negative("yaw_weight", self.yaw_weight)?;
+        non_negative("spin_weight", self.spin_weight)?;
         non_negative("speed_limit_m_s", self.speed_limit_m_s)?;
         non_negative("speed_limit_weight", self.speed_limit_weight)?;
         // SimConfig names its fields from its own root (`sim.dt_s`); here it sits under `sim`.

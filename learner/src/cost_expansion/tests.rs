@@ -297,3 +297,88 @@ fn the_speed_limit_charges_only_the_excess_speed_along_the_heading_and_is_exactl
         }
     }
 }
+
+/// The spin term's rate is the angular velocity of a rigid turn about the vertical, nearly zero
+/// for a rigid tip about a horizontal axis through the settled robot, and its gradient exact.
+#[test]
+fn the_spin_is_the_rate_of_a_rigid_turn_nearly_zero_for_a_tip_and_has_exact_gradients() {
+    use super::training::spin_about_vertical;
+    use tt4_shared::params::SimConfig;
+    use tt4_shared::sim::Simulator;
+    use tt4_shared::state::{ACTION_DIM as DU, NODES, STATE_DIM as DX, VEL_OFFSET};
+    let mut x = [0.0; DX];
+    Simulator::settled_on(&SimConfig::default(), 0)
+        .unwrap()
+        .write_state(&mut x);
+    // Node velocities of a rigid rotation ω × p (the CoM at rest), for ω about each axis.
+    let rotating = |omega: [f64; 3]| {
+        let mut y = x;
+        for i in 0..NODES {
+            let p = [x[3 * i], x[3 * i + 1], x[3 * i + 2]];
+            let v = [
+                omega[1] * p[2] - omega[2] * p[1],
+                omega[2] * p[0] - omega[0] * p[2],
+                omega[0] * p[1] - omega[1] * p[0],
+            ];
+            y[VEL_OFFSET + 3 * i..VEL_OFFSET + 3 * i + 3].copy_from_slice(&v);
+        }
+        y
+    };
+    let mut jac = [0.0; 2 * 3 * NODES];
+    let turn = spin_about_vertical(&rotating([0.0, 0.0, 0.8]), &mut jac);
+    assert!(
+        (turn - 0.8).abs() < 1e-12,
+        "a rigid turn at 0.8 rad/s: {turn}"
+    );
+    for omega in [[0.8, 0.0, 0.0], [0.0, 0.8, 0.0], [0.5657, 0.5657, 0.0]] {
+        let tip = spin_about_vertical(&rotating(omega), &mut jac);
+        assert!(
+            tip.abs() < 0.08,
+            "a rigid tip at 0.8 rad/s about {omega:?}: {tip}"
+        );
+    }
+    // The cost term: w s², its gradient by central differences at a state that spins and moves.
+    let mut config = crate::inprocess::tests::tiny_config();
+    config.lateral_velocity_weight = 0.0;
+    config.spin_weight = 3.0;
+    let cost = TrainingCost::new(&config);
+    let mut plain = config.clone();
+    plain.spin_weight = 0.0;
+    let plain = TrainingCost::new(&plain);
+    let u: Vec<f64> = (0..DU).map(|i| 0.5 + 0.01 * i as f64).collect();
+    let mut y = rotating([0.3, -0.2, 0.5]);
+    for (i, v) in y[VEL_OFFSET..VEL_OFFSET + 3 * NODES].iter_mut().enumerate() {
+        *v += 0.1 * (i as f64 * 0.7).sin();
+    }
+    let spin = |x: &[f64], d: &mut PointDerivatives| {
+        let mut e = PointDerivatives::zeros(DX, DU);
+        cost.expand_at(0, x, &u, d) - plain.expand_at(0, x, &u, &mut e)
+    };
+    let mut d = PointDerivatives::zeros(DX, DU);
+    let s = spin_about_vertical(&y, &mut jac);
+    assert!((spin(&y, &mut d) - 3.0 * s * s).abs() < 1e-12);
+    let mut e = PointDerivatives::zeros(DX, DU);
+    plain.expand_at(0, &y, &u, &mut e);
+    let h = 1e-6;
+    for i in 0..DX {
+        let (mut yp, mut ym) = (y, y);
+        yp[i] += h;
+        ym[i] -= h;
+        let mut scratch = PointDerivatives::zeros(DX, DU);
+        let fd = (spin(&yp, &mut scratch) - spin(&ym, &mut scratch)) / (2.0 * h);
+        let lx = d.lx[i] - e.lx[i];
+        assert!((fd - lx).abs() < 1e-6, "lx[{i}]: {fd} vs {lx}");
+        // Gauss–Newton: lxx = 2w JJᵀ.
+        let ji = if i < 3 * NODES {
+            jac[i]
+        } else if (VEL_OFFSET..VEL_OFFSET + 3 * NODES).contains(&i) {
+            jac[i - VEL_OFFSET + 3 * NODES]
+        } else {
+            0.0
+        };
+        assert!(
+            (d.lxx[(i, i)] - e.lxx[(i, i)] - 6.0 * ji * ji).abs() < 1e-9,
+            "lxx[{i},{i}]"
+        );
+    }
+}

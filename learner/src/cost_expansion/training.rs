@@ -1,11 +1,11 @@
 //! The training cost: the paper's per-step cost plus the terms that shape a deployable gait —
-//! straight rolling (lateral velocity, yaw) and a speed limit.
+//! straight rolling (lateral velocity, yaw, spin) and a speed limit.
 
 use super::{LocalCost, PointDerivatives};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::cost::StepCost;
 use tt4_shared::geometry::{
-    BELT_AXIS_FACE, FACES_NODES, belt_heading, dot, face_normal, face_plane_normal,
+    BELT_AXIS_FACE, FACES_NODES, RODS_NODES, belt_heading, dot, face_normal, face_plane_normal,
 };
 use tt4_shared::sampling::step_cost;
 use tt4_shared::state::{NODES, POS_OFFSET, VEL_OFFSET, node_positions};
@@ -23,6 +23,11 @@ use tt4_shared::state::{NODES, POS_OFFSET, VEL_OFFSET, node_positions};
 /// rule: the term asks the robot not to turn, which a policy without heading can do, rather
 /// than to face +x again after a warm-up that turned it. Expanded to second order in
 /// Gauss–Newton form (lxx = 2w JJᵀ), J by central differences over the axis face's three nodes.
+///
+/// Optionally `spin_weight`·ω_z², ω_z = L_z / I_zz ([`spin_about_vertical`]): the robot turns
+/// by spinning about the vertical as it tips and lands, and tipping over a ground edge does
+/// not spin it (its axis is horizontal), so the term charges the turn where it is made without
+/// charging the rolling, as the belt axis's wobble over each tip charges the yaw term.
 #[derive(Clone, Debug)]
 pub struct TrainingCost {
     pub step: StepCost,
@@ -30,6 +35,8 @@ pub struct TrainingCost {
     pub lateral_weight: f64,
     /// Weight of the squared turn of the belt axis since the first state.
     pub yaw_weight: f64,
+    /// Weight of the squared spin about the vertical (cost per (rad/s)²).
+    pub spin_weight: f64,
     /// The speed limit along the heading (m/s; 0: off) and the weight of the squared excess
     /// over it (cost per (m/s)²).
     pub speed_limit_m_s: f64,
@@ -42,6 +49,7 @@ impl TrainingCost {
             step: step_cost(config),
             lateral_weight: config.lateral_velocity_weight,
             yaw_weight: config.yaw_weight,
+            spin_weight: config.spin_weight,
             speed_limit_m_s: config.speed_limit_m_s,
             speed_limit_weight: config.speed_limit_weight,
         }
@@ -61,6 +69,7 @@ impl TrainingCost {
     ) -> f64 {
         let l = step.expand_at(0, x, u, d)
             + self.add_yaw(x0, x, d)
+            + self.add_spin(x, d)
             + self.add_speed_limit(step.heading, x, d);
         // v_s = v_com · ŝ, ŝ = ẑ × h.
         let h = step.heading;
@@ -106,6 +115,76 @@ impl TrainingCost {
         }
         w * r * r
     }
+}
+
+impl TrainingCost {
+    /// Adds the spin term's derivatives to `d` (Gauss–Newton: lxx = 2w JJᵀ, J exact) and returns
+    /// its value.
+    fn add_spin(&self, x: &[f64], d: &mut PointDerivatives) -> f64 {
+        if self.spin_weight == 0.0 {
+            return 0.0;
+        }
+        let (w, mut jac) = (self.spin_weight, [0.0; 2 * 3 * NODES]);
+        let s = spin_about_vertical(x, &mut jac);
+        // jac holds the position block, then the velocity block.
+        let at = |i: usize| match i < 3 * NODES {
+            true => POS_OFFSET + i,
+            false => VEL_OFFSET + i - 3 * NODES,
+        };
+        for (i, &ja) in jac.iter().enumerate() {
+            d.lx[at(i)] += 2.0 * w * s * ja;
+            for (j, &jb) in jac.iter().enumerate() {
+                d.lxx[(at(i), at(j))] += 2.0 * w * ja * jb;
+            }
+        }
+        w * s * s
+    }
+}
+
+/// The robot's spin about the vertical through its CoM, ω_z = L_z / I_zz (rad/s), from a state
+/// whose node positions are relative to the CoM, with its gradient written to `jac` (the 36
+/// position entries, then the 36 velocity entries). Each rod is uniform, of
+/// equal mass (the mass cancels): with ends a, b (positions p, velocities v, horizontal parts
+/// for I), L_z = ⅓(p_a × v_a + p_b × v_b)_z + ⅙(p_a × v_b + p_b × v_a)_z and
+/// I_zz = ⅓(|p_a|² + |p_b|² + p_a · p_b) over the horizontal components. Absolute velocities
+/// give L about the CoM because the positions sum to zero. A rigid turn at ω about the
+/// vertical gives exactly ω; a rigid tip about a horizontal axis gives I_xz ω / I_zz, which the
+/// near-isotropic inertia of the six-bar keeps small.
+pub fn spin_about_vertical(x: &[f64], jac: &mut [f64; 2 * 3 * NODES]) -> f64 {
+    let p = |n: usize, k: usize| x[POS_OFFSET + 3 * n + k];
+    let v = |n: usize, k: usize| x[VEL_OFFSET + 3 * n + k];
+    let cross_z = |a: usize, b: usize| p(a, 0) * v(b, 1) - p(a, 1) * v(b, 0);
+    let (mut l, mut i_zz) = (0.0, 0.0);
+    for &(a, b) in &RODS_NODES {
+        l += (cross_z(a, a) + cross_z(b, b)) / 3.0 + (cross_z(a, b) + cross_z(b, a)) / 6.0;
+        i_zz += (0..2)
+            .map(|k| p(a, k) * p(a, k) + p(b, k) * p(b, k) + p(a, k) * p(b, k))
+            .sum::<f64>()
+            / 3.0;
+    }
+    let s = l / i_zz;
+    // ∂s = (∂L − s ∂I) / I.
+    let vel = 3 * NODES;
+    for &(a, b) in &RODS_NODES {
+        for (n, m) in [(a, b), (b, a)] {
+            let (dl_px, dl_py) = (
+                v(n, 1) / 3.0 + v(m, 1) / 6.0,
+                -v(n, 0) / 3.0 - v(m, 0) / 6.0,
+            );
+            let (dl_vx, dl_vy) = (
+                -p(n, 1) / 3.0 - p(m, 1) / 6.0,
+                p(n, 0) / 3.0 + p(m, 0) / 6.0,
+            );
+            let di = |k: usize| (2.0 * p(n, k) + p(m, k)) / 3.0;
+            jac[3 * n] = (dl_px - s * di(0)) / i_zz;
+            jac[3 * n + 1] = (dl_py - s * di(1)) / i_zz;
+            jac[3 * n + 2] = 0.0;
+            jac[vel + 3 * n] = dl_vx / i_zz;
+            jac[vel + 3 * n + 1] = dl_vy / i_zz;
+            jac[vel + 3 * n + 2] = 0.0;
+        }
+    }
+    s
 }
 
 impl TrainingCost {

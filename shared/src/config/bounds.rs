@@ -29,8 +29,8 @@ pub const MAX_HIDDEN_LAYERS: usize = 8;
 /// Every entry of `hidden` (units; 128 by default).
 pub const MAX_HIDDEN_WIDTH: usize = 1024;
 /// |`cost.velocity_weight`| (cost per m/s), `cost.action_weight` (cost per m²) and
-/// `lateral_velocity_weight` (cost per (m/s)²), `yaw_weight`, `speed_limit_weight`; 1, 0, 2,
-/// 0, 10 by default.
+/// `lateral_velocity_weight` (cost per (m/s)²), `yaw_weight`, `spin_weight` (cost per (rad/s)²),
+/// `speed_limit_weight`; 1, 0, 2, 0, 0, 10 by default.
 pub const MAX_COST_WEIGHT: f64 = 1e3;
 /// `speed_limit_m_s` (m/s; off by default): the TT-4's policies roll about 0.4 m/s.
 pub const MAX_SPEED_LIMIT_M_S: f64 = 10.0;
@@ -137,6 +137,7 @@ impl TrainConfig {
             ("cost.action_weight",      self.cost.action_weight,      w,                      "(cost per m²)"),
             ("lateral_velocity_weight", self.lateral_velocity_weight, w,                      "(cost per (m/s)²)"),
             ("yaw_weight",              self.yaw_weight,              w,                      ""),
+            ("spin_weight",             self.spin_weight,             w,                      "(cost per (rad/s)²)"),
             ("speed_limit_m_s",         self.speed_limit_m_s,         MAX_SPEED_LIMIT_M_S,    "m/s"),
             ("speed_limit_weight",      self.speed_limit_weight,      w,                      "(cost per (m/s)²)"),
             ("policy_noise_scale",      self.policy_noise_scale,      MAX_POLICY_NOISE_SCALE, ""),
@@ -208,6 +209,7 @@ mod tests {
         ("obs_noise_std = 1e9", "obs_noise_std"),
         ("lateral_velocity_weight = 1e308", "lateral_velocity_weight"),
         ("yaw_weight = 1e308", "yaw_weight"),
+        ("spin_weight = 1e308", "spin_weight"),
         ("speed_limit_m_s = 11.0", "speed_limit_m_s"),
         ("speed_limit_weight = 1e308", "speed_limit_weight"),
         ("[init]\nvariance_m2 = 2.0", "init.variance_m2"),
