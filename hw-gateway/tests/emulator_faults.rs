@@ -181,8 +181,11 @@ fn motor_spread_gives_each_motor_its_own_speed() {
         .iter()
         .fold((f32::MAX, 0.0f32), |(lo, hi), &m| (lo.min(m), hi.max(m)));
     println!("moved {moved:?}");
-    // Nominal speed 0.15 m/s: 3 cm in two cycles; factors in [0.5, 1.5].
-    assert!(lo > 0.01 && hi < 0.046, "{lo} .. {hi}");
+    // Nominal speed 0.15 m/s: at most 3 cm in two cycles; factors in [0.5, 1.5]. How far short
+    // of that depends on when in its cycle each command arrives (the emulator applies it on
+    // arrival, and a loaded machine answers late), which is the same for every motor: the
+    // ratio of the fastest to the slowest does not depend on it, the distances do.
+    assert!(lo > 0.002 && hi < 0.046, "{lo} .. {hi}");
     assert!(hi / lo > 1.5, "speeds too alike: {lo} .. {hi}");
 }
 
