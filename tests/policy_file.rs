@@ -290,3 +290,53 @@ fn certify_refuses_an_action_noise_out_of_bounds_naming_the_flag_and_leaves_the_
     assert!(e.contains("--action-noise = -0.5"), "{e}");
     assert_eq!(std::fs::read(&copy).unwrap(), before);
 }
+
+#[test]
+fn certify_writes_every_run_it_judged_and_refuses_a_missing_directory_before_measuring() {
+    let tmp = tempfile::tempdir().unwrap();
+    let copy = edited(tmp.path(), "p.safetensors", |b| b);
+    let before = std::fs::read(&copy).unwrap();
+    let p = copy.to_str().unwrap();
+    let runs = tmp.path().join("runs.json");
+    let quick = ["--robots", "1", "--seconds", "2", "--dry-run", "--runs-out"];
+    let o = run(&[
+        &["certify", "--policy", p][..],
+        &quick,
+        &[runs.to_str().unwrap()],
+    ]
+    .concat());
+    assert_ok(&o, "certify --runs-out");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&runs).unwrap()).unwrap();
+    let all = v["runs"].as_array().unwrap();
+    // The nominal robot twice from each of the six bases, one robot of each of four cells once.
+    assert_eq!(all.len(), 6 * 2 + 4 * 6, "{v}");
+    assert_eq!(v["cells"].as_array().unwrap().len(), 4);
+    let nominal: Vec<f64> = all
+        .iter()
+        .filter(|r| r["cell"].is_null())
+        .map(|r| r["distance_m"].as_f64().unwrap())
+        .collect();
+    let mean = nominal.iter().sum::<f64>() / nominal.len() as f64;
+    assert!((mean - v["nominal_m"].as_f64().unwrap()).abs() < 1e-9);
+    assert!(all.iter().all(|r| r["faces"].as_u64().is_some()));
+    // Short runs never go into the file, and a missing directory is refused at once.
+    let o = run(&["certify", "--policy", p, "--robots", "1", "--seconds", "2"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("--dry-run"),
+        "{}",
+        stderr(&o)
+    );
+    let nowhere = tmp.path().join("no-such-dir").join("runs.json");
+    let o = run(&[
+        &["certify", "--policy", p][..],
+        &quick,
+        &[nowhere.to_str().unwrap()],
+    ]
+    .concat());
+    let e = stderr(&o);
+    assert!(
+        !o.status.success() && e.contains("no-such-dir") && e.contains("--runs-out"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
+}

@@ -6,7 +6,7 @@ mod real_path;
 
 use super::policy_file::{self, PolicyFileArgs};
 use crate::eval::{self, ControllerSpec};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use tt4_shared::certificate::{self, CertificateConfig};
@@ -24,6 +24,10 @@ pub struct CertifyArgs {
     /// Runs of each robot from each base (`[certificate] runs_per_robot`).
     #[arg(long, default_value_t = CertificateConfig::default().runs_per_robot)]
     runs: usize,
+    /// Length of one run (s; `[certificate] seconds`): the robot's 60 by default; shorter for a
+    /// quick look, which is not the bar's measurement.
+    #[arg(long, default_value_t = CertificateConfig::default().seconds)]
+    seconds: f64,
     /// The action noise the robots are driven with, in units of the policy's σ (`[certificate]
     /// action_noise`): certify at the noise the gateway will run the policy with
     /// (`gateway --action-noise`; both default to the gateway's default).
@@ -44,6 +48,10 @@ pub struct CertifyArgs {
     /// real time) and set their runs beside the in-process runs of the same robots.
     #[arg(long)]
     real_path: bool,
+    /// Also write every run the certificate judged (cell, robot, base, run, distance, faces,
+    /// lateral offset; JSON) to this file, atomically.
+    #[arg(long)]
+    runs_out: Option<PathBuf>,
     /// --real-path: robots per cell (the first of the certificate's).
     #[arg(long, default_value_t = 10, requires = "real_path")]
     real_robots: usize,
@@ -70,18 +78,42 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
         robots_per_cell: a.robots,
         runs_per_robot: a.runs,
         action_noise: a.action_noise,
+        seconds: a.seconds,
         ..CertificateConfig::default()
     };
     // The flags are the user's words for the settings.
-    settings.validate().map_err(|e| match e.field.as_str() {
-        "certificate.action_noise" => tt4_shared::params::ParamError {
-            field: "--action-noise".into(),
+    settings.validate().map_err(|e| {
+        let flag = match e.field.as_str() {
+            "certificate.action_noise" => "--action-noise",
+            "certificate.seconds" => "--seconds",
+            "certificate.robots_per_cell" => "--robots",
+            "certificate.runs_per_robot" => "--runs",
+            _ => return e,
+        };
+        tt4_shared::params::ParamError {
+            field: flag.into(),
             ..e
-        },
-        _ => e,
+        }
     })?;
+    let default_seconds = CertificateConfig::default().seconds;
+    if settings.seconds != default_seconds && !a.dry_run {
+        anyhow::bail!(
+            "--seconds {}: the certificate a policy file carries is measured on {default_seconds}-s              runs, as on the robot; measure shorter runs with --dry-run",
+            settings.seconds
+        );
+    }
     if settings.robots_per_cell == 0 {
         anyhow::bail!("--robots = 0: a certificate needs at least one robot per cell");
+    }
+    // Refused before minutes of runs, not after.
+    if let Some(path) = &a.runs_out {
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+        if dir.is_some_and(|d| !d.is_dir()) {
+            anyhow::bail!(
+                "--runs-out {}: its directory does not exist",
+                path.display()
+            );
+        }
     }
     let hand = eval::evaluate(
         &ControllerSpec::Hand,
@@ -89,8 +121,23 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
         settings.seconds,
         a.seed,
     )?;
-    let c = certificate::certify(&sim, &policy, &settings, a.seed, hand.mean_distance_m)?;
+    let (c, runs) =
+        certificate::certify_runs(&sim, &policy, &settings, a.seed, hand.mean_distance_m)?;
     println!("{}", c.table());
+    if let Some(path) = &a.runs_out {
+        let cells: Vec<&str> = certificate::bar_cells().iter().map(|c| c.1).collect();
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "policy": a.policy,
+            "seed": a.seed,
+            "how": c.how,
+            "nominal_m": c.nominal_m,
+            "cells": cells,
+            "runs": runs,
+        }))?;
+        tt4_shared::run::write_atomic(path, text.as_bytes())
+            .with_context(|| format!("{}: cannot write the runs", path.display()))?;
+        println!("wrote {} runs to {}", runs.len(), path.display());
+    }
     if a.real_path {
         real_path(&a, &sim, &policy, &settings, c.nominal_m)?;
     }

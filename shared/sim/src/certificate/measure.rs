@@ -179,6 +179,17 @@ pub fn certify(
     run_seed: u64,
     hand_gait_m: f64,
 ) -> Result<Certificate, ParamError> {
+    certify_runs(sim, policy, settings, run_seed, hand_gait_m).map(|(c, _)| c)
+}
+
+/// [`certify`], with the runs it judged ([`measure_runs`]' order).
+pub fn certify_runs(
+    sim: &SimConfig,
+    policy: &MlpPolicy,
+    settings: &CertificateConfig,
+    run_seed: u64,
+    hand_gait_m: f64,
+) -> Result<(Certificate, Vec<RunRecord>), ParamError> {
     let runs = measure_runs(sim, policy, settings, run_seed, &BELT)?;
     let cells = bar_cells();
     let of_cell = |c: Option<usize>| -> Vec<f64> {
@@ -195,7 +206,7 @@ pub fn certify(
     let mut certificate =
         Certificate::judge(&of_cell(None), hand_gait_m, &named, settings.describe());
     certificate.explain_low_runs(&runs);
-    Ok(certificate)
+    Ok((certificate, runs))
 }
 
 /// Every run of the certificate from `bases`, in a fixed order (nominal first, then cell by

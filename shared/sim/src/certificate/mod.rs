@@ -16,7 +16,7 @@ mod measure;
 mod robots;
 pub mod validation;
 
-pub use measure::{CertificateConfig, bar_cells, certify, measure_runs, robot_seed};
+pub use measure::{CertificateConfig, bar_cells, certify, certify_runs, measure_runs, robot_seed};
 pub use robots::{DrawnRobot, RobotSet};
 pub use tt4_policy::verdict::*;
 pub use validation::{Selection, ValidationConfig, ValidationSet, ValidationSummary};
