@@ -1,5 +1,5 @@
 //! The robot's spin about the vertical while a policy rolls it, behind the training cost's
-//! `spin_weight` (docs/results/certificate.md, "Charging the spin"): per belt base, 60 s of the
+//! `spin_weight` (docs/results/low-runs.md, "Charging the spin"): per belt base, 60 s of the
 //! policy at 0.25 σ on the nominal robot of the embedded defaults, the spin ω_z = L_z / I_zz of
 //! every control step ([`spin_about_vertical`]: its mean, its RMS, the RMS of its 1-s means and
 //! its integral) beside the turn of the belt's heading over the run.

@@ -1,4 +1,4 @@
-//! The average of several iterates of one run, behind docs/results/certificate.md ("Averaged
+//! The average of several iterates of one run, behind docs/results/low-runs.md ("Averaged
 //! iterates"): their network weights averaged (the iterates share the observation normalisation
 //! frozen at the first S-step, which is checked), the variance and metadata of the last, no
 //! certificate. The S-step warm-starts from the previous iterate, so late iterates lie close

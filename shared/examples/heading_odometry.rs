@@ -1,5 +1,5 @@
 //! Whether the heading can be dead-reckoned from the six rod-axis accelerometers, behind
-//! docs/results/certificate.md ("Dead-reckoning the heading"). A robot that rolls over its edges
+//! docs/results/low-runs.md ("Dead-reckoning the heading"). A robot that rolls over its edges
 //! and never spins about the vertical turns only by tilting, so its yaw would follow from the
 //! path of gravity in its own frame: each control step the estimate is turned by the smallest
 //! rotation (times GAIN) that brings the measured gravity direction to the vertical. The body

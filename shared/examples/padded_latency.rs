@@ -1,4 +1,4 @@
-//! A fixed control delay for every robot, behind docs/results/certificate.md ("What the low runs
+//! A fixed control delay for every robot, behind docs/results/low-runs.md ("What the low runs
 //! are"): the certificate's kind of runs (calibrated, 0.25 σ, 60 s, one run per robot and base) with each
 //! robot's latency raised to at least PAD ms — the nominal robot's too —, as a deployment that
 //! holds every command until PAD after the frame it answers would run them. Prints, per bar cell,
