@@ -6,15 +6,45 @@
 //! from SEED on a stream of their own; prints, per bar cell, the runs below 70 % of the capped
 //! nominal robot's mean run and of the uncapped one's, and the median share of the capped one.
 //!
-//! `cargo run --release -p tt4-shared --example motor_cap -- POLICY ROBOTS CAP RUNS [SEED]`
+//! With `lead` after SEED the motors keep their own speeds and the cap is what a gateway could
+//! impose without a motor limit: each target held within CAP × one control period's travel at
+//! the nominal speed of the motor's position (its true rest length: an ideal encoder).
+//!
+//! `cargo run --release -p tt4-shared --example motor_cap -- POLICY ROBOTS CAP RUNS [SEED [lead]]`
 
 use rayon::prelude::*;
+use tt4_shared::calibration::Calibrated;
 use tt4_shared::certificate::{CertificateConfig, RobotSet, bar_cells};
 use tt4_shared::config::TrainConfig;
-use tt4_shared::evaluation::policy_on_robot;
+use tt4_shared::controller::Controller;
+use tt4_shared::controller::policy::PolicyController;
+use tt4_shared::evaluation::{controller_on_robot, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
 use tt4_shared::seed::rollout_seed;
+use tt4_shared::state::REST_OFFSET;
+
+/// Holds each target within `lead_m` of its motor's position.
+struct LeadLimited {
+    inner: Box<dyn Controller>,
+    lead_m: f64,
+}
+
+impl Controller for LeadLimited {
+    fn name(&self) -> &str {
+        "lead-limited"
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+    fn act(&mut self, t: usize, x: &[f64], o: &[f64], noise: &[f64], u: &mut [f64]) {
+        self.inner.act(t, x, o, noise, u);
+        for (j, uj) in u.iter_mut().enumerate() {
+            let at = x[REST_OFFSET + j];
+            *uj = uj.clamp(at - self.lead_m, at + self.lead_m);
+        }
+    }
+}
 
 /// Keys this example's robots apart from every other draw.
 const STREAM: u64 = 0x6361_7000;
@@ -32,9 +62,13 @@ fn main() {
         .expect("CAP: a share of the nominal motor speed");
     let runs: u64 = a[4].parse().expect("RUNS: a count");
     let seed: u64 = a.get(5).map_or(1, |s| s.parse().expect("SEED: an integer"));
+    let lead = a.get(6).is_some_and(|s| s == "lead");
     let free = TrainConfig::default().sim;
     let mut capped = free.clone();
-    capped.robot.motor_speed_m_per_s *= cap;
+    if !lead {
+        capped.robot.motor_speed_m_per_s *= cap;
+    }
+    let lead_m = cap * free.robot.motor_speed_m_per_s * free.sim.control_period_s;
     let set = RobotSet::draw(&capped, &CertificateConfig::default(), seed, STREAM, robots)
         .expect("valid settings");
     // (robot, base, run, capped?)
@@ -53,7 +87,7 @@ fn main() {
         .map(|&(i, base, r, is_capped)| {
             let drawn = &set.robots()[i];
             let mut robot = drawn.robot.run(r);
-            let sim = if is_capped {
+            let sim = if is_capped && !lead {
                 // min(f v₀, cap v₀) relative to the capped speed cap v₀.
                 for f in &mut robot.motor_speed_factor {
                     *f = (*f / cap).min(1.0);
@@ -65,8 +99,19 @@ fn main() {
             let deployment = set.deployment(i).expect("calibrates");
             let c = drawn.cell.map_or(0, |c| 1 + c as u64);
             let noise_seed = rollout_seed(seed ^ STREAM, c, drawn.k as u64, 1 + r);
-            let s = policy_on_robot(sim, &policy, base, 60.0, noise_seed, &robot, deployment)
-                .expect("runs");
+            let s = if is_capped && lead {
+                let obs = policy.obs_space().clone();
+                let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
+                let inner: Box<dyn Controller> = match &deployment.calibration {
+                    Some(k) => Box::new(Calibrated::new(acting, k.clone(), obs.clone())),
+                    None => Box::new(acting),
+                };
+                let mut limited = LeadLimited { inner, lead_m };
+                controller_on_robot(sim, &mut limited, &obs, base, 60.0, noise_seed, &robot)
+            } else {
+                policy_on_robot(sim, &policy, base, 60.0, noise_seed, &robot, deployment)
+            }
+            .expect("runs");
             (drawn.cell, is_capped, s.distance_m)
         })
         .collect();
