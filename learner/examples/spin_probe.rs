@@ -56,21 +56,16 @@ fn main() {
             .map(|c| c.iter().sum::<f64>() / c.len() as f64)
             .collect();
         let slow_rms = (slow.iter().map(|v| v * v).sum::<f64>() / slow.len() as f64).sqrt();
-        let mut unwrapped = 0.0;
-        for p in yaws.windows(2) {
-            let mut d = p[1] - p[0];
-            while d > std::f64::consts::PI {
-                d -= 2.0 * std::f64::consts::PI;
-            }
-            while d < -std::f64::consts::PI {
-                d += 2.0 * std::f64::consts::PI;
-            }
-            unwrapped += d;
-        }
+        // The heading's steps, each wrapped into [−π, π).
+        let (pi, tau) = (std::f64::consts::PI, std::f64::consts::TAU);
+        let unwrapped: f64 = yaws
+            .windows(2)
+            .map(|p| (p[1] - p[0] + pi).rem_euclid(tau) - pi)
+            .sum();
         println!(
             "base {base:2}: {:6.2} m  ω_z mean {mean:+.4} rms {rms:.3} 1-s rms {slow_rms:.3} rad/s  ∫ω dt {:+7.1}°  yaw turned {:+7.1}°",
             summary.distance_m,
-            (mean * n * 0.1).to_degrees(),
+            (mean * n * sim_cfg.sim.control_period_s).to_degrees(),
             unwrapped.to_degrees()
         );
     }

@@ -13,11 +13,9 @@
 //! `cargo run --release -p tt4-shared --example motor_cap -- POLICY ROBOTS CAP RUNS [SEED [lead]]`
 
 use rayon::prelude::*;
-use tt4_shared::calibration::Calibrated;
 use tt4_shared::certificate::{CertificateConfig, RobotSet, bar_cells};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::controller::Controller;
-use tt4_shared::controller::policy::PolicyController;
 use tt4_shared::evaluation::{controller_on_robot, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
@@ -52,7 +50,7 @@ const STREAM: u64 = 0x6361_7000;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
     if a.len() < 5 {
-        eprintln!("usage: motor_cap POLICY ROBOTS CAP RUNS [SEED]");
+        eprintln!("usage: motor_cap POLICY ROBOTS CAP RUNS [SEED [lead]]");
         std::process::exit(2);
     }
     let policy = MlpPolicy::load_saved(&a[1]).expect("a saved policy");
@@ -100,14 +98,10 @@ fn main() {
             let c = drawn.cell.map_or(0, |c| 1 + c as u64);
             let noise_seed = rollout_seed(seed ^ STREAM, c, drawn.k as u64, 1 + r);
             let s = if is_capped && lead {
-                let obs = policy.obs_space().clone();
-                let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
-                let inner: Box<dyn Controller> = match &deployment.calibration {
-                    Some(k) => Box::new(Calibrated::new(acting, k.clone(), obs.clone())),
-                    None => Box::new(acting),
-                };
+                let inner = deployment.controller(&policy);
                 let mut limited = LeadLimited { inner, lead_m };
-                controller_on_robot(sim, &mut limited, &obs, base, 60.0, noise_seed, &robot)
+                let obs = policy.obs_space();
+                controller_on_robot(sim, &mut limited, obs, base, 60.0, noise_seed, &robot)
             } else {
                 policy_on_robot(sim, &policy, base, 60.0, noise_seed, &robot, deployment)
             }

@@ -81,6 +81,22 @@ pub struct Deployment {
     pub calibration: Option<Calibration>,
 }
 
+impl Deployment {
+    /// `policy` as this deployment runs it: sampled at `action_noise`, its commands through the
+    /// calibration's correction where there is one.
+    pub fn controller(&self, policy: &MlpPolicy) -> Box<dyn Controller> {
+        let acting = PolicyController::with_noise(policy.clone(), self.action_noise);
+        match &self.calibration {
+            Some(c) => Box::new(Calibrated::new(
+                acting,
+                c.clone(),
+                policy.obs_space().clone(),
+            )),
+            None => Box::new(acting),
+        }
+    }
+}
+
 /// `policy` for `seconds` from `base` on the robot `perturbation` describes, run as
 /// `deployment` says ([`controller_on_robot`]).
 pub fn policy_on_robot(
@@ -92,16 +108,11 @@ pub fn policy_on_robot(
     perturbation: &Perturbation,
     deployment: &Deployment,
 ) -> Result<RolloutSummary, ParamError> {
-    let obs = policy.obs_space().clone();
-    let acting = PolicyController::with_noise(policy.clone(), deployment.action_noise);
-    let mut controller: Box<dyn Controller> = match &deployment.calibration {
-        Some(c) => Box::new(Calibrated::new(acting, c.clone(), obs.clone())),
-        None => Box::new(acting),
-    };
+    let mut controller = deployment.controller(policy);
     controller_on_robot(
         config,
         controller.as_mut(),
-        &obs,
+        policy.obs_space(),
         base,
         seconds,
         seed,

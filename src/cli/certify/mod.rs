@@ -98,7 +98,8 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
     let default_seconds = CertificateConfig::default().seconds;
     if settings.seconds != default_seconds && !a.dry_run {
         anyhow::bail!(
-            "--seconds {}: the certificate a policy file carries is measured on {default_seconds}-s              runs, as on the robot; measure shorter runs with --dry-run",
+            "--seconds {}: the certificate a policy file carries is measured on {default_seconds}-s \
+             runs, as on the robot; measure shorter runs with --dry-run",
             settings.seconds
         );
     }
