@@ -231,7 +231,14 @@ fn certify(
         return Ok(None);
     }
     let t0 = std::time::Instant::now();
-    let c = certificate::certify(&config.sim, policy, settings, config.seed, hand_gait_m)?;
+    let c = certificate::certify(
+        &config.sim,
+        policy,
+        settings,
+        &config.deployment,
+        config.seed,
+        hand_gait_m,
+    )?;
     tracing::info!(
         seconds = t0.elapsed().as_secs_f64(),
         verdict = %c.verdict(),

@@ -1,11 +1,20 @@
 //! Limits every command obeys before it leaves the gateway, and the link watchdog.
 //!
+//! A policy's deployment may limit how fast its targets move ([`RateLimitedPilot`]: the
+//! simulator's [`TargetRate`], so the certificate measured in process is the robot's): applied
+//! to the pilot's targets, after the calibration and before the clamps below.
+//!
 //! Targets are clamped, in f32 as they travel, to the rest-length window [min, max] and to within
 //! `max_step` of the motor's measured position (the rate limit: the robot is never asked to move
 //! a motor faster than `max_step / period`). Non-finite targets hold the motor where it is. When
 //! the encoder itself is so far outside the window that both limits cannot hold, the window wins.
 
+use crate::pilot::{Decision, Pilot};
+use crate::protocol::SensorFrame;
+use anyhow::Result;
 use serde::Serialize;
+use tt4_shared::controller::rate::TargetRate;
+use tt4_shared::obs::ObservationSpace;
 use tt4_shared::params::SimConfig;
 use tt4_shared::state::ACTION_DIM;
 
@@ -142,6 +151,55 @@ impl Watchdog {
     }
 }
 
+/// Any pilot whose targets move at most a [`TargetRate`]'s step from one command to the next
+/// (from the encoders for the first command after the link comes up).
+pub struct RateLimitedPilot {
+    inner: Box<dyn Pilot>,
+    rate: TargetRate,
+}
+
+impl RateLimitedPilot {
+    /// `pilot` limited by `rate`, or `pilot` itself without one.
+    pub fn wrap(pilot: Box<dyn Pilot>, rate: Option<TargetRate>) -> Box<dyn Pilot> {
+        match rate {
+            Some(rate) => Box::new(Self { inner: pilot, rate }),
+            None => pilot,
+        }
+    }
+}
+
+impl Pilot for RateLimitedPilot {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn obs_space(&self) -> &ObservationSpace {
+        self.inner.obs_space()
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+        self.rate.reset();
+    }
+    fn act(
+        &mut self,
+        t: u64,
+        frame: &SensorFrame,
+        obs: &[f64],
+        u: &mut [f64; ACTION_DIM],
+    ) -> Decision {
+        let decision = self.inner.act(t, frame, obs, u);
+        if decision == Decision::Command {
+            self.rate.limit(|j| frame.encoders[j] as f64, u);
+        }
+        decision
+    }
+    fn policy_version(&self) -> Option<u64> {
+        self.inner.policy_version()
+    }
+    fn update_policy(&mut self, version: u64, params: &[f32]) -> Result<()> {
+        self.inner.update_policy(version, params)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,6 +267,68 @@ mod tests {
         assert_eq!(out[4], 0.01);
         assert_eq!(out[5], 0.70);
         assert_eq!(out[6], 0.6);
+    }
+
+    /// Asks for the window's top every cycle; RELAXes on cycle 2.
+    struct Greedy(ObservationSpace);
+
+    impl Pilot for Greedy {
+        fn name(&self) -> &str {
+            "greedy"
+        }
+        fn obs_space(&self) -> &ObservationSpace {
+            &self.0
+        }
+        fn act(
+            &mut self,
+            t: u64,
+            _: &SensorFrame,
+            _: &[f64],
+            u: &mut [f64; ACTION_DIM],
+        ) -> Decision {
+            u.fill(0.66);
+            if t == 2 {
+                Decision::Relax
+            } else {
+                Decision::Command
+            }
+        }
+    }
+
+    #[test]
+    fn a_rate_limited_pilot_moves_its_targets_one_step_a_cycle_from_the_encoders() {
+        let hw = SimConfig::tt4_hardware();
+        let deployment = tt4_shared::mlp::DeploymentConfig::default();
+        let rate = TargetRate::of(&deployment, &hw);
+        let step = 0.8 * hw.robot.motor_speed_m_per_s * hw.sim.control_period_s;
+        assert!((rate.as_ref().unwrap().step_m() - step).abs() < 1e-15);
+        let mut pilot = RateLimitedPilot::wrap(Box::new(Greedy(ObservationSpace::acc6())), rate);
+        let mut frame = SensorFrame {
+            header: Default::default(),
+            acc: [0.0; 6],
+            encoders: [0.55; ACTION_DIM],
+            status: 0,
+            battery_v: 12.0,
+        };
+        let mut u = [0.0; ACTION_DIM];
+        let mut want = 0.55f32 as f64;
+        for t in 0..2 {
+            assert_eq!(pilot.act(t, &frame, &[], &mut u), Decision::Command);
+            want += step;
+            assert!(
+                u.iter().all(|&v| (v - want).abs() < 1e-12),
+                "cycle {t}: {u:?}"
+            );
+        }
+        // A RELAX passes as it is; after the link comes back the targets start from the
+        // encoders again.
+        assert_eq!(pilot.act(2, &frame, &[], &mut u), Decision::Relax);
+        pilot.reset();
+        frame.encoders = [0.6; ACTION_DIM];
+        pilot.act(3, &frame, &[], &mut u);
+        assert!((u[0] - (0.6f32 as f64 + step)).abs() < 1e-12, "{}", u[0]);
+        let none = tt4_shared::mlp::DeploymentConfig::none();
+        assert!(TargetRate::of(&none, &hw).is_none());
     }
 
     #[test]

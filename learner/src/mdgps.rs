@@ -155,7 +155,7 @@ impl Mdgps {
             .collect::<Result<Vec<_>, _>>()?;
         let seed = rollout_seed(config.seed ^ SEED_POLICY_INIT, 0, 0, 0);
         let mut policy = MlpPolicy::new(obs.clone(), &config.hidden, DU, seed);
-        policy.profile = Some(RobotProfile::of(&config.sim));
+        policy.profile = Some(RobotProfile::of(&config.sim, &config.deployment));
         Ok(Self {
             cost: TrainingCost::new(config),
             config: config.clone(),

@@ -64,6 +64,7 @@ impl Validations {
             &config.sim,
             &config.validation,
             &config.certificate,
+            &config.deployment,
             config.seed,
         )?;
         Ok(Some(Self {

@@ -17,7 +17,7 @@ use tt4_shared::config::TrainConfig;
 use tt4_shared::controller::policy::PolicyController;
 use tt4_shared::evaluation::heading_cost;
 use tt4_shared::geometry::BELT;
-use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::mlp::{DeploymentConfig, MlpPolicy};
 use tt4_shared::rollout::{Rollout, RolloutOptions};
 use tt4_shared::seed::rollout_rng;
 use tt4_shared::sim::Simulator;
@@ -47,7 +47,15 @@ fn main() {
     let gain: f64 = a[3].parse().expect("GAIN: a number");
     let true_gravity = a.get(4).is_some_and(|s| s == "true-gravity");
     let sim_cfg = TrainConfig::default().sim;
-    let set = RobotSet::draw(&sim_cfg, &CertificateConfig::default(), 7, 0x0d0, robots).unwrap();
+    let set = RobotSet::draw(
+        &sim_cfg,
+        &CertificateConfig::default(),
+        &DeploymentConfig::none(),
+        7,
+        0x0d0,
+        robots,
+    )
+    .unwrap();
     let obs = policy.obs_space().clone();
     let jobs: Vec<(usize, usize)> = (0..set.robots().len())
         .flat_map(|i| BELT.iter().map(move |&b| (i, b)))

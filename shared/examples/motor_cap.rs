@@ -8,9 +8,11 @@
 //!
 //! With `lead` after SEED the motors keep their own speeds and the cap is what a gateway could
 //! impose without a motor limit: each target held within CAP × one control period's travel at
-//! the nominal speed of the motor's position (its true rest length: an ideal encoder).
+//! the nominal speed of the motor's position (its true rest length: an ideal encoder). With
+//! `rate` it is the deployment's target limit (`[deployment] target_speed_share = CAP`): each
+//! target within that travel of the previous target.
 //!
-//! `cargo run --release -p tt4-shared --example motor_cap -- POLICY ROBOTS CAP RUNS [SEED [lead]]`
+//! `cargo run --release -p tt4-shared --example motor_cap -- POLICY ROBOTS CAP RUNS [SEED [lead|rate]]`
 
 use rayon::prelude::*;
 use tt4_shared::certificate::{CertificateConfig, RobotSet, bar_cells};
@@ -18,7 +20,7 @@ use tt4_shared::config::TrainConfig;
 use tt4_shared::controller::Controller;
 use tt4_shared::evaluation::{controller_on_robot, policy_on_robot};
 use tt4_shared::geometry::BELT;
-use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::mlp::{DeploymentConfig, MlpPolicy};
 use tt4_shared::seed::rollout_seed;
 use tt4_shared::state::REST_OFFSET;
 
@@ -60,14 +62,23 @@ fn main() {
         .expect("CAP: a share of the nominal motor speed");
     let runs: u64 = a[4].parse().expect("RUNS: a count");
     let seed: u64 = a.get(5).map_or(1, |s| s.parse().expect("SEED: an integer"));
-    let lead = a.get(6).is_some_and(|s| s == "lead");
+    let rate = a.get(6).is_some_and(|s| s == "rate");
+    let lead = rate || a.get(6).is_some_and(|s| s == "lead");
     let free = TrainConfig::default().sim;
     let mut capped = free.clone();
     if !lead {
         capped.robot.motor_speed_m_per_s *= cap;
     }
     let lead_m = cap * free.robot.motor_speed_m_per_s * free.sim.control_period_s;
-    let set = RobotSet::draw(&capped, &CertificateConfig::default(), seed, STREAM, robots)
+    let deployment = if rate {
+        DeploymentConfig {
+            target_speed_share: cap,
+        }
+    } else {
+        DeploymentConfig::none()
+    };
+    let settings = CertificateConfig::default();
+    let set = RobotSet::draw(&capped, &settings, &deployment, seed, STREAM, robots)
         .expect("valid settings");
     // (robot, base, run, capped?)
     let mut jobs: Vec<(usize, usize, u64, bool)> = (0..set.robots().len())
@@ -94,16 +105,19 @@ fn main() {
             } else {
                 &free
             };
-            let deployment = set.deployment(i).expect("calibrates");
+            let mut deployment = set.deployment(i).expect("calibrates").clone();
+            if !is_capped {
+                deployment.target_rate = None;
+            }
             let c = drawn.cell.map_or(0, |c| 1 + c as u64);
             let noise_seed = rollout_seed(seed ^ STREAM, c, drawn.k as u64, 1 + r);
-            let s = if is_capped && lead {
+            let s = if is_capped && lead && !rate {
                 let inner = deployment.controller(&policy);
                 let mut limited = LeadLimited { inner, lead_m };
                 let obs = policy.obs_space();
                 controller_on_robot(sim, &mut limited, obs, base, 60.0, noise_seed, &robot)
             } else {
-                policy_on_robot(sim, &policy, base, 60.0, noise_seed, &robot, deployment)
+                policy_on_robot(sim, &policy, base, 60.0, noise_seed, &robot, &deployment)
             }
             .expect("runs");
             (drawn.cell, is_capped, s.distance_m)

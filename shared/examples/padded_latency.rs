@@ -12,7 +12,7 @@ use tt4_shared::certificate::{CertificateConfig, RobotSet};
 use tt4_shared::config::TrainConfig;
 use tt4_shared::evaluation::policy_on_robot;
 use tt4_shared::geometry::BELT;
-use tt4_shared::mlp::MlpPolicy;
+use tt4_shared::mlp::{DeploymentConfig, MlpPolicy};
 
 /// Keys this example's robots apart from every other draw.
 const STREAM: u64 = 0x5157;
@@ -28,8 +28,15 @@ fn main() {
     let pad_ms: f64 = a[3].parse().expect("PAD_MS: milliseconds");
     let seed: u64 = a.get(4).map_or(1, |s| s.parse().expect("SEED: an integer"));
     let sim = TrainConfig::default().sim;
-    let set = RobotSet::draw(&sim, &CertificateConfig::default(), seed, STREAM, robots)
-        .expect("valid settings");
+    let set = RobotSet::draw(
+        &sim,
+        &CertificateConfig::default(),
+        &DeploymentConfig::none(),
+        seed,
+        STREAM,
+        robots,
+    )
+    .expect("valid settings");
     let jobs: Vec<(usize, usize)> = (0..set.robots().len())
         .flat_map(|i| BELT.iter().map(move |&b| (i, b)))
         .collect();

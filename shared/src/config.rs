@@ -17,6 +17,7 @@
 use crate::certificate::{CertificateConfig, ValidationConfig};
 use crate::cost::CostParams;
 use crate::geometry::{self, BELT};
+use crate::mlp::DeploymentConfig;
 use crate::obs::ObservationSpace;
 use crate::params::{ParamError, SimConfig, non_negative, positive};
 use crate::randomization::RandomizationConfig;
@@ -100,6 +101,10 @@ pub struct TrainConfig {
     /// Which iterate `up` hands over: each from `from_iteration` on run on a validation set by
     /// the workers while the learner computes ([`crate::certificate::validation`]).
     pub validation: ValidationConfig,
+    /// How the policy is to run on the robot: the limits the gateway puts on its commands. The
+    /// policy file carries them; validation and the certificate run under them; training does
+    /// not (its rollouts command the motors unlimited).
+    pub deployment: DeploymentConfig,
     /// `[robot] file = "robots/NAME.toml"`: the robot from its description file
     /// (docs/robots.md), a path relative to the configuration file. Read where the file is
     /// read: its parameters become `[sim.robot]` (which the same file may still override) and
@@ -190,6 +195,7 @@ impl Default for TrainConfig {
             pi2: Pi2Params::default(),
             certificate: CertificateConfig::default(),
             validation: ValidationConfig::default(),
+            deployment: DeploymentConfig::default(),
             robot: None,
         }
     }
@@ -346,7 +352,8 @@ impl TrainConfig {
         non_negative("pi2.covariance_damping", p.covariance_damping)?;
         non_negative("pi2.variance_floor", p.variance_floor)?;
         self.certificate.validate()?;
-        self.validation.validate()
+        self.validation.validate()?;
+        self.deployment.validate()
     }
 
     fn validate_c_step(&self) -> Result<(), ParamError> {

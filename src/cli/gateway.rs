@@ -15,8 +15,10 @@ use tt4_hw_gateway::follow::{self, DEFAULT_HORIZON};
 use tt4_hw_gateway::gateway::{self, CycleHook, Gateway, GatewayConfig, parse_robot_url};
 use tt4_hw_gateway::hand::SensorHand;
 use tt4_hw_gateway::pilot::{DEFAULT_ACTION_NOISE, Pilot, PolicyPilot};
+use tt4_hw_gateway::safety::RateLimitedPilot;
 use tt4_hw_gateway::signal::StopSignal;
 use tt4_shared::calibration::{Calibration, StaticReadings};
+use tt4_shared::controller::rate::TargetRate;
 use tt4_shared::evaluation::Deployment;
 use tt4_shared::params::SimConfig;
 use tt4_shared::run::write_atomic;
@@ -85,6 +87,11 @@ pub struct GatewayArgs {
     /// (created if absent; an earlier reading of the face is replaced).
     #[arg(long)]
     readings: Option<PathBuf>,
+    /// --policy: limit how fast its targets move, as a share of the motor speed (0: no limit),
+    /// instead of the policy's own `deployment.target_speed_share`, which its certificate was
+    /// measured under.
+    #[arg(long, requires = "policy")]
+    target_speed_share: Option<f64>,
     /// Correct every command by this cable calibration (`tt4-cluster calibrate --out`).
     #[arg(long)]
     calibration: Option<PathBuf>,
@@ -201,9 +208,11 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
     let calibration: Option<Calibration> = a.calibration.as_deref().map(read_json).transpose()?;
     let (stop, _) = StopSignal::with_termination().map_err(anyhow::Error::msg)?;
     if let Some(run_dir) = &a.follow {
+        // The robot in the loop of training runs the policy as training samples it: unlimited.
         let deployment = Deployment {
             action_noise: a.action_noise,
             calibration,
+            target_rate: None,
         };
         let r = follow::follow(
             config,
@@ -226,12 +235,19 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
             Ok(())
         };
     }
-    let pilot: Box<dyn Pilot> = match (policy, a.controller.as_deref()) {
-        (Some(policy), _) => Box::new(
-            PolicyPilot::with_noise(policy, a.action_noise, a.noise_seed)
-                .with_context(|| format!("--action-noise {}", a.action_noise))?,
+    // A policy runs under its deployment's target limit; the built-in controllers unlimited.
+    let (pilot, rate): (Box<dyn Pilot>, _) = match (policy, a.controller.as_deref()) {
+        (Some(policy), _) => {
+            let deployment = policy_file::deployment_for_policy(&policy, a.target_speed_share)?;
+            eprintln!("policy: {}", deployment.describe());
+            let pilot = PolicyPilot::with_noise(policy, a.action_noise, a.noise_seed)
+                .with_context(|| format!("--action-noise {}", a.action_noise))?;
+            (Box::new(pilot), TargetRate::of(&deployment, &sim))
+        }
+        (None, Some("hand")) => (
+            Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
+            None,
         ),
-        (None, Some("hand")) => Box::new(SensorHand::new(&sim, sim.sim.control_period_s)),
         (None, Some("rest")) if a.calibration.is_some() => {
             bail!("--controller rest reads the uncorrected robot: drop --calibration")
         }
@@ -239,7 +255,7 @@ pub fn gateway(a: GatewayArgs) -> Result<()> {
         (None, Some(other)) => bail!("unknown controller {other:?}; known: hand, rest"),
         (None, None) => unreachable!("clap requires one pilot"),
     };
-    let pilot = CalibratedPilot::wrap(pilot, calibration);
+    let pilot = RateLimitedPilot::wrap(CalibratedPilot::wrap(pilot, calibration), rate);
     let mut gw = Gateway::new(config, pilot)?;
     tracing::info!(robot = %robot, local = %gw.local_addr()?, "gateway running; Ctrl-C RELAXes the robot and exits");
     let r = gateway::run(&mut gw, &stop, None::<&mut dyn CycleHook>, a.cycles)?;

@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use std::path::Path;
 use tt4_shared::config::TrainConfig;
-use tt4_shared::mlp::{Integrity, MlpPolicy, RobotProfile, Undigested};
+use tt4_shared::mlp::{DeploymentConfig, Integrity, MlpPolicy, RobotProfile, Undigested};
 use tt4_shared::params::SimConfig;
 
 /// The flag of the commands that load a policy file.
@@ -79,6 +79,33 @@ pub fn sim_for_policy(policy: &MlpPolicy, path: &Path, file: Option<&Path>) -> R
     }
     refuse_contradictions(&contradictions, file, path, profile)?;
     Ok(config.sim)
+}
+
+/// How `policy` runs on the robot: its profile's deployment (none for a file without a
+/// profile), or `--target-speed-share` `share` instead where given.
+pub fn deployment_for_policy(policy: &MlpPolicy, share: Option<f64>) -> Result<DeploymentConfig> {
+    let own = policy
+        .profile
+        .as_ref()
+        .map_or_else(DeploymentConfig::none, |p| p.deployment);
+    let Some(share) = share else {
+        return Ok(own);
+    };
+    let given = DeploymentConfig {
+        target_speed_share: share,
+    };
+    given
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--target-speed-share {share}: {}", e.why))?;
+    if given != own {
+        eprintln!(
+            "WARNING: --target-speed-share {share}: the policy's own is {} ({}); its \
+             certificate does not cover this",
+            own.target_speed_share,
+            own.describe()
+        );
+    }
+    Ok(given)
 }
 
 /// `Err` naming `file`, what of it contradicts the profile of the policy at `path`, and that

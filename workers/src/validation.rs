@@ -40,6 +40,7 @@ impl Validation {
                     &config.sim,
                     &config.validation,
                     &config.certificate,
+                    &config.deployment,
                     config.seed,
                 )
             })

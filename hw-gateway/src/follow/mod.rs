@@ -26,6 +26,7 @@ use crate::gateway::{
     self, CycleHook, CycleKind, CycleRecord, Gateway, GatewayConfig, GatewayReport,
 };
 use crate::pilot::{Pilot, PolicyPilot};
+use crate::safety::RateLimitedPilot;
 use crate::signal::StopSignal;
 use anyhow::{Result, bail};
 use ipc::Ipc;
@@ -114,6 +115,7 @@ pub fn follow(
     )?;
     let dim_o = pilot.obs_space().dim();
     let pilot = CalibratedPilot::wrap(Box::new(pilot), deployment.calibration);
+    let pilot = RateLimitedPilot::wrap(pilot, deployment.target_rate);
     let mut gateway = Gateway::new(config, pilot)?;
     let mut follower = Follower::start(&run, dim_o, horizon)?;
     let status = follower.status();

@@ -5,6 +5,7 @@
 use crate::calibration::{Calibrated, Calibration};
 use crate::controller::Controller;
 use crate::controller::policy::PolicyController;
+use crate::controller::rate::{RateLimited, TargetRate};
 use crate::cost::{CostParams, StepCost};
 use crate::mlp::MlpPolicy;
 use crate::obs::ObservationSpace;
@@ -74,25 +75,31 @@ fn from_base_setting(
 
 /// How a policy runs on a robot, as the gateway runs it: with `action_noise` 0 it acts with its
 /// mean; with s > 0 it samples N(f_θ(o), (s·σ)²), the white noise drawn per step from the
-/// rollout's stream; with a `calibration` its commands go through that cable correction.
+/// rollout's stream; with a `calibration` its commands go through that cable correction, and
+/// with a `target_rate` the corrected commands move no faster than it allows.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Deployment {
     pub action_noise: f64,
     pub calibration: Option<Calibration>,
+    pub target_rate: Option<TargetRate>,
 }
 
 impl Deployment {
     /// `policy` as this deployment runs it: sampled at `action_noise`, its commands through the
-    /// calibration's correction where there is one.
+    /// calibration's correction where there is one, then the target rate limit.
     pub fn controller(&self, policy: &MlpPolicy) -> Box<dyn Controller> {
         let acting = PolicyController::with_noise(policy.clone(), self.action_noise);
-        match &self.calibration {
+        let corrected: Box<dyn Controller> = match &self.calibration {
             Some(c) => Box::new(Calibrated::new(
                 acting,
                 c.clone(),
                 policy.obs_space().clone(),
             )),
             None => Box::new(acting),
+        };
+        match &self.target_rate {
+            Some(rate) => Box::new(RateLimited::new(corrected, rate.clone())),
+            None => corrected,
         }
     }
 }

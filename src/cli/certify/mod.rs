@@ -10,6 +10,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use tt4_shared::certificate::{self, CertificateConfig};
+use tt4_shared::mlp::DeploymentConfig;
 
 #[derive(Args)]
 pub struct CertifyArgs {
@@ -39,6 +40,11 @@ pub struct CertifyArgs {
     /// Measure and print only; leave the file as it is.
     #[arg(long)]
     dry_run: bool,
+    /// Run the policy with its targets limited to this share of the motor speed (0: no limit)
+    /// instead of its own `deployment.target_speed_share`; with --dry-run only, since the
+    /// certificate a policy file carries is measured under its own.
+    #[arg(long, requires = "dry_run")]
+    target_speed_share: Option<f64>,
     /// Measure on other simulator parameters (`[sim.robot]`, `[sim.sim]`, as for `eval`) over
     /// the policy's robot profile, refused where they contradict it; with --dry-run only, since
     /// the certificate a policy file carries is measured on its own profile.
@@ -74,6 +80,7 @@ pub struct CertifyArgs {
 pub fn certify(a: CertifyArgs) -> Result<()> {
     let mut policy = a.policy_file.load(&a.policy)?;
     let sim = policy_file::sim_for_policy(&policy, &a.policy, a.config.as_deref())?;
+    let deployment = policy_file::deployment_for_policy(&policy, a.target_speed_share)?;
     let settings = CertificateConfig {
         robots_per_cell: a.robots,
         runs_per_robot: a.runs,
@@ -122,8 +129,14 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
         settings.seconds,
         a.seed,
     )?;
-    let (c, runs) =
-        certificate::certify_runs(&sim, &policy, &settings, a.seed, hand.mean_distance_m)?;
+    let (c, runs) = certificate::certify_runs(
+        &sim,
+        &policy,
+        &settings,
+        &deployment,
+        a.seed,
+        hand.mean_distance_m,
+    )?;
     println!("{}", c.table());
     if let Some(path) = &a.runs_out {
         let cells: Vec<&str> = certificate::bar_cells().iter().map(|c| c.1).collect();
@@ -140,7 +153,7 @@ pub fn certify(a: CertifyArgs) -> Result<()> {
         println!("wrote {} runs to {}", runs.len(), path.display());
     }
     if a.real_path {
-        real_path(&a, &sim, &policy, &settings, c.nominal_m)?;
+        real_path(&a, &sim, &policy, &settings, &deployment, c.nominal_m)?;
     }
     if !a.dry_run {
         policy.certificate = Some(c);
@@ -157,6 +170,7 @@ fn real_path(
     sim: &tt4_shared::params::SimConfig,
     policy: &tt4_shared::mlp::MlpPolicy,
     settings: &CertificateConfig,
+    deployment: &DeploymentConfig,
     nominal_m: f64,
 ) -> Result<()> {
     for &b in &a.real_bases {
@@ -175,7 +189,7 @@ fn real_path(
         ..settings.clone()
     };
     let in_process: Vec<_> =
-        certificate::measure_runs(sim, policy, &robots, a.seed, &a.real_bases)?
+        certificate::measure_runs(sim, policy, &robots, deployment, a.seed, &a.real_bases)?
             .into_iter()
             .filter(|r| r.cell.is_some())
             .collect();
@@ -188,6 +202,7 @@ fn real_path(
         bases: &a.real_bases,
         seconds: settings.seconds,
         action_noise: settings.action_noise,
+        target_speed_share: a.target_speed_share,
         pairs: a.pairs,
         work: &a.out,
     }

@@ -45,6 +45,8 @@ pub struct RealPath<'a> {
     pub seconds: f64,
     /// The gateway's `--action-noise` (units of the policy's σ), the in-process runs' own.
     pub action_noise: f64,
+    /// The gateway's `--target-speed-share`, where `certify` was given one.
+    pub target_speed_share: Option<f64>,
     pub pairs: usize,
     pub work: &'a Path,
 }
@@ -165,6 +167,7 @@ impl RealPath<'_> {
         let cycles = ((self.seconds / self.sim.sim.control_period_s).round() as u64).to_string();
         let emulator_seconds = (self.seconds + 3.0).to_string();
         let action_noise = self.action_noise.to_string();
+        let share = self.target_speed_share.map(|s| s.to_string());
         let mut runs = Vec::new();
         for &base in self.bases {
             let b = base.to_string();
@@ -180,7 +183,7 @@ impl RealPath<'_> {
                 "--seconds",
                 &emulator_seconds,
             ];
-            let gateway = [
+            let mut gateway = vec![
                 "--policy",
                 path(self.policy)?,
                 "--calibration",
@@ -192,6 +195,9 @@ impl RealPath<'_> {
                 "--action-noise",
                 &action_noise,
             ];
+            if let Some(share) = &share {
+                gateway.extend(["--target-speed-share", share]);
+            }
             let report = self
                 .pair(key, &robot_toml, &emulator, &gateway, link_ms)
                 .with_context(|| format!("cell {c} robot {k}: base {base}"))?;

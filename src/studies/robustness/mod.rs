@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tt4_shared::calibration::{Calibration, Calibrator};
+use tt4_shared::controller::rate::TargetRate;
 use tt4_shared::evaluation::{Deployment, policy_on_robot};
 use tt4_shared::geometry::BELT;
 use tt4_shared::mlp::MlpPolicy;
@@ -332,11 +333,18 @@ fn run_cell(
     } else {
         Vec::new()
     };
+    // The policy runs under its own deployment's target limit, as the gateway runs it.
+    let target_rate = subject
+        .policy
+        .profile
+        .as_ref()
+        .and_then(|p| TargetRate::of(&p.deployment, sim));
     let deployments: Vec<Deployment> = calibrations
         .into_iter()
         .map(|calibration| Deployment {
             action_noise: a.action_noise,
             calibration,
+            target_rate: target_rate.clone(),
         })
         .collect();
     let jobs: Vec<(usize, usize)> = (0..draws)

@@ -20,10 +20,12 @@
 //! do not affect inference.
 
 pub mod checkpoint;
+pub mod deployment;
 pub mod profile;
 mod saved;
 
 pub use checkpoint::{CheckpointError, CheckpointExpectation};
+pub use deployment::DeploymentConfig;
 pub use profile::{Integrity, RobotProfile, Undigested};
 
 use crate::obs_space::ObservationSpace;

@@ -3,7 +3,8 @@
 //!
 //! - **Robot profile** (`profile`, JSON): the robot (`tt4`), the named parameter set its training
 //!   robot matches, and the whole training [`SimConfig`]: rest-length window, control period,
-//!   motor speed, terrain. A policy commands rest lengths inside its window at its control period;
+//!   motor speed, terrain — and the [`DeploymentConfig`] it was certified under (the limits the
+//!   gateway puts on its commands). A policy commands rest lengths inside its window at its control period;
 //!   run in another window (the nominal 0.01–0.70 m instead of the hardware's 0.50–0.66 m) it
 //!   rolls half as far. The commands that run a policy start from its profile
 //!   ([`RobotProfile::contradictions`] names what an explicit configuration may not change).
@@ -14,6 +15,7 @@
 //!   without one (written before the digest existed) is refused unless the caller accepts it
 //!   ([`Undigested::Accept`]).
 
+use super::deployment::DeploymentConfig;
 use crate::params::{RobotParams, SimConfig};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -40,11 +42,14 @@ pub struct RobotProfile {
     pub preset: String,
     /// The training robot and simulator.
     pub sim: SimConfig,
+    /// How the policy runs on the robot; a file written before it existed ran without limits.
+    #[serde(default = "DeploymentConfig::none")]
+    pub deployment: DeploymentConfig,
 }
 
 impl RobotProfile {
-    /// The profile of a policy trained on `sim`.
-    pub fn of(sim: &SimConfig) -> Self {
+    /// The profile of a policy trained on `sim`, to run as `deployment` says.
+    pub fn of(sim: &SimConfig, deployment: &DeploymentConfig) -> Self {
         let preset = ["tt4-hardware", "tt4-nominal", "jianlan"]
             .into_iter()
             .find(|name| RobotParams::preset(name).is_ok_and(|p| p == sim.robot))
@@ -53,6 +58,7 @@ impl RobotProfile {
             robot: ROBOT_TT4.into(),
             preset: preset.into(),
             sim: sim.clone(),
+            deployment: *deployment,
         }
     }
 
@@ -85,15 +91,16 @@ impl RobotProfile {
         .collect()
     }
 
-    /// One line for a person: robot, preset, window and control rate.
+    /// One line for a person: robot, preset, window, control rate and the command limits.
     pub fn describe(&self) -> String {
         format!(
-            "{} ({}): rest lengths {}–{} m at {} Hz",
+            "{} ({}): rest lengths {}–{} m at {} Hz, {}",
             self.robot,
             self.preset,
             self.sim.robot.rest_length_min_m,
             self.sim.robot.rest_length_max_m,
-            1.0 / self.sim.sim.control_period_s
+            1.0 / self.sim.sim.control_period_s,
+            self.deployment.describe()
         )
     }
 }
@@ -158,18 +165,21 @@ mod tests {
             robot: RobotParams::tt4_hardware(),
             ..SimConfig::default()
         };
-        let p = RobotProfile::of(&hardware);
+        let p = RobotProfile::of(&hardware, &DeploymentConfig::default());
         assert_eq!(
             (p.robot.as_str(), p.preset.as_str()),
             ("tt4", "tt4-hardware")
         );
         assert_eq!(
-            RobotProfile::of(&SimConfig::default()).preset,
+            RobotProfile::of(&SimConfig::default(), &DeploymentConfig::none()).preset,
             "tt4-nominal"
         );
         let mut heavy = hardware.clone();
         heavy.robot.rod_mass_kg = 0.6;
-        assert_eq!(RobotProfile::of(&heavy).preset, "custom");
+        assert_eq!(
+            RobotProfile::of(&heavy, &DeploymentConfig::none()).preset,
+            "custom"
+        );
         assert!(
             p.contradictions(&heavy).is_empty(),
             "mass is another robot, not a contradiction"
@@ -186,7 +196,8 @@ mod tests {
         slow.sim.control_period_s = 0.2;
         assert_eq!(p.contradictions(&slow).len(), 1);
         assert!(
-            p.describe().contains("0.5–0.66 m at 10 Hz"),
+            p.describe()
+                .contains("0.5–0.66 m at 10 Hz, targets at most 0.8 × the motor speed"),
             "{}",
             p.describe()
         );
@@ -233,10 +244,13 @@ mod file_tests {
             ACTION_DIM,
             3,
         );
-        p.profile = Some(RobotProfile::of(&SimConfig {
-            robot: RobotParams::tt4_hardware(),
-            ..SimConfig::default()
-        }));
+        p.profile = Some(RobotProfile::of(
+            &SimConfig {
+                robot: RobotParams::tt4_hardware(),
+                ..SimConfig::default()
+            },
+            &crate::mlp::DeploymentConfig::default(),
+        ));
         p
     }
 

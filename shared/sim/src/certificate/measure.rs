@@ -16,7 +16,7 @@ use super::Certificate;
 use super::robots::{RobotSet, stream_robot_seed};
 use crate::evaluation::DEFAULT_ACTION_NOISE;
 use crate::geometry::BELT;
-use crate::mlp::MlpPolicy;
+use crate::mlp::{DeploymentConfig, MlpPolicy};
 use crate::params::{ParamError, SimConfig};
 use crate::randomization::RandomizationConfig;
 use crate::sim::link::JitterModel;
@@ -170,16 +170,18 @@ pub fn robot_seed(run_seed: u64, cell: usize, k: usize) -> u64 {
     stream_robot_seed(CERTIFICATE_STREAM, run_seed, cell, k)
 }
 
-/// The certificate of `policy` on `sim` (its training robot), with the hand gait's mean run
-/// `hand_gait_m` (measured by the caller, in the window where the gait can roll).
+/// The certificate of `policy` on `sim` (its training robot) run as `deployment` says, with the
+/// hand gait's mean run `hand_gait_m` (measured by the caller, in the window where the gait can
+/// roll).
 pub fn certify(
     sim: &SimConfig,
     policy: &MlpPolicy,
     settings: &CertificateConfig,
+    deployment: &DeploymentConfig,
     run_seed: u64,
     hand_gait_m: f64,
 ) -> Result<Certificate, ParamError> {
-    certify_runs(sim, policy, settings, run_seed, hand_gait_m).map(|(c, _)| c)
+    certify_runs(sim, policy, settings, deployment, run_seed, hand_gait_m).map(|(c, _)| c)
 }
 
 /// [`certify`], with the runs it judged ([`measure_runs`]' order).
@@ -187,10 +189,11 @@ pub fn certify_runs(
     sim: &SimConfig,
     policy: &MlpPolicy,
     settings: &CertificateConfig,
+    deployment: &DeploymentConfig,
     run_seed: u64,
     hand_gait_m: f64,
 ) -> Result<(Certificate, Vec<RunRecord>), ParamError> {
-    let runs = measure_runs(sim, policy, settings, run_seed, &BELT)?;
+    let runs = measure_runs(sim, policy, settings, deployment, run_seed, &BELT)?;
     let cells = bar_cells();
     let of_cell = |c: Option<usize>| -> Vec<f64> {
         runs.iter()
@@ -203,8 +206,8 @@ pub fn certify_runs(
         .enumerate()
         .map(|(c, (_, name, _))| (*name, of_cell(Some(c))))
         .collect();
-    let mut certificate =
-        Certificate::judge(&of_cell(None), hand_gait_m, &named, settings.describe());
+    let how = format!("{}; {}", settings.describe(), deployment.describe());
+    let mut certificate = Certificate::judge(&of_cell(None), hand_gait_m, &named, how);
     certificate.explain_low_runs(&runs);
     Ok((certificate, runs))
 }
@@ -215,12 +218,14 @@ pub fn measure_runs(
     sim: &SimConfig,
     policy: &MlpPolicy,
     settings: &CertificateConfig,
+    deployment: &DeploymentConfig,
     run_seed: u64,
     bases: &[usize],
 ) -> Result<Vec<RunRecord>, ParamError> {
     let set = RobotSet::draw(
         sim,
         settings,
+        deployment,
         run_seed,
         CERTIFICATE_STREAM,
         settings.robots_per_cell,

@@ -7,8 +7,8 @@
 //! below [`BAR_FRACTION`] of the nominal robot's mean run and none below [`FLOOR_FRACTION`];
 //! the nominal mean must be at least [`BAR_HAND_RATIO`] times the hand-engineered gait's.
 //! [`Certificate::judge`] turns the runs' distances into that verdict; `measure` ([`certify`]) makes the
-//! runs as the gateway runs a policy (calibrated, sampling at its default noise, on a jittered
-//! link), on robots drawn from the run seed on a stream that training never draws from
+//! runs as the gateway runs a policy (calibrated, sampling at its default noise, its targets
+//! rate-limited as the policy's deployment says, on a jittered link), on robots drawn from the run seed on a stream that training never draws from
 //! ([`RobotSet`] draws and runs them). [`validation`] runs the same kind of runs on another stream
 //! for every iterate of a training run, and chooses the iterate `up` hands over.
 

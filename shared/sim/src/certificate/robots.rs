@@ -10,8 +10,9 @@
 
 use super::measure::{CertificateConfig, bar_cells};
 use crate::calibration::Calibrator;
+use crate::controller::rate::TargetRate;
 use crate::evaluation::{Deployment, policy_on_robot};
-use crate::mlp::MlpPolicy;
+use crate::mlp::{DeploymentConfig, MlpPolicy};
 use crate::params::{ParamError, SimConfig};
 use crate::randomization::Perturbation;
 use crate::rollout::RolloutSummary;
@@ -32,6 +33,7 @@ pub struct RobotSet {
     settings: CertificateConfig,
     stream_seed: u64,
     calibrator: Option<Calibrator>,
+    target_rate: Option<TargetRate>,
     robots: Vec<DrawnRobot>,
 }
 
@@ -41,15 +43,18 @@ pub fn stream_robot_seed(stream: u64, run_seed: u64, cell: usize, k: usize) -> u
 }
 
 impl RobotSet {
-    /// Draws the robots; runs go as `settings` says (action noise, calibration).
+    /// Draws the robots; runs go as `settings` (action noise, calibration) and `deployment` (the
+    /// limits on the commands) say.
     pub fn draw(
         sim: &SimConfig,
         settings: &CertificateConfig,
+        deployment: &DeploymentConfig,
         run_seed: u64,
         stream: u64,
         robots_per_cell: usize,
     ) -> Result<Self, ParamError> {
         settings.validate()?;
+        deployment.validate()?;
         let calibrator = settings
             .calibrate
             .then(|| Calibrator::new(sim, sim.robot.nominal_rest_length_m()))
@@ -76,6 +81,7 @@ impl RobotSet {
             settings: settings.clone(),
             stream_seed: run_seed ^ stream,
             calibrator,
+            target_rate: TargetRate::of(deployment, sim),
             robots,
         })
     }
@@ -93,7 +99,8 @@ impl RobotSet {
     }
 
     /// How robot `i` is run: its calibration (the nominal robot is the model and runs
-    /// uncalibrated), measured once and kept.
+    /// uncalibrated), measured once and kept, and the deployment's limits (every robot, the
+    /// nominal one too).
     pub fn deployment(&self, i: usize) -> Result<&Deployment, ParamError> {
         let r = &self.robots[i];
         if let Some(d) = r.deployment.get() {
@@ -113,6 +120,7 @@ impl RobotSet {
         let _ = r.deployment.set(Deployment {
             action_noise: self.settings.action_noise,
             calibration,
+            target_rate: self.target_rate.clone(),
         });
         Ok(r.deployment.get().expect("set above"))
     }

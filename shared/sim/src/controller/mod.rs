@@ -2,10 +2,12 @@
 //! the deterministic baseline controllers.
 //!
 //! Submodules: [`hand`] (the hand-engineered punctuated-rolling gait and its lookup table),
-//! [`policy`] (the global MLP policy and local linear-Gaussian controllers as controllers).
+//! [`policy`] (the global MLP policy and local linear-Gaussian controllers as controllers),
+//! [`rate`] (the deployment's limit on how fast targets move).
 
 pub mod hand;
 pub mod policy;
+pub mod rate;
 
 /// A controller: motor targets from the state, the observation and a noise draw.
 pub trait Controller {

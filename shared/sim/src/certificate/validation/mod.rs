@@ -24,7 +24,7 @@ use super::measure::{CertificateConfig, bar_cells};
 use super::robots::RobotSet;
 use super::{BAR_HAND_RATIO, CellVerdict};
 use crate::geometry::BELT;
-use crate::mlp::MlpPolicy;
+use crate::mlp::{DeploymentConfig, MlpPolicy};
 use crate::params::{ParamError, SimConfig};
 use serde::{Deserialize, Serialize};
 
@@ -122,11 +122,13 @@ pub struct ValidationSet {
 }
 
 impl ValidationSet {
-    /// The set of a run seeded `run_seed`: robots per `validation`, run as `deploy` says.
+    /// The set of a run seeded `run_seed`: robots per `validation`, run as `deploy` and
+    /// `deployment` say.
     pub fn new(
         sim: &SimConfig,
         validation: &ValidationConfig,
         deploy: &CertificateConfig,
+        deployment: &DeploymentConfig,
         run_seed: u64,
     ) -> Result<Self, ParamError> {
         validation.validate()?;
@@ -137,6 +139,7 @@ impl ValidationSet {
         let robots = RobotSet::draw(
             sim,
             &settings,
+            deployment,
             run_seed,
             VALIDATION_STREAM,
             validation.robots_per_cell,

@@ -21,6 +21,7 @@ fn the_default_set_runs_the_nominal_robot_from_every_base_and_each_cell_from_eve
         &SimConfig::tt4_hardware(),
         &ValidationConfig::default(),
         &CertificateConfig::default(),
+        &DeploymentConfig::default(),
         SEED,
     )
     .unwrap();
@@ -94,6 +95,7 @@ fn a_job_repeats_bit_for_bit_and_the_summary_judges_runs_against_the_nominal_mea
         &SimConfig::tt4_hardware(),
         &validation,
         &CertificateConfig::default(),
+        &DeploymentConfig::default(),
         SEED,
     )
     .unwrap();
