@@ -234,13 +234,24 @@ fn the_gateway_says_what_robot_the_policy_is_for_and_that_it_failed_its_certific
         "5",
         "--period-ms",
         "10",
+        "--target-speed-share",
+        "0.8",
     ];
     let (gateway, robot) = gateway_on_emulator(&emulator, &gateway);
     assert_ok(&gateway, "gateway");
     assert_ok(&robot, "emulator");
     let e = stderr(&gateway);
     assert!(
-        e.contains("trained for tt4 (tt4-hardware): rest lengths 0.5–0.66 m at 10 Hz"),
+        e.contains(
+            "trained for tt4 (tt4-hardware): rest lengths 0.5–0.66 m at 10 Hz, targets unlimited"
+        ),
+        "{e}"
+    );
+    // A limit the certificate was not measured under is applied, and said so.
+    assert!(
+        e.contains("policy: targets at most 0.8 × the motor speed")
+            && e.contains("WARNING: --target-speed-share 0.8")
+            && e.contains("certificate does not cover this"),
         "{e}"
     );
     assert!(
@@ -289,6 +300,20 @@ fn certify_refuses_an_action_noise_out_of_bounds_naming_the_flag_and_leaves_the_
     assert!(!o.status.success(), "{e}");
     assert!(e.contains("--action-noise = -0.5"), "{e}");
     assert_eq!(std::fs::read(&copy).unwrap(), before);
+    let o = run(&[
+        "certify",
+        "--policy",
+        copy.to_str().unwrap(),
+        "--dry-run",
+        "--target-speed-share",
+        "9",
+    ]);
+    let e = stderr(&o);
+    assert!(!o.status.success(), "{e}");
+    assert!(
+        e.contains("--target-speed-share 9: must be 0 (no limit) or in (0, 4]"),
+        "{e}"
+    );
 }
 
 #[test]

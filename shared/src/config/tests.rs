@@ -114,6 +114,10 @@ fn errors_name_the_file_the_field_and_the_value() {
             "horizon = 20\n[randomization]\nlatency_ms = [0.0, 2500.0]\n",
             "randomization.latency_ms = [0, 2500]: must be shorter than the horizon (2000 ms)",
         ),
+        (
+            "[deployment]\ntarget_speed_share = 5.0\n",
+            "deployment.target_speed_share = 5: must be 0 (no limit) or in (0, 4]",
+        ),
     ];
     for (text, want) in cases {
         let e = parse(text).unwrap_err().to_string();
