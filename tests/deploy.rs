@@ -80,6 +80,16 @@ fn the_mean_policy_rolls_the_imperfect_robot_too() {
     assert!(faces >= 5, "faces {}", report["faces"]);
 }
 
+/// The same robot with the targets limited as the embedded defaults' deployment limits them
+/// (`--target-speed-share 0.8`: the fixture predates the setting and runs unlimited by itself):
+/// still rolling, by the same threshold.
+#[test]
+fn the_rate_limited_policy_rolls_the_imperfect_robot_too() {
+    let (distance, faces, report) = roll_imperfect_robot(&["--target-speed-share", "0.8"]);
+    assert!(distance > 2.0, "{distance} m in 20 s: {report}");
+    assert!(faces >= 5, "faces {}", report["faces"]);
+}
+
 #[test]
 fn the_shipped_configurations_are_valid() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
