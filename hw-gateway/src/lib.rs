@@ -5,7 +5,8 @@
 //! - [`protocol`]: the UDP frame format of `docs/robot-protocol.md` (encode, decode, validate).
 //! - [`link`]: the gateway's socket: address filter, tag, session, replay and staleness checks,
 //!   drop counters.
-//! - [`safety`]: motor window and rate limits on every command; the link watchdog.
+//! - [`safety`]: motor window and rate limits on every command, the deployment's target rate
+//!   limit as a pilot wrapper; the link watchdog.
 //! - [`pilot`]: the pilot interface, observations built from sensor frames, the MLP policy pilot.
 //! - [`sensing`]: ground face and rest detection from the six rod IMUs.
 //! - [`hand`]: the hand-engineered punctuated-rolling gait on sensor frames.

@@ -5,7 +5,8 @@
 //! - [`linear_gaussian`]: time-varying linear-Gaussian controllers u ~ N(K x + k, Σ), the local
 //!   policies of guided policy search.
 //! - [`mlp`]: the global neural-network policy: inference, safetensors checkpoints, the robot
-//!   profile a policy was trained for and the digest every load verifies.
+//!   profile a policy was trained for, the deployment settings it runs under and the digest
+//!   every load verifies.
 //! - [`verdict`]: the certificate a policy file carries: the run-by-run bar and its verdict.
 //!
 //! Built on `tt4-model` (the robot's terms, the observation spaces); the simulator

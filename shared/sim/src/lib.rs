@@ -8,7 +8,8 @@
 //! - [`obs`]: the observation spaces of `tt4_model::obs_space`, read off the simulator
 //!   (accelerometers, gravity, rod vectors, motor positions, …).
 //! - [`cost`]: the per-control-step cost.
-//! - [`controller`]: the controller interface and the hand-engineered punctuated-rolling gait.
+//! - [`controller`]: the controller interface, the hand-engineered punctuated-rolling gait, and
+//!   the deployment's limit on how fast targets move (shared with the gateway).
 //! - [`rollout`]: running a controller for T control steps and recording X, U, O and cost.
 //! - [`evaluation`]: fixed-time rollouts from settled bases (the paper's Fig. 4), and a policy
 //!   run as the gateway runs it on a drawn robot.
