@@ -3,12 +3,13 @@
 //! the validation set run the policy under them, and `gateway --policy` applies them.
 //!
 //! - **Target speed** (`target_speed_share`): from one control cycle to the next each motor target
-//!   moves at most share × `robot.motor_speed_m_per_s` × the control period. The motors then never
-//!   run faster than that share of the robot's nominal speed, whatever their own speed: a robot
-//!   whose motors spread by ±20 % runs every motor faster than 0.8 × nominal at 0.8 × nominal.
-//!   The limit is on the commands alone (blind to the encoders), so a delayed loop keeps its
-//!   timing; holding targets near the encoder positions instead makes a 100-ms loop act on where
-//!   the motors were, and every run of it stalls (docs/results/low-runs.md, "Slower motors").
+//!   moves at most share × `robot.motor_speed_m_per_s` × the control period. No motor then
+//!   travels farther in a cycle than that share of the nominal motor's travel, whatever its own
+//!   speed: on a robot whose motors spread by ±20 %, every motor faster than 0.8 × nominal
+//!   travels as far per cycle as a 0.8 × nominal one. The limit is on the commands alone (blind
+//!   to the encoders), so a delayed loop keeps its timing; holding targets near the encoder
+//!   positions instead makes a 100-ms loop act on where the motors were, and every run of it
+//!   falls below 70 % of the nominal one (docs/results/low-runs.md, "Slower motors").
 
 use crate::params::{ParamError, SimConfig};
 use serde::{Deserialize, Serialize};
@@ -18,13 +19,14 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields, default)]
 pub struct DeploymentConfig {
     /// Largest speed of a motor target, as a share of the robot's motor speed
-    /// (`sim.robot.motor_speed_m_per_s`); 0: no limit. The embedded default, 0.8, trades about a
-    /// sixth of the nominal distance for the runs that fall short on robots unlike the model.
+    /// (`sim.robot.motor_speed_m_per_s`); 0: no limit. The embedded default, 0.8, trades 13–15 %
+    /// of the nominal distance for the runs that fall short on robots unlike the model
+    /// (docs/results/low-runs.md, "Slower motors").
     pub target_speed_share: f64,
 }
 
-/// The largest `target_speed_share` accepted: beyond it the limit could never bind on a motor of
-/// the randomization's spread.
+/// The largest `target_speed_share` accepted, against typos and unit slips: four times the motor
+/// speed is far above any motor a drawn robot has.
 pub const MAX_TARGET_SPEED_SHARE: f64 = 4.0;
 
 impl Default for DeploymentConfig {
