@@ -52,7 +52,7 @@ const STREAM: u64 = 0x6361_7000;
 fn main() {
     let a: Vec<String> = std::env::args().collect();
     if a.len() < 5 {
-        eprintln!("usage: motor_cap POLICY ROBOTS CAP RUNS [SEED [lead]]");
+        eprintln!("usage: motor_cap POLICY ROBOTS CAP RUNS [SEED [lead|rate]]");
         std::process::exit(2);
     }
     let policy = MlpPolicy::load_saved(&a[1]).expect("a saved policy");
@@ -62,11 +62,13 @@ fn main() {
         .expect("CAP: a share of the nominal motor speed");
     let runs: u64 = a[4].parse().expect("RUNS: a count");
     let seed: u64 = a.get(5).map_or(1, |s| s.parse().expect("SEED: an integer"));
-    let rate = a.get(6).is_some_and(|s| s == "rate");
-    let lead = rate || a.get(6).is_some_and(|s| s == "lead");
+    let mode = a.get(6).map(String::as_str);
+    let (lead, rate) = (mode == Some("lead"), mode == Some("rate"));
+    // Without a mode the motors themselves are capped; with one they keep their speeds.
+    let motors_capped = !lead && !rate;
     let free = TrainConfig::default().sim;
     let mut capped = free.clone();
-    if !lead {
+    if motors_capped {
         capped.robot.motor_speed_m_per_s *= cap;
     }
     let lead_m = cap * free.robot.motor_speed_m_per_s * free.sim.control_period_s;
@@ -96,7 +98,7 @@ fn main() {
         .map(|&(i, base, r, is_capped)| {
             let drawn = &set.robots()[i];
             let mut robot = drawn.robot.run(r);
-            let sim = if is_capped && !lead {
+            let sim = if is_capped && motors_capped {
                 // min(f v₀, cap v₀) relative to the capped speed cap v₀.
                 for f in &mut robot.motor_speed_factor {
                     *f = (*f / cap).min(1.0);
@@ -111,7 +113,7 @@ fn main() {
             }
             let c = drawn.cell.map_or(0, |c| 1 + c as u64);
             let noise_seed = rollout_seed(seed ^ STREAM, c, drawn.k as u64, 1 + r);
-            let s = if is_capped && lead && !rate {
+            let s = if is_capped && lead {
                 let inner = deployment.controller(&policy);
                 let mut limited = LeadLimited { inner, lead_m };
                 let obs = policy.obs_space();

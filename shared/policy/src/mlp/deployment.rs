@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields, default)]
 pub struct DeploymentConfig {
     /// Largest speed of a motor target, as a share of the robot's motor speed
-    /// (`sim.robot.motor_speed_m_per_s`); 0: no limit. The embedded default, 0.8, trades 13–15 %
+    /// (`sim.robot.motor_speed_m_per_s`); 0: no limit. The embedded default, 0.8, trades 7–15 %
     /// of the nominal distance for the runs that fall short on robots unlike the model
     /// (docs/results/low-runs.md, "Slower motors").
     pub target_speed_share: f64,

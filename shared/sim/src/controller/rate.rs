@@ -15,9 +15,9 @@ pub struct TargetRate {
     step_m: f64,
     min_m: f64,
     max_m: f64,
-    /// The targets last given (m); `None` until the first command, which starts from the
-    /// encoders.
-    previous: Option<Vec<f64>>,
+    /// The targets last given (m); empty until the first command, which starts from the
+    /// encoders (kept allocated across resets).
+    previous: Vec<f64>,
 }
 
 impl TargetRate {
@@ -27,7 +27,7 @@ impl TargetRate {
             step_m,
             min_m,
             max_m,
-            previous: None,
+            previous: Vec::new(),
         }
     }
 
@@ -46,17 +46,17 @@ impl TargetRate {
 
     /// Forgets the previous targets: the next command starts from the encoders again.
     pub fn reset(&mut self) {
-        self.previous = None;
+        self.previous.clear();
     }
 
     /// Limits `u` in place: within `step_m` of the previous targets (of `encoders_m`, the
     /// motors' positions, for the first command), then inside the window. A non-finite target
     /// stays as it is (the robot's own rule for it applies, and the previous target stands).
     pub fn limit(&mut self, encoders_m: impl Fn(usize) -> f64, u: &mut [f64]) {
-        let previous = self
-            .previous
-            .get_or_insert_with(|| (0..u.len()).map(&encoders_m).collect());
-        for (uj, pj) in u.iter_mut().zip(previous.iter_mut()) {
+        if self.previous.is_empty() {
+            self.previous.extend((0..u.len()).map(encoders_m));
+        }
+        for (uj, pj) in u.iter_mut().zip(self.previous.iter_mut()) {
             if uj.is_finite() {
                 *uj = uj
                     .clamp(*pj - self.step_m, *pj + self.step_m)
